@@ -1,0 +1,26 @@
+"""drake_etnmpc: event-triggered NMPC for cable-suspended payload transport, as a Drake diagram.
+
+Public interface (DESIGN.md section 5)::
+
+    from drake_etnmpc import load_scenario, build_diagram, simulate
+    scenario = load_scenario("paper-circle")
+    result = simulate(scenario, controller="etnmpc", duration=15.0)
+    result.summary; result.save("out/")
+"""
+from .scenario import Scenario, ScenarioError, load_scenario
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario", "build_diagram", "simulate"]
+__version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # Drake-heavy modules load on first use so `import drake_etnmpc` stays cheap.
+    if name == "build_diagram":
+        from .diagram import build_diagram
+
+        return build_diagram
+    if name == "simulate":
+        from .simulation import simulate
+
+        return simulate
+    raise AttributeError(f"module 'drake_etnmpc' has no attribute {name!r}")

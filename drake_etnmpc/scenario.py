@@ -1,0 +1,701 @@
+"""Scenarios: parameter dataclasses, TOML loading and validation, in one place.
+
+A scenario is a TOML file (DESIGN.md section 5); every key is optional and
+defaults to the ``paper-circle`` value (DESIGN.md section 4). Validation
+happens here and only here: an unknown section or key, a wrong type, a wrong
+array length or a physically impossible value raises :class:`ScenarioError`
+with a message that names the key and the value.
+
+Sections and keys (units SI)::
+
+    name = "paper-circle"
+    description = "..."
+    [payload]     mass, box = [lx, ly, lz]  or  inertia = [Ixx, Iyy, Izz]
+    [quadrotor]   mass, inertia = [Ixx, Iyy, Izz], thrust_min, thrust_max
+    [cables]      attachments = [[x, y, z], ...] (payload frame), lengths = [...]
+    [reference]   kind = "circle" | "rectangle" | "hover", radius, period,
+                  height, center = [x, y], size = [a, b] (rectangle), yaw
+    [nmpc]        dt, horizon, horizon_min, solver, tension_min, tension_max,
+                  separation_min, separation_max, weights..., max_iterations,
+                  sqp_iterations
+    [trigger]     preset = "loose" | "medium" | "tight", alpha, beta, sigma,
+                  epsilon, weights = [w_p, w_q, w_v, w_w], period
+    [controller]  rate_hz, cable and attitude gains, geometric payload gains
+    [[obstacles]] kind = "sphere" | "cylinder", center = [x, y, z], radius, margin
+    [simulation]  duration, accuracy
+    [disturbance] force = [Fx, Fy, Fz] (world), moment = [Mx, My, Mz] (body),
+                  t_start, t_end
+
+The cable count N is the number of attachment points (3 to 16). When only
+``attachments`` is given every cable gets the default length; when both are
+given their lengths must match.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "ScenarioError",
+    "SystemParams",
+    "ReferenceParams",
+    "NmpcParams",
+    "TriggerParams",
+    "ControllerParams",
+    "Obstacle",
+    "SimulationParams",
+    "DisturbanceParams",
+    "Scenario",
+    "load_scenario",
+    "scenario_from_dict",
+    "builtin_scenarios",
+    "box_inertia",
+    "polygon_attachments",
+    "TRIGGER_PRESETS",
+]
+
+GRAVITY = 9.81
+BUILTIN_DIR = Path(__file__).parent / "scenarios"
+N_MIN, N_MAX = 3, 16
+LIFT_MARGIN = 1.2
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; the message names the key and value."""
+
+
+def box_inertia(mass: float, box) -> np.ndarray:
+    """Diagonal inertia (3,) of a solid box of side lengths ``box`` (m)."""
+    a, b, c = (float(x) for x in box)
+    return mass / 12.0 * np.array([b * b + c * c, a * a + c * c, a * a + b * b])
+
+
+def polygon_attachments(n: int, radius: float, z: float, phase: float = 0.0) -> np.ndarray:
+    """``n`` attachment points on a horizontal circle of ``radius`` at height ``z``."""
+    ang = phase + 2.0 * np.pi * np.arange(n) / n
+    return np.stack([radius * np.cos(ang), radius * np.sin(ang), np.full(n, z)], axis=1)
+
+
+# --------------------------------------------------------------------------- params
+
+
+@dataclass(frozen=True, eq=False)
+class SystemParams:
+    """Physical parameters of the team (DESIGN.md sections 2 and 4)."""
+
+    payload_mass: float
+    payload_inertia: np.ndarray  # (3, 3) body frame, kg m^2
+    payload_box: np.ndarray  # (3,) side lengths for drawing, m
+    quad_mass: float
+    quad_inertia: np.ndarray  # (3, 3), kg m^2
+    thrust_min: float  # N
+    thrust_max: float  # N
+    attachments: np.ndarray  # (N, 3) payload frame, m
+    cable_lengths: np.ndarray  # (N,), m
+    gravity: float = GRAVITY
+
+    @property
+    def n_quads(self) -> int:
+        return int(self.attachments.shape[0])
+
+    @property
+    def total_mass(self) -> float:
+        return self.payload_mass + self.n_quads * self.quad_mass
+
+    def hover_tensions(self) -> np.ndarray:
+        """Tensions (N,) that hold the level payload still with vertical cables.
+
+        The minimum-norm solution of ``Σ t_i e3 = mL g e3`` and
+        ``Σ r_i × t_i e3 = 0``, which is the static solution whenever the
+        attachment points are placed symmetrically about the CoM.
+        """
+        r = self.attachments
+        A = np.vstack([np.ones(self.n_quads), r[:, 1], -r[:, 0]])
+        b = np.array([self.payload_mass * self.gravity, 0.0, 0.0])
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceParams:
+    kind: str = "circle"
+    radius: float = 1.0
+    period: float = 15.0
+    height: float = 0.5
+    center: tuple = (0.0, 0.0)
+    size: tuple = (2.0, 1.0)
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class NmpcParams:
+    dt: float = 0.1
+    horizon: int = 20
+    horizon_min: int = 5
+    solver: str = "snopt"
+    tension_min: float = 0.1
+    tension_max: float = 1.6
+    separation_min: float = 0.35
+    separation_max: float = 1.6
+    q_position: float = 200.0
+    q_attitude: float = 50.0
+    q_velocity: float = 10.0
+    q_angular_velocity: float = 1.0
+    r_force: float = 0.05
+    r_moment: float = 5.0
+    r_lambda: float = 0.05
+    terminal_scale: float = 5.0
+    max_iterations: int = 200
+    sqp_iterations: int = 1
+    obstacle_margin: float = 0.1
+
+
+TRIGGER_PRESETS = {
+    # alpha (relative), beta (absolute), sigma (minimum steps between solves).
+    "loose": {"alpha": 0.02, "beta": 0.08, "sigma": 5},
+    "medium": {"alpha": 0.01, "beta": 0.05, "sigma": 3},
+    "tight": {"alpha": 0.005, "beta": 0.02, "sigma": 2},
+}
+
+
+@dataclass(frozen=True, eq=False)
+class TriggerParams:
+    preset: str = "medium"
+    alpha: float = TRIGGER_PRESETS["medium"]["alpha"]
+    beta: float = TRIGGER_PRESETS["medium"]["beta"]
+    sigma: int = TRIGGER_PRESETS["medium"]["sigma"]
+    epsilon: float = 0.02
+    weights: tuple = (1.0, 0.5, 0.5, 0.1)  # position, attitude, velocity, angular velocity
+    period: float = 0.0  # h; 0 means h = nmpc.dt
+
+    def with_preset(self, preset: str) -> "TriggerParams":
+        if preset not in TRIGGER_PRESETS:
+            raise ScenarioError(f"[trigger] preset = {preset!r}: must be one of {sorted(TRIGGER_PRESETS)}")
+        return dataclasses.replace(self, preset=preset, **TRIGGER_PRESETS[preset])
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerParams:
+    """Gains of the quadrotor cable controllers and the geometric payload controller."""
+
+    rate_hz: float = 256.0
+    # Cable direction tracking on S^2 (Lee 2014), per unit mass*length.
+    k_xi: float = 12.0
+    k_omega: float = 4.0
+    # SO(3) attitude controller of each quadrotor.
+    k_R: tuple = (0.6, 0.6, 0.3)
+    k_Omega: tuple = (0.08, 0.08, 0.05)
+    # Geometric payload controller (baseline), per unit payload mass/inertia.
+    kp: float = 8.0
+    kd: float = 5.0
+    ki: float = 0.0
+    kr: float = 6.0
+    kw: float = 3.0
+
+
+@dataclass(frozen=True, eq=False)
+class Obstacle:
+    kind: str = "cylinder"  # "sphere" or "cylinder" (vertical, infinite)
+    center: tuple = (0.0, 0.0, 0.0)
+    radius: float = 0.2
+    margin: float = 0.1
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationParams:
+    duration: float = 15.0
+    accuracy: float = 1e-4
+
+
+@dataclass(frozen=True, eq=False)
+class DisturbanceParams:
+    force: tuple = (0.0, 0.0, 0.0)
+    moment: tuple = (0.0, 0.0, 0.0)
+    t_start: float = 0.0
+    t_end: float = math.inf
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(np.asarray(self.force)) or np.any(np.asarray(self.moment)))
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    name: str
+    system: SystemParams
+    reference: ReferenceParams = field(default_factory=ReferenceParams)
+    nmpc: NmpcParams = field(default_factory=NmpcParams)
+    trigger: TriggerParams = field(default_factory=TriggerParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    obstacles: tuple = ()
+    simulation: SimulationParams = field(default_factory=SimulationParams)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    description: str = ""
+    raw: dict = field(default_factory=dict, repr=False)  # the validated TOML tree
+
+    @property
+    def n_quads(self) -> int:
+        return self.system.n_quads
+
+    def replace(self, **sections) -> "Scenario":
+        """A copy with whole sections replaced (``scenario.replace(nmpc=...)``)."""
+        return dataclasses.replace(self, **sections)
+
+    def initial_state(self) -> np.ndarray:
+        """Plant state: payload at rest at the reference start, cables vertical and taut.
+
+        Layout ``[payload (13), quad_0 (13), ...]``, each ``[p, q, v, Ω]``;
+        quadrotors level, at ``a_i + l_i e3``.
+        """
+        from .reference import make_reference
+        from .rotations import quat_to_rot
+
+        ref = make_reference(self.reference)
+        s = ref.evaluate(0.0)
+        sys = self.system
+        xL = s.position
+        qL = s.quaternion
+        RL = quat_to_rot(qL)
+        x = np.zeros(13 * (1 + sys.n_quads))
+        x[0:3] = xL
+        x[3:7] = qL
+        a = xL + sys.attachments @ RL.T
+        for i in range(sys.n_quads):
+            b = 13 * (1 + i)
+            x[b : b + 3] = a[i] + sys.cable_lengths[i] * np.array([0.0, 0.0, 1.0])
+            x[b + 3 : b + 7] = [1.0, 0.0, 0.0, 0.0]
+        return x
+
+    def to_dict(self) -> dict:
+        """The scenario as a TOML-shaped dict (every key explicit)."""
+        s = self.system
+        d: dict[str, Any] = {"name": self.name}
+        if self.description:
+            d["description"] = self.description
+        d["payload"] = {
+            "mass": s.payload_mass,
+            "inertia": np.diag(s.payload_inertia).tolist(),
+            "box": s.payload_box.tolist(),
+        }
+        d["quadrotor"] = {
+            "mass": s.quad_mass,
+            "inertia": np.diag(s.quad_inertia).tolist(),
+            "thrust_min": s.thrust_min,
+            "thrust_max": s.thrust_max,
+        }
+        d["cables"] = {"attachments": s.attachments.tolist(), "lengths": s.cable_lengths.tolist()}
+        for key in ("reference", "nmpc", "trigger", "controller", "simulation", "disturbance"):
+            d[key] = {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
+        if s.gravity != GRAVITY:
+            d["physics"] = {"gravity": s.gravity}
+        if self.obstacles:
+            d["obstacles"] = [{k: _plain(v) for k, v in dataclasses.asdict(o).items()} for o in self.obstacles]
+        return d
+
+    def to_toml(self) -> str:
+        """TOML text that :func:`load_scenario` reads back to an equal scenario."""
+        return _dump_toml(self.to_dict())
+
+
+def _plain(v):
+    if isinstance(v, (tuple, list, np.ndarray)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
+
+
+# --------------------------------------------------------------------------- schema
+
+_NUM = (int, float)
+_REQUIRED_POSITIVE = object()
+
+
+def _default_tree() -> dict:
+    """The paper-circle values, as the TOML tree."""
+    r = [[sx * 0.3048, sy * 0.3048, 0.2286] for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    return {
+        "payload": {"mass": 0.232, "box": [0.6096, 0.6096, 0.4572]},
+        "quadrotor": {"mass": 0.25, "inertia": [6.01e-4, 5.89e-4, 1.076e-3], "thrust_min": 0.48, "thrust_max": 4.24},
+        "cables": {"attachments": r, "lengths": [1.0] * 4},
+    }
+
+
+# key -> (kind, constraint). kinds: "float", "int", "str", "vec3", "vec2", "vec4", "bool".
+_SCHEMA: dict[str, dict[str, tuple]] = {
+    "payload": {"mass": ("float", ">0"), "box": ("vec3", ">0"), "inertia": ("vec3", ">0")},
+    "quadrotor": {
+        "mass": ("float", ">0"),
+        "inertia": ("vec3", ">0"),
+        "thrust_min": ("float", ">=0"),
+        "thrust_max": ("float", ">0"),
+    },
+    "cables": {"attachments": ("points", None), "lengths": ("floats", ">0")},
+    "physics": {"gravity": ("float", ">=0")},
+    "reference": {
+        "kind": ("str", ("circle", "rectangle", "hover")),
+        "radius": ("float", ">0"),
+        "period": ("float", ">0"),
+        "height": ("float", None),
+        "center": ("vec2", None),
+        "size": ("vec2", ">0"),
+        "yaw": ("float", None),
+    },
+    "nmpc": {
+        "dt": ("float", ">0"),
+        "horizon": ("int", ">0"),
+        "horizon_min": ("int", ">0"),
+        "solver": ("str", ("snopt", "ipopt", "osqp")),
+        "tension_min": ("float", ">=0"),
+        "tension_max": ("float", ">0"),
+        "separation_min": ("float", ">=0"),
+        "separation_max": ("float", ">0"),
+        "q_position": ("float", ">=0"),
+        "q_attitude": ("float", ">=0"),
+        "q_velocity": ("float", ">=0"),
+        "q_angular_velocity": ("float", ">=0"),
+        "r_force": ("float", ">=0"),
+        "r_moment": ("float", ">=0"),
+        "r_lambda": ("float", ">=0"),
+        "terminal_scale": ("float", ">=0"),
+        "max_iterations": ("int", ">0"),
+        "sqp_iterations": ("int", ">0"),
+        "obstacle_margin": ("float", ">=0"),
+    },
+    "trigger": {
+        "preset": ("str", tuple(TRIGGER_PRESETS)),
+        "alpha": ("float", ">=0"),
+        "beta": ("float", ">=0"),
+        "sigma": ("int", ">0"),
+        "epsilon": ("float", ">=0"),
+        "weights": ("vec4", ">=0"),
+        "period": ("float", ">=0"),
+    },
+    "controller": {
+        "rate_hz": ("float", ">0"),
+        "k_xi": ("float", ">0"),
+        "k_omega": ("float", ">0"),
+        "k_R": ("vec3", ">0"),
+        "k_Omega": ("vec3", ">0"),
+        "kp": ("float", ">0"),
+        "kd": ("float", ">0"),
+        "ki": ("float", ">=0"),
+        "kr": ("float", ">0"),
+        "kw": ("float", ">0"),
+    },
+    "simulation": {"duration": ("float", ">0"), "accuracy": ("float", ">0")},
+    "disturbance": {
+        "force": ("vec3", None),
+        "moment": ("vec3", None),
+        "t_start": ("float", ">=0"),
+        "t_end": ("time", ">=0"),
+    },
+    "obstacles": {
+        "kind": ("str", ("sphere", "cylinder")),
+        "center": ("vec3", None),
+        "radius": ("float", ">0"),
+        "margin": ("float", ">=0"),
+    },
+}
+_TOP_KEYS = {"name": "str", "description": "str"}
+
+
+def _fmt(v) -> str:
+    return repr(v) if isinstance(v, str) else str(v)
+
+
+def _check_number(where: str, v, kind: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, _NUM):
+        raise ScenarioError(f"{where} = {_fmt(v)}: must be a number")
+    if kind == "int":
+        if isinstance(v, float) and not v.is_integer():
+            raise ScenarioError(f"{where} = {_fmt(v)}: must be a whole number")
+        return int(v)
+    if not math.isfinite(v):
+        raise ScenarioError(f"{where} = {_fmt(v)}: must be finite")
+    return float(v)
+
+
+def _check_constraint(where: str, v, constraint) -> None:
+    vals = np.atleast_1d(np.asarray(v, dtype=float))
+    if constraint == ">0" and np.any(vals <= 0):
+        raise ScenarioError(f"{where} = {_fmt(v)}: must be > 0")
+    if constraint == ">=0" and np.any(vals < 0):
+        raise ScenarioError(f"{where} = {_fmt(v)}: must be >= 0")
+
+
+def _check_value(where: str, v, kind: str, constraint):
+    if kind == "time" and isinstance(v, float) and v == math.inf:
+        return v  # an open-ended time interval
+    if kind in ("float", "int", "time"):
+        out = _check_number(where, v, "int" if kind == "int" else "float")
+    elif kind == "str":
+        if not isinstance(v, str):
+            raise ScenarioError(f"{where} = {_fmt(v)}: must be a string")
+        if isinstance(constraint, tuple) and v not in constraint:
+            raise ScenarioError(f"{where} = {_fmt(v)}: must be one of {', '.join(constraint)}")
+        return v
+    elif kind in ("vec2", "vec3", "vec4", "floats"):
+        n = {"vec2": 2, "vec3": 3, "vec4": 4}.get(kind)
+        if not isinstance(v, list):
+            raise ScenarioError(f"{where} = {_fmt(v)}: must be a list of numbers")
+        if n is not None and len(v) != n:
+            raise ScenarioError(f"{where} = {_fmt(v)}: must have {n} entries, has {len(v)}")
+        out = [_check_number(where, x, "float") for x in v]
+    elif kind == "points":
+        if not isinstance(v, list) or not all(isinstance(p, list) for p in v):
+            raise ScenarioError(f"{where} = {_fmt(v)}: must be a list of [x, y, z] points")
+        for p in v:
+            if len(p) != 3:
+                raise ScenarioError(f"{where} = {_fmt(v)}: every point needs 3 coordinates, {_fmt(p)} has {len(p)}")
+        out = [[_check_number(where, x, "float") for x in p] for p in v]
+        return out
+    else:  # pragma: no cover - schema typo
+        raise AssertionError(kind)
+    if constraint in (">0", ">=0"):
+        _check_constraint(where, out, constraint)
+    return out
+
+
+def _validate_tree(tree: dict, origin: str) -> dict:
+    """Type/shape/range checks of a raw TOML tree; returns a cleaned copy."""
+    if not isinstance(tree, dict):
+        raise ScenarioError(f"{origin}: a scenario must be a table of sections")
+    clean: dict[str, Any] = {}
+    for key, value in tree.items():
+        if key in _TOP_KEYS:
+            clean[key] = _check_value(key, value, "str", None)
+            continue
+        if key not in _SCHEMA:
+            known = ", ".join(sorted(list(_SCHEMA) + list(_TOP_KEYS)))
+            raise ScenarioError(f"unknown key {key!r} (known: {known})")
+        if key == "obstacles":
+            if not isinstance(value, list) or not all(isinstance(o, dict) for o in value):
+                raise ScenarioError("obstacles: must be an array of tables ([[obstacles]])")
+            items = []
+            for j, o in enumerate(value):
+                items.append(_validate_section(f"obstacles[{j}]", o, _SCHEMA["obstacles"]))
+            clean[key] = items
+            continue
+        if not isinstance(value, dict):
+            raise ScenarioError(f"[{key}] = {_fmt(value)}: must be a table")
+        clean[key] = _validate_section(f"[{key}]", value, _SCHEMA[key])
+    return clean
+
+
+def _validate_section(label: str, section: dict, schema: dict) -> dict:
+    out = {}
+    for k, v in section.items():
+        if k not in schema:
+            raise ScenarioError(f"{label} unknown key {k!r} (known: {', '.join(schema)})")
+        kind, constraint = schema[k]
+        out[k] = _check_value(f"{label} {k}", v, kind, constraint)
+    return out
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = v
+    return out
+
+
+def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
+    """Validate a TOML-shaped dict (missing keys take paper-circle values)."""
+    clean = _validate_tree(tree, origin)
+    full = _merge(_default_tree(), clean)
+
+    pay = full["payload"]
+    quad = full["quadrotor"]
+    cab = full["cables"]
+
+    attachments = np.asarray(cab["attachments"], dtype=float).reshape(-1, 3)
+    n = attachments.shape[0]
+    if not (N_MIN <= n <= N_MAX):
+        raise ScenarioError(f"[cables] attachments: {n} points, the team needs {N_MIN} to {N_MAX} quadrotors")
+    if "lengths" in clean.get("cables", {}):
+        lengths = np.asarray(cab["lengths"], dtype=float)
+        if lengths.shape[0] != n:
+            raise ScenarioError(
+                f"[cables] lengths = {cab['lengths']}: {lengths.shape[0]} lengths for {n} attachment points"
+            )
+    elif "attachments" in clean.get("cables", {}):
+        lengths = np.full(n, 1.0)
+    else:
+        lengths = np.asarray(cab["lengths"], dtype=float)
+    if lengths.shape[0] != n:
+        raise ScenarioError(f"[cables] lengths = {lengths.tolist()}: {lengths.shape[0]} lengths for {n} attachment points")
+
+    mass_L = pay["mass"]
+    box = np.asarray(pay.get("box", [0.6096, 0.6096, 0.4572]), dtype=float)
+    if "inertia" in pay:
+        JL = np.asarray(pay["inertia"], dtype=float)
+    else:
+        JL = box_inertia(mass_L, box)
+    _check_triangle(f"[payload] inertia", JL)
+    Jq = np.asarray(quad["inertia"], dtype=float)
+    _check_triangle(f"[quadrotor] inertia", Jq)
+    if quad["thrust_min"] >= quad["thrust_max"]:
+        raise ScenarioError(
+            f"[quadrotor] thrust_min = {quad['thrust_min']}: must be below thrust_max = {quad['thrust_max']}"
+        )
+    g = full.get("physics", {}).get("gravity", GRAVITY)
+    system = SystemParams(
+        payload_mass=mass_L,
+        payload_inertia=np.diag(JL),
+        payload_box=box,
+        quad_mass=quad["mass"],
+        quad_inertia=np.diag(Jq),
+        thrust_min=quad["thrust_min"],
+        thrust_max=quad["thrust_max"],
+        attachments=attachments,
+        cable_lengths=lengths,
+        gravity=g,
+    )
+    weight = system.total_mass * (g if g > 0 else GRAVITY)
+    if n * system.thrust_max < LIFT_MARGIN * weight:
+        raise ScenarioError(
+            f"[quadrotor] thrust_max = {system.thrust_max}: {n} quadrotors give {n * system.thrust_max:.2f} N, "
+            f"less than {LIFT_MARGIN:.1f} x the team's weight {weight:.2f} N"
+        )
+
+    def section(cls, key, extra=None):
+        vals = dict(full.get(key, {}))
+        if extra:
+            vals = extra(vals)
+        for k, v in list(vals.items()):
+            if isinstance(v, list):
+                vals[k] = tuple(v)
+        return cls(**vals)
+
+    def trigger_vals(vals):
+        preset = vals.get("preset", "medium")
+        base = dict(TRIGGER_PRESETS[preset])
+        base.update(vals)
+        base["preset"] = preset
+        return base
+
+    nmpc = section(NmpcParams, "nmpc")
+    if nmpc.tension_min >= nmpc.tension_max:
+        raise ScenarioError(f"[nmpc] tension_min = {nmpc.tension_min}: must be below tension_max = {nmpc.tension_max}")
+    if nmpc.separation_min >= nmpc.separation_max:
+        raise ScenarioError(
+            f"[nmpc] separation_min = {nmpc.separation_min}: must be below separation_max = {nmpc.separation_max}"
+        )
+    if nmpc.horizon_min > nmpc.horizon:
+        raise ScenarioError(f"[nmpc] horizon_min = {nmpc.horizon_min}: must not exceed horizon = {nmpc.horizon}")
+    dist = section(DisturbanceParams, "disturbance")
+    if dist.t_end < dist.t_start:
+        raise ScenarioError(f"[disturbance] t_end = {dist.t_end}: must not be before t_start = {dist.t_start}")
+    obstacles = tuple(Obstacle(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in o.items()})
+                      for o in full.get("obstacles", []))
+    return Scenario(
+        name=full.get("name", "custom"),
+        description=full.get("description", ""),
+        system=system,
+        reference=section(ReferenceParams, "reference"),
+        nmpc=nmpc,
+        trigger=section(TriggerParams, "trigger", trigger_vals),
+        controller=section(ControllerParams, "controller"),
+        obstacles=obstacles,
+        simulation=section(SimulationParams, "simulation"),
+        disturbance=dist,
+        raw=clean,
+    )
+
+
+def _check_triangle(where: str, J: np.ndarray) -> None:
+    a, b, c = J
+    if a + b < c or a + c < b or b + c < a:
+        raise ScenarioError(f"{where} = {J.tolist()}: violates the triangle inequality of principal moments")
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Built-in scenario names mapped to their one-line descriptions."""
+    out = {}
+    for p in sorted(BUILTIN_DIR.glob("*.toml")):
+        with open(p, "rb") as f:
+            out[p.stem] = tomllib.load(f).get("description", "")
+    return out
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path.
+
+    Args:
+        name_or_path: a name listed by :func:`builtin_scenarios` (e.g.
+            ``"paper-circle"``) or the path of a ``.toml`` file.
+
+    Returns:
+        The validated :class:`Scenario`.
+
+    Raises:
+        ScenarioError: unknown name, unreadable file, bad TOML or a bad value;
+            the message names the file, the key and the value.
+    """
+    text_path = Path(name_or_path)
+    builtin = BUILTIN_DIR / f"{name_or_path}.toml"
+    if isinstance(name_or_path, str) and builtin.is_file() and not text_path.is_file():
+        path = builtin
+    elif text_path.is_file():
+        path = text_path
+    else:
+        names = ", ".join(builtin_scenarios())
+        raise ScenarioError(f"scenario {str(name_or_path)!r}: no such file or built-in (built-ins: {names})")
+    try:
+        with open(path, "rb") as f:
+            tree = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"scenario file {path}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise ScenarioError(f"scenario file {path}: cannot be read: {e.strerror}") from None
+    try:
+        scen = scenario_from_dict(tree, origin=str(path))
+    except ScenarioError as e:
+        raise ScenarioError(f"scenario file {path}: {e}") from None
+    if "name" not in tree:
+        scen = dataclasses.replace(scen, name=path.stem)
+    return scen
+
+
+# --------------------------------------------------------------------------- TOML out
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _dump_toml(d: dict) -> str:
+    lines = []
+    for k, v in d.items():
+        if not isinstance(v, (dict, list)) or (isinstance(v, list) and not (v and isinstance(v[0], dict))):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in d.items():
+        if isinstance(v, dict):
+            lines.append(f"\n[{k}]")
+            lines.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
+        elif isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines.append(f"\n[[{k}]]")
+                lines.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in item.items())
+    return "\n".join(lines) + "\n"
