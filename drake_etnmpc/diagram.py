@@ -1,0 +1,208 @@
+"""The whole closed loop as one Drake Diagram (DESIGN.md section 3).
+
+::
+
+    reference ─► payload controller ─(wrench, λ)─► allocator ─(cable_i_command)─► quad_i_controller ─(f, M)─► plant
+                       ▲                               ▲                               ▲                          │
+                       └──────── payload state ────────┴──── quad i state ─────────────┴──────────────────────────┘
+
+``build_diagram(scenario, controller=...)`` returns the built, named ``Diagram``
+with these named subsystems: ``plant``, ``reference``, ``disturbance``, the payload
+controller (``payload_controller`` for the geometric baseline, ``nmpc`` for the
+event-triggered and periodic NMPC), ``allocator``, ``quad_{i}_controller`` and
+one ``log_<signal>`` logger per logged signal. It exports the input
+``payload_disturbance`` (6, world force + body moment, zero when unconnected;
+added to the scenario's own ``[disturbance]``) and the outputs
+``payload_state``, ``payload_reference`` and ``cable_tensions``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+
+from .reference import make_reference
+from .scenario import Scenario, ScenarioError
+
+__all__ = [
+    "CONTROLLERS",
+    "ReferenceSource",
+    "DisturbanceSource",
+    "build_diagram",
+    "diagram_loggers",
+    "payload_controller_of",
+]
+
+CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
+NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
+
+
+class ReferenceSource(LeafSystem):
+    """The scenario's payload reference as a signal.
+
+    .. pydrake_system::
+
+        name: ReferenceSource
+        output_ports:
+        - payload_reference
+        - reference_acceleration
+
+    ``payload_reference`` (13): the reference as a state ``[p, q, v, Ω]``;
+    ``reference_acceleration`` (3): its translational acceleration (m/s²).
+    """
+
+    def __init__(self, scenario: Scenario):
+        super().__init__()
+        self._ref = make_reference(scenario.reference)
+        self.DeclareVectorOutputPort("payload_reference", 13, self.CalcPayloadReference)
+        self.DeclareVectorOutputPort("reference_acceleration", 3, self.CalcReferenceAcceleration)
+
+    def CalcPayloadReference(self, context, output: BasicVector):
+        output.SetFromVector(self._ref.state(context.get_time()))
+
+    def CalcReferenceAcceleration(self, context, output: BasicVector):
+        output.SetFromVector(self._ref.evaluate(context.get_time()).acceleration)
+
+
+class DisturbanceSource(LeafSystem):
+    """Payload disturbance wrench: the scenario's ``[disturbance]`` plus an external input.
+
+    .. pydrake_system::
+
+        name: DisturbanceSource
+        input_ports:
+        - external (optional)
+        output_ports:
+        - payload_disturbance
+
+    ``external`` (6, zero when unconnected) and ``payload_disturbance`` (6) are
+    ``[Fx, Fy, Fz]`` in the world frame (N) and ``[Mx, My, Mz]`` in the payload
+    frame (N m). The scenario's wrench is applied for ``t_start <= t < t_end``.
+    """
+
+    def __init__(self, scenario: Scenario):
+        super().__init__()
+        d = scenario.disturbance
+        self._w = np.concatenate([np.asarray(d.force, float), np.asarray(d.moment, float)])
+        self._t0, self._t1 = d.t_start, d.t_end
+        self._external = self.DeclareVectorInputPort("external", 6)
+        self.DeclareVectorOutputPort("payload_disturbance", 6, self.CalcPayloadDisturbance)
+
+    def CalcPayloadDisturbance(self, context, output: BasicVector):
+        t = context.get_time()
+        w = self._w if self._t0 <= t < self._t1 else np.zeros(6)
+        if self._external.HasValue(context):
+            w = w + self._external.Eval(context)
+        output.SetFromVector(w)
+
+
+def build_diagram(
+    scenario: Scenario,
+    controller: str = "etnmpc",
+    *,
+    solver: str | None = None,
+    log_period: float = 0.01,
+    nmpc=None,
+) -> Diagram:
+    """Build the closed-loop diagram for ``scenario``.
+
+    Args:
+        scenario: a loaded :class:`~drake_etnmpc.scenario.Scenario`.
+        controller: ``"etnmpc"`` (event-triggered NMPC, the paper's method),
+            ``"periodic-nmpc"`` (NMPC solved every step, the baseline) or
+            ``"geometric"`` (PD + feed-forward payload controller).
+        solver: NMPC solver (``snopt``, ``ipopt``, ``osqp``); default the
+            scenario's ``[nmpc] solver``.
+        log_period: sample period of the loggers (s).
+        nmpc: an already built ``PayloadNmpc`` to reuse (its programs are cached).
+
+    Returns:
+        The built ``Diagram``, named ``"<scenario>-<controller>"``.
+    """
+    from .allocation import TensionAllocator
+    from .cable_controller import QuadrotorCableController
+    from .plant import CableSuspendedPayloadPlant
+
+    if controller not in CONTROLLERS:
+        raise ScenarioError(f"controller {controller!r}: must be one of {', '.join(CONTROLLERS)}")
+    sys = scenario.system
+    n = sys.n_quads
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", CableSuspendedPayloadPlant(sys))
+    reference = builder.AddNamedSystem("reference", ReferenceSource(scenario))
+    disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario))
+    builder.Connect(disturbance.get_output_port(), plant.GetInputPort("payload_disturbance"))
+
+    if controller == "geometric":
+        from .payload_controller import GeometricPayloadController
+
+        payload_ctrl = builder.AddNamedSystem("payload_controller", GeometricPayloadController(scenario))
+    else:
+        from .et_nmpc import EventTriggeredNmpc
+
+        mode = "event" if controller == "etnmpc" else "periodic"
+        payload_ctrl = builder.AddNamedSystem(
+            "nmpc", EventTriggeredNmpc(scenario, mode=mode, solver=solver, nmpc=nmpc)
+        )
+    allocator = builder.AddNamedSystem("allocator", TensionAllocator(sys, scenario.nmpc))
+
+    payload_state = plant.GetOutputPort("payload_state")
+    builder.Connect(payload_state, payload_ctrl.GetInputPort("payload_state"))
+    builder.Connect(payload_state, allocator.GetInputPort("payload_state"))
+    builder.Connect(payload_ctrl.GetOutputPort("wrench"), allocator.GetInputPort("wrench"))
+    if controller in NMPC_CONTROLLERS:
+        # The plan carries λ; the geometric baseline leaves it to the allocator's default.
+        builder.Connect(payload_ctrl.GetOutputPort("lambda"), allocator.GetInputPort("lambda"))
+
+    quad_ctrls = []
+    for i in range(n):
+        qc = builder.AddNamedSystem(f"quad_{i}_controller", QuadrotorCableController(sys, scenario.controller, i))
+        quad_ctrls.append(qc)
+        quad_state = plant.GetOutputPort(f"quad_{i}_state")
+        builder.Connect(quad_state, allocator.GetInputPort(f"quad_{i}_state"))
+        builder.Connect(quad_state, qc.GetInputPort("quad_state"))
+        builder.Connect(payload_state, qc.GetInputPort("payload_state"))
+        builder.Connect(allocator.GetOutputPort(f"cable_{i}_command"), qc.GetInputPort("cable_command"))
+        builder.Connect(qc.GetOutputPort("command"), plant.GetInputPort(f"quad_{i}_command"))
+
+    builder.ExportInput(disturbance.GetInputPort("external"), "payload_disturbance")
+    builder.ExportOutput(payload_state, "payload_state")
+    builder.ExportOutput(reference.GetOutputPort("payload_reference"), "payload_reference")
+    builder.ExportOutput(plant.GetOutputPort("cable_tensions"), "cable_tensions")
+
+    def log(port, name):
+        logger = LogVectorOutput(port, builder, publish_period=log_period)
+        logger.set_name(f"log_{name}")
+
+    log(payload_state, "payload_state")
+    log(reference.GetOutputPort("payload_reference"), "payload_reference")
+    log(plant.GetOutputPort("cable_tensions"), "cable_tensions")
+    log(plant.GetOutputPort("applied_commands"), "applied_commands")
+    log(disturbance.get_output_port(), "payload_disturbance")
+    log(payload_ctrl.GetOutputPort("wrench"), "wrench")
+    for i in range(n):
+        log(plant.GetOutputPort(f"quad_{i}_state"), f"quad_{i}_state")
+        log(quad_ctrls[i].GetOutputPort("command"), f"quad_{i}_command")
+
+    diagram = builder.Build()
+    diagram.set_name(f"{scenario.name}-{controller}")
+    return diagram
+
+
+def diagram_loggers(diagram: Diagram) -> dict[str, VectorLogSink]:
+    """The diagram's loggers by signal name (``payload_state``, ``quad_0_state``, ...)."""
+    out = {}
+    for s in diagram.GetSystems():
+        if s.get_name().startswith("log_"):
+            out[s.get_name()[4:]] = s
+    return out
+
+
+def payload_controller_of(diagram: Diagram):
+    """The payload controller subsystem (``nmpc`` or ``payload_controller``)."""
+    for name in ("nmpc", "payload_controller"):
+        if diagram.HasSubsystemNamed(name):
+            return diagram.GetSubsystemByName(name)
+    raise KeyError("diagram has no payload controller")

@@ -1,0 +1,178 @@
+"""``simulate``: build the diagram, run Drake's Simulator, collect the results.
+
+A run that is interrupted (Ctrl-C) or whose simulation raises part-way still
+returns what was computed up to then, with ``summary["completed"] = False`` and
+the reason in ``summary["stopped_because"]``, so nothing is lost.
+"""
+from __future__ import annotations
+
+import sys as _sys
+import time
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+
+from .diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
+from .results import SimulationResult, compute_summary
+from .scenario import Scenario, ScenarioError, load_scenario
+
+__all__ = ["simulate", "prepare_scenario", "make_simulator"]
+
+
+def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, trigger: str | None = None) -> Scenario:
+    """The scenario with ``--solver`` / ``--trigger`` overrides applied."""
+    import dataclasses
+
+    if isinstance(scenario, str):
+        scenario = load_scenario(scenario)
+    if solver is not None:
+        if solver not in ("snopt", "ipopt", "osqp"):
+            raise ScenarioError(f"solver {solver!r}: must be one of snopt, ipopt, osqp")
+        scenario = scenario.replace(nmpc=dataclasses.replace(scenario.nmpc, solver=solver))
+    if trigger is not None:
+        scenario = scenario.replace(trigger=scenario.trigger.with_preset(trigger))
+    return scenario
+
+
+def make_simulator(diagram, scenario: Scenario) -> Simulator:
+    """A Simulator with the project's integrator settings and the scenario's initial state.
+
+    Error-controlled RK3 at ``[simulation] accuracy`` (default 1e-4), the step
+    capped at the quadrotor controllers' period; the plant's witness functions
+    (slack → taut cable) are isolated to that accuracy.
+    """
+    simulator = Simulator(diagram)
+    cfg = SimulatorConfig(
+        integration_scheme="runge_kutta3",
+        accuracy=scenario.simulation.accuracy,
+        max_step_size=1.0 / scenario.controller.rate_hz,
+        use_error_control=True,
+        publish_every_time_step=False,
+    )
+    ApplySimulatorConfig(cfg, simulator)
+    context = simulator.get_mutable_context()
+    context.SetAccuracy(scenario.simulation.accuracy)
+    plant = diagram.GetSubsystemByName("plant")
+    plant.GetMyMutableContextFromRoot(context).SetContinuousState(scenario.initial_state())
+    return simulator
+
+
+def simulate(
+    scenario: Scenario | str,
+    controller: str = "etnmpc",
+    duration: float | None = None,
+    *,
+    solver: str | None = None,
+    trigger: str | None = None,
+    progress: bool = False,
+    log_period: float = 0.01,
+    nmpc=None,
+) -> SimulationResult:
+    """Simulate the closed loop and return its results.
+
+    Args:
+        scenario: a :class:`Scenario` or a built-in name / TOML path.
+        controller: ``"etnmpc"``, ``"periodic-nmpc"`` or ``"geometric"``.
+        duration: simulated time (s); default the scenario's ``[simulation] duration``.
+        solver: NMPC solver override (``snopt``, ``ipopt``, ``osqp``).
+        trigger: trigger preset override (``loose``, ``medium``, ``tight``).
+        progress: show a progress bar on stderr.
+        log_period: logger sample period (s).
+        nmpc: a ``PayloadNmpc`` to reuse across runs (saves build time).
+
+    Returns:
+        :class:`~drake_etnmpc.results.SimulationResult`.
+    """
+    scenario = prepare_scenario(scenario, solver=solver, trigger=trigger)
+    if duration is None:
+        duration = scenario.simulation.duration
+    if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
+        raise ScenarioError(f"duration {duration!r}: must be a positive number of seconds")
+    diagram = build_diagram(scenario, controller, log_period=log_period, nmpc=nmpc)
+    simulator = make_simulator(diagram, scenario)
+    context = simulator.get_mutable_context()
+
+    stopped_because = None
+    wall0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(duration, 3), unit="sim-s", file=_sys.stderr, leave=False,
+                   desc=f"{scenario.name} {controller}", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+    try:
+        simulator.Initialize()
+        chunk = 0.1
+        t = 0.0
+        while t < duration - 1e-12:
+            t = min(duration, t + chunk)
+            simulator.AdvanceTo(t)
+            if bar is not None:
+                bar.n = round(t, 3)
+                bar.refresh()
+    except KeyboardInterrupt:
+        stopped_because = "interrupted"
+    except RuntimeError as e:  # e.g. an integrator failure: keep what was computed
+        stopped_because = f"simulation error: {str(e).splitlines()[0]}"
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - wall0
+
+    traj = collect_trajectory(diagram, context, scenario)
+    ctrl = payload_controller_of(diagram)
+    extra = {"completed": stopped_because is None, "stopped_because": stopped_because}
+    solves = []
+    solver_name = None
+    if controller in NMPC_CONTROLLERS:
+        solver_name = scenario.nmpc.solver
+        stats = ctrl.get_statistics(ctrl.GetMyContextFromRoot(context))
+        solves = stats["solves"]
+        traj["solve_t"] = np.array([s["t"] for s in solves], dtype=float)
+        traj["solve_time_s"] = np.array([s["solve_time_s"] for s in solves], dtype=float)
+        traj["horizon"] = np.array([s["horizon"] for s in solves], dtype=int)
+        traj["solve_success"] = np.array([s["success"] for s in solves], dtype=bool)
+        traj["solve_cause"] = np.array([s["cause"] for s in solves], dtype="U16")
+        extra.update(
+            nmpc_failures=int(stats["nmpc_failures"]),
+            messages_sent=int(stats["messages_sent"]),
+            floats_sent=int(stats.get("floats_sent", 0)),
+            trigger={"mode": "event" if controller == "etnmpc" else "periodic", "preset": scenario.trigger.preset,
+                     "alpha": scenario.trigger.alpha, "beta": scenario.trigger.beta,
+                     "sigma": scenario.trigger.sigma, "epsilon": scenario.trigger.epsilon,
+                     "weights": list(scenario.trigger.weights)},
+            trigger_causes={c: int(np.sum(traj["solve_cause"] == c)) for c in ("first", "forced", "threshold", "periodic")},
+        )
+    summary = compute_summary(scenario, traj, controller=controller, solver=solver_name, wall_time_s=wall, extra=extra)
+    return SimulationResult(scenario=scenario, summary=summary, trajectory=traj, solves=solves)
+
+
+def collect_trajectory(diagram, context, scenario: Scenario) -> dict:
+    """The logged signals as the trajectory.npz arrays (DESIGN.md section 5)."""
+    logs = diagram_loggers(diagram)
+    n = scenario.n_quads
+
+    def data(name):
+        lg = logs[name]
+        log = lg.FindLog(context)
+        return log.sample_times(), log.data().T
+
+    t, payload = data("payload_state")
+    T = t.shape[0]
+
+    def aligned(name):
+        _, d = data(name)
+        return d[:T]
+
+    traj = {
+        "t": t,
+        "payload_state": payload,
+        "payload_reference": aligned("payload_reference"),
+        "quad_state": np.stack([aligned(f"quad_{i}_state") for i in range(n)], axis=1),
+        "cable_tension": aligned("cable_tensions"),
+        "quad_command": aligned("applied_commands").reshape(T, n, 4),
+        "quad_command_raw": np.stack([aligned(f"quad_{i}_command") for i in range(n)], axis=1),
+        "wrench": aligned("wrench"),
+        "payload_disturbance": aligned("payload_disturbance"),
+    }
+    return traj
