@@ -1,0 +1,6 @@
+"""``python -m drake_etnmpc`` is ``drake-etnmpc``."""
+import sys
+
+from .cli import main
+
+sys.exit(main())
