@@ -1,0 +1,405 @@
+"""EventTriggeredNmpc: the payload NMPC run by the event trigger (DESIGN.md section 3.2).
+
+The system holds the current plan in abstract state. A periodic unrestricted
+update every ``h`` seconds (``h = scenario.trigger.period``, or ``nmpc.dt``
+when that is 0; offset 0) evaluates the trigger of :mod:`drake_etnmpc.trigger`
+and, when it fires, solves the NMPC from the measured payload state. Between
+solves the stored plan is applied open loop: the outputs are the plan's
+zero-order-hold input and its predicted state at the context time, computed
+from state and time only. No output depends on the input port, so the system
+has no direct feedthrough and closing the loop through the plant makes no
+algebraic loop; and since solves happen only inside the update event,
+evaluating an output any number of times never solves.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from .reference import make_reference
+from .scenario import Scenario
+from .trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
+
+if TYPE_CHECKING:  # the Plan / PayloadNmpc interface of docs/INTERFACES.md
+    from .nmpc import PayloadNmpc, Plan
+
+__all__ = ["EventTriggeredNmpc", "SolveRecord", "NmpcRunState", "MODES"]
+
+MODES = ("event", "periodic")
+STATE_SIZE = 13
+WRENCH_SIZE = 6
+# Tolerance (in steps) for converting times to step counts: sample times such
+# as 0.30000000000000004 must count as step 3.
+_STEP_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One NMPC solve attempt.
+
+    Attributes:
+        t: simulation time of the solve (s).
+        step: trigger step ``k = t / h``.
+        cause: ``"first"``, ``"forced"``, ``"threshold"`` or ``"periodic"``.
+        horizon: horizon requested for this solve (stages).
+        solve_time_s: the solver's own time (``Plan.solve_time_s``).
+        wall_time_s: wall time of the ``nmpc.solve`` call, overhead included.
+        success: the plan was accepted (``Plan.success`` and finite).
+        status: the solver's status string.
+        iterations: solver iterations.
+        cost: optimal cost (nan when not reported).
+        steps_since_last: ``m = k − k_j`` (``-1`` without a previous plan).
+        error: ``‖ξ ⊖ ξ*‖_W`` at the trigger (nan without a plan).
+        bound: ``α‖ξ‖_W + β`` at the trigger (nan without a plan).
+    """
+
+    t: float
+    step: int
+    cause: str
+    horizon: int
+    solve_time_s: float
+    wall_time_s: float
+    success: bool
+    status: str
+    iterations: int
+    cost: float
+    steps_since_last: int
+    error: float
+    bound: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class NmpcRunState:
+    """The abstract state of :class:`EventTriggeredNmpc` (immutable, replaced on change).
+
+    Attributes:
+        plan: the current plan (``None`` before the first successful solve).
+        plan_step: ``k_j``, the trigger step at which ``plan`` was computed.
+        plan_errors: ``e*(k_j + i|k_j)``, i = 0..H, of ``plan`` against the
+            reference (weighted norm of the trigger).
+        records: every solve attempt, oldest first.
+        checks: trigger evaluations so far.
+        solves, failures, messages_sent, floats_sent: counters (see
+            :meth:`EventTriggeredNmpc.get_statistics`).
+    """
+
+    plan: object = None
+    plan_step: int | None = None
+    plan_errors: np.ndarray | None = None
+    records: tuple = ()
+    checks: int = 0
+    solves: int = 0
+    failures: int = 0
+    messages_sent: int = 0
+    floats_sent: int = 0
+
+    # Contexts copy abstract state by deepcopy (on every unrestricted update and
+    # every Clone). This object and everything in it is never mutated (updates
+    # build a new one, the stored plan's arrays are read-only private copies),
+    # so sharing it between copies is safe and keeps the copies O(1).
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
+
+
+def _frozen_plan(plan):
+    """A shallow copy of ``plan`` whose ``states``/``inputs`` are read-only private copies."""
+    out = copy.copy(plan)
+    for name in ("states", "inputs"):
+        a = np.array(getattr(plan, name), dtype=float)
+        a.flags.writeable = False
+        object.__setattr__(out, name, a)
+    return out
+
+
+def _steps(duration: float, h: float) -> int:
+    """Whole steps of ``h`` in ``duration``, robust to round-off."""
+    return int(math.floor(duration / h + _STEP_TOL))
+
+
+class EventTriggeredNmpc(LeafSystem):
+    """Payload NMPC, solved on events (the paper's method) or every step (baseline).
+
+    .. pydrake_system::
+
+        name: EventTriggeredNmpc
+        input_ports:
+        - payload_state
+        output_ports:
+        - wrench
+        - lambda
+        - predicted_state
+
+    Ports:
+        payload_state (13): measured payload state ``[p (m), q wxyz,
+            v world (m/s), Ω body (rad/s)]``; read only in the update event.
+        wrench (6): the plan's input at the context time (zero-order hold),
+            ``[F world (N), M body (N m)]``, the total cable wrench on the
+            payload.
+        lambda (3N−6): the plan's null-space coefficients at the context time.
+        predicted_state (13): the plan's predicted payload state ξ*(t|k_j).
+
+    Before the first successful solve the outputs are the hover wrench
+    ``[m_L g e3, 0]``, λ = 0 and the reference state at the context time.
+
+    State: one abstract value, a :class:`NmpcRunState` (the plan, the step
+    ``k_j`` it was computed at, its predicted tracking errors, the solve log
+    and counters). A periodic unrestricted update every ``h`` seconds
+    (``scenario.trigger.period``, or ``nmpc.dt`` when that is 0; offset 0)
+    does, at step ``k = t / h``:
+
+    * ``mode="event"``: :func:`~drake_etnmpc.trigger.should_trigger` with the
+      measured state and ``plan.state_at(t)``; the plan's horizon is converted
+      from stages to trigger steps (``floor(N dt / h)``, identical when
+      ``h = dt``). When it fires, the horizon of the new solve is
+      :func:`~drake_etnmpc.trigger.next_horizon` (paper eqs. 29–31 plus the
+      grow-back rule) of the previous plan, or ``nmpc.max_horizon`` for the
+      first solve;
+    * ``mode="periodic"``: a solve at every step with the fixed horizon
+      ``nmpc.max_horizon`` (cause ``"periodic"``, ``"first"`` for the first).
+
+    Then ``nmpc.solve(t, x_meas, horizon=N)``. A plan with ``success`` False
+    (or non-finite numbers) is recorded and counted as a failure and the
+    previous plan stays in use, with its ``k_j`` and horizon, so the trigger
+    tries again at the next step whenever its condition still holds.
+    Statistics come out of a context with :meth:`get_statistics`.
+
+    Timing (drake 1.51 event order, checked in the tests): the update at
+    ``t_k = k h`` runs at the start of the step from ``t_k``. Discrete updates
+    of other systems at the same instant (the quadrotor controllers' ZOH) run
+    after all unrestricted updates and already see the new plan; other
+    unrestricted updates at ``t_k`` and publish events at ``t_k`` (loggers, at
+    the end of the step that reaches ``t_k``) still see the previous one.
+
+    Args:
+        scenario: the scenario (trigger parameters, ``[nmpc]`` horizon bounds,
+            reference for the predicted tracking errors, payload mass).
+        mode: ``"event"`` or ``"periodic"``.
+        solver: solver name for the :class:`~drake_etnmpc.nmpc.PayloadNmpc`
+            built when ``nmpc`` is not given (default: the scenario's).
+        nmpc: an object with the ``PayloadNmpc`` interface (``solve(t, x0,
+            horizon) -> Plan``, ``max_horizon``, ``n_lambda``, ``dt``).
+        grow_factor: drift ratio above which a threshold trigger resets the
+            horizon to ``nmpc.max_horizon`` (see :mod:`drake_etnmpc.trigger`).
+    """
+
+    def __init__(self, scenario: Scenario, *, mode: str = "event", solver: str | None = None,
+                 nmpc: "PayloadNmpc | None" = None, grow_factor: float = GROW_BACK_FACTOR):
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode = {mode!r}: must be one of {MODES}")
+        if nmpc is None:
+            from .nmpc import PayloadNmpc
+
+            nmpc = PayloadNmpc(scenario, solver=solver)
+        self._scenario = scenario
+        self._nmpc = nmpc
+        self._mode = mode
+        self._trigger = scenario.trigger
+        self._grow_factor = float(grow_factor)
+        self._dt = float(nmpc.dt)
+        self._period = float(scenario.trigger.period) if scenario.trigger.period > 0 else self._dt
+        self._n_lambda = int(nmpc.n_lambda)
+        self._max_horizon = int(nmpc.max_horizon)
+        self._min_horizon = min(int(scenario.nmpc.horizon_min), self._max_horizon)
+        self._reference = make_reference(scenario.reference)
+        self._hover_wrench = np.zeros(WRENCH_SIZE)
+        self._hover_wrench[2] = scenario.system.payload_mass * scenario.system.gravity
+
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
+        self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
+        prereqs = {self.time_ticket(), self.abstract_state_ticket(self._state_index)}
+        self._wrench_port = self.DeclareVectorOutputPort(
+            "wrench", WRENCH_SIZE, self.CalcWrench, prerequisites_of_calc=prereqs)
+        self._lambda_port = self.DeclareVectorOutputPort(
+            "lambda", self._n_lambda, self.CalcLambda, prerequisites_of_calc=prereqs)
+        self._predicted_state_port = self.DeclareVectorOutputPort(
+            "predicted_state", STATE_SIZE, self.CalcPredictedState, prerequisites_of_calc=prereqs)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+
+    # ------------------------------------------------------------------ accessors
+
+    def get_payload_state_input_port(self):
+        return self._payload_state_port
+
+    def get_wrench_output_port(self):
+        return self._wrench_port
+
+    def get_lambda_output_port(self):
+        return self._lambda_port
+
+    def get_predicted_state_output_port(self):
+        return self._predicted_state_port
+
+    @property
+    def mode(self) -> str:
+        return self._mode
+
+    @property
+    def period(self) -> float:
+        """Trigger period ``h`` (s)."""
+        return self._period
+
+    @property
+    def nmpc(self):
+        return self._nmpc
+
+    @property
+    def n_lambda(self) -> int:
+        return self._n_lambda
+
+    @property
+    def max_horizon(self) -> int:
+        return self._max_horizon
+
+    @property
+    def min_horizon(self) -> int:
+        return self._min_horizon
+
+    # ------------------------------------------------------------------ outputs
+
+    def _run_state(self, context) -> NmpcRunState:
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def CalcWrench(self, context, output):
+        plan = self._run_state(context).plan
+        if plan is None:
+            output.SetFromVector(self._hover_wrench)
+        else:
+            output.SetFromVector(np.asarray(plan.input_at(context.get_time()))[:WRENCH_SIZE])
+
+    def CalcLambda(self, context, output):
+        plan = self._run_state(context).plan
+        if plan is None:
+            output.SetFromVector(np.zeros(self._n_lambda))
+        else:
+            output.SetFromVector(np.asarray(plan.input_at(context.get_time()))[WRENCH_SIZE:])
+
+    def CalcPredictedState(self, context, output):
+        plan = self._run_state(context).plan
+        t = context.get_time()
+        if plan is None:
+            output.SetFromVector(self._reference.state(t))
+        else:
+            output.SetFromVector(np.asarray(plan.state_at(t)))
+
+    # ------------------------------------------------------------------ update
+
+    def _update(self, context, state):
+        t = context.get_time()
+        k = int(round(t / self._period))
+        s = self._run_state(context)
+        x_meas = np.asarray(self._payload_state_port.Eval(context), dtype=float).copy()
+        has_plan = s.plan is not None
+        m = k - s.plan_step if has_plan else -1
+        error = bound = math.nan
+        if has_plan:
+            error, bound = trigger_error(x_meas, np.asarray(s.plan.state_at(t)), self._trigger)
+
+        if self._mode == "periodic":
+            fire, cause = True, ("periodic" if has_plan else "first")
+            horizon = self._max_horizon
+        else:
+            N_steps = _steps(s.plan.horizon * s.plan.dt, self._period) if has_plan else 0
+            x_pred = np.asarray(s.plan.state_at(t)) if has_plan else None
+            fire, cause = should_trigger(k, s.plan_step, N_steps, x_meas, x_pred, self._trigger)
+            if not fire:
+                state.get_mutable_abstract_state(self._state_index).set_value(
+                    dataclasses.replace(s, checks=s.checks + 1))
+                return
+            if has_plan:
+                m_stages = _steps(m * self._period, s.plan.dt)
+                horizon = next_horizon(
+                    int(s.plan.horizon), m_stages, s.plan_errors, epsilon=self._trigger.epsilon,
+                    N_min=self._min_horizon, N_max=self._max_horizon, cause=cause,
+                    drift_ratio=error / bound if bound > 0 else math.inf, grow_factor=self._grow_factor)
+            else:
+                horizon = self._max_horizon
+
+        wall0 = time.perf_counter()
+        plan = self._nmpc.solve(t, x_meas, horizon=horizon)
+        wall = time.perf_counter() - wall0
+        ok = bool(plan.success) and bool(np.all(np.isfinite(plan.states))) and bool(np.all(np.isfinite(plan.inputs)))
+        status = str(plan.status) if (ok or not plan.success) else f"{plan.status} (non-finite plan)"
+        cost = plan.cost
+        record = SolveRecord(
+            t=float(t), step=k, cause=cause, horizon=int(horizon),
+            solve_time_s=float(plan.solve_time_s), wall_time_s=float(wall), success=ok, status=status,
+            iterations=int(plan.iterations), cost=float(cost) if cost is not None else math.nan,
+            steps_since_last=int(m), error=float(error), bound=float(bound))
+        changes = dict(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
+        if ok:
+            plan = _frozen_plan(plan)
+            H = int(plan.horizon)
+            ref = self._reference.evaluate_many(plan.t0 + plan.dt * np.arange(H + 1)).state()
+            errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
+            errors.flags.writeable = False
+            changes.update(plan=plan, plan_step=k, plan_errors=errors,
+                           messages_sent=s.messages_sent + 1,
+                           floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda))
+        else:
+            changes.update(failures=s.failures + 1)
+        state.get_mutable_abstract_state(self._state_index).set_value(dataclasses.replace(s, **changes))
+
+    # ------------------------------------------------------------------ statistics
+
+    def _own_context(self, context):
+        try:
+            self.ValidateContext(context)
+            return context
+        except RuntimeError:
+            return self.GetMyContextFromRoot(context)
+
+    def get_run_state(self, context) -> NmpcRunState:
+        """The :class:`NmpcRunState` in ``context`` (this system's or the root diagram's)."""
+        return self._run_state(self._own_context(context))
+
+    def get_plan(self, context):
+        """The current plan in ``context`` (``None`` before the first successful solve)."""
+        return self.get_run_state(context).plan
+
+    def get_statistics(self, context) -> dict:
+        """Solve statistics held in ``context`` (this system's context or the root's).
+
+        Returns:
+            A dict with
+
+            * ``solves``: a list of :meth:`SolveRecord.to_dict` dicts, one per
+              solve attempt, with ``t, step, cause, horizon, solve_time_s,
+              wall_time_s, success, status, iterations, cost,
+              steps_since_last, error, bound``;
+            * ``nmpc_solves``: solve attempts (successful or not);
+            * ``nmpc_failures``: attempts whose plan was rejected;
+            * ``messages_sent``: successful solves (each broadcasts a plan to
+              the team);
+            * ``floats_sent``: total size of the broadcast plans,
+              ``Σ horizon × (6 + n_lambda)``;
+            * ``trigger_checks``: trigger evaluations (update events);
+            * ``mode``, ``period_s``, ``max_horizon``, ``min_horizon``.
+        """
+        s = self.get_run_state(context)
+        return {
+            "solves": [r.to_dict() for r in s.records],
+            "nmpc_solves": s.solves,
+            "nmpc_failures": s.failures,
+            "messages_sent": s.messages_sent,
+            "floats_sent": s.floats_sent,
+            "trigger_checks": s.checks,
+            "mode": self._mode,
+            "period_s": self._period,
+            "max_horizon": self._max_horizon,
+            "min_horizon": self._min_horizon,
+        }

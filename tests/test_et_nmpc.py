@@ -1,0 +1,362 @@
+"""EventTriggeredNmpc with a fake NMPC: ports, solve-in-update, trigger causes, failures, ZOH."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from drake_etnmpc.et_nmpc import EventTriggeredNmpc
+from drake_etnmpc.reference import make_reference
+from drake_etnmpc.scenario import load_scenario
+
+try:
+    from drake_etnmpc.nmpc import Plan
+except ImportError:  # nmpc.py not committed yet: a Plan with the interface of docs/INTERFACES.md
+
+    @dataclasses.dataclass
+    class Plan:
+        t0: float
+        dt: float
+        states: np.ndarray
+        inputs: np.ndarray
+        horizon: int
+        cost: float = 0.0
+        success: bool = True
+        status: str = "ok"
+        iterations: int = 1
+        solve_time_s: float = 0.0
+        solver: str = "fake"
+
+        def _index(self, t):
+            return int(np.clip(math.floor((t - self.t0) / self.dt + 1e-9), 0, self.horizon - 1))
+
+        def input_at(self, t):
+            return self.inputs[self._index(t)]
+
+        def state_at(self, t):
+            s = np.clip((t - self.t0) / self.dt, 0.0, self.horizon)
+            i = min(int(math.floor(s)), self.horizon - 1)
+            x = (1 - (s - i)) * self.states[i] + (s - i) * self.states[i + 1]
+            x[3:7] /= np.linalg.norm(x[3:7])
+            return x
+
+
+class FakeNmpc:
+    """PayloadNmpc stand-in: predicts the payload stays at x0, inputs tagged by call and stage.
+
+    ``inputs[i] = hover wrench + [0, 0, 0, c, i, 0]`` for call number ``c`` and
+    ``λ_i = (c, i, ...)``, so the output identifies which plan and stage it
+    came from. ``successes`` lists the success flag per call (default True).
+    """
+
+    def __init__(self, scenario, *, max_horizon=20, dt=0.1, successes=(), wrench_scale=1.0, tag=True):
+        self.dt = dt
+        self._tag = tag
+        self.max_horizon = max_horizon
+        self.n_lambda = 3 * scenario.n_quads - 6
+        self.calls = []
+        self._successes = list(successes)
+        self._hover = np.zeros(6)
+        self._hover[2] = wrench_scale * scenario.system.payload_mass * scenario.system.gravity
+
+    def solve(self, t, x0, horizon=None):
+        H = self.max_horizon if horizon is None else int(horizon)
+        c = len(self.calls)
+        self.calls.append((float(t), np.array(x0), H))
+        ok = self._successes[c] if c < len(self._successes) else True
+        inputs = np.zeros((H, 6 + self.n_lambda))
+        inputs[:, :6] = self._hover
+        if self._tag:
+            inputs[:, 3] = c
+            inputs[:, 4] = np.arange(H)
+            inputs[:, 6] = c
+            inputs[:, 7] = np.arange(H)
+        states = np.tile(np.asarray(x0, float), (H + 1, 1))
+        return Plan(t0=float(t), dt=self.dt, states=states, inputs=inputs, horizon=H, cost=float(c),
+                    success=ok, status="ok" if ok else "iteration limit", iterations=3,
+                    solve_time_s=1e-3, solver="fake")
+
+
+@pytest.fixture(scope="module")
+def hover():
+    return load_scenario("hover")
+
+
+def ref_state(scenario, t=0.0):
+    return make_reference(scenario.reference).state(t)
+
+
+def leaf(scenario, **kw):
+    """The system alone with a fixed payload_state, and its simulator."""
+    mode = kw.pop("mode", "event")
+    fake = FakeNmpc(scenario, **kw)
+    sys = EventTriggeredNmpc(scenario, mode=mode, nmpc=fake)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(scenario))
+    return sys, fake, sim, ctx
+
+
+def solves(sys, ctx):
+    return [(round(r["t"] / sys.period), r["cause"], r["horizon"]) for r in sys.get_statistics(ctx)["solves"]]
+
+
+# --------------------------------------------------------------------------- ports
+
+
+@pytest.mark.parametrize("name", ["hover", "triangle-3", "hexagon-6"])
+def test_ports(name):
+    scen = load_scenario(name)
+    n = scen.n_quads
+    sys = EventTriggeredNmpc(scen, nmpc=FakeNmpc(scen))
+    assert sys.num_input_ports() == 1 and sys.num_output_ports() == 3
+    assert sys.GetInputPort("payload_state").size() == 13
+    assert sys.GetOutputPort("wrench").size() == 6
+    assert sys.GetOutputPort("lambda").size() == 3 * n - 6
+    assert sys.GetOutputPort("predicted_state").size() == 13
+    assert not sys.HasAnyDirectFeedthrough()
+    ctx = sys.CreateDefaultContext()
+    assert ctx.num_abstract_states() == 1 and ctx.num_continuous_states() == 0
+    assert sys.period == pytest.approx(scen.nmpc.dt if scen.trigger.period == 0 else scen.trigger.period)
+
+
+def test_bad_mode(hover):
+    with pytest.raises(ValueError, match="mode"):
+        EventTriggeredNmpc(hover, mode="sometimes", nmpc=FakeNmpc(hover))
+
+
+# --------------------------------------------------------------------------- solve only in the update
+
+
+def test_outputs_never_solve(hover):
+    sys, fake, sim, ctx = leaf(hover)
+    # Before any update: hover wrench, zero λ, the reference as the prediction.
+    for _ in range(2):
+        w = sys.GetOutputPort("wrench").Eval(ctx)
+        np.testing.assert_allclose(w, [0, 0, hover.system.payload_mass * hover.system.gravity, 0, 0, 0])
+        np.testing.assert_allclose(sys.GetOutputPort("lambda").Eval(ctx), 0.0)
+        np.testing.assert_allclose(sys.GetOutputPort("predicted_state").Eval(ctx), ref_state(hover))
+    assert fake.calls == []
+    sim.AdvanceTo(0.05)  # the update at t = 0 runs
+    assert len(fake.calls) == 1
+    for _ in range(3):  # same time, many evaluations, also of a clone
+        sys.GetOutputPort("wrench").Eval(ctx)
+        sys.GetOutputPort("predicted_state").Eval(ctx)
+        sys.GetOutputPort("lambda").Eval(ctx.Clone())
+    sim.AdvanceTo(0.05)
+    assert len(fake.calls) == 1
+    # One more period: a trigger check, no solve (the payload is where the plan says).
+    sim.AdvanceTo(0.15)
+    assert len(fake.calls) == 1
+    assert sys.get_statistics(ctx)["trigger_checks"] == 2
+
+
+# --------------------------------------------------------------------------- event rules in a diagram
+
+
+def diagram_with_constant_payload(scenario, x, **kw):
+    fake = FakeNmpc(scenario, **kw)
+    b = DiagramBuilder()
+    src = b.AddNamedSystem("payload", ConstantVectorSource(x))
+    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc(scenario, nmpc=fake))
+    b.Connect(src.get_output_port(), nmpc.GetInputPort("payload_state"))
+    log = LogVectorOutput(nmpc.GetOutputPort("wrench"), b, publish_period=0.025)
+    return b.Build(), nmpc, fake, log
+
+
+def test_forced_triggers_and_shrink_in_simulation(hover):
+    """A payload exactly on the plan and on the reference: only forced solves, shrinking to N_min.
+
+    k = 0 first (N = 20); k = 20 forced, N̂ = 0, n = min(19, 20) = 19 -> max(5, 1) = 5;
+    then forced every 5 steps with n = min(4, 5) = 4 -> 5.
+    """
+    diagram, nmpc, fake, log = diagram_with_constant_payload(hover, ref_state(hover))
+    sim = Simulator(diagram)
+    sim.AdvanceTo(3.05)
+    ctx = sim.get_context()
+    stats = nmpc.get_statistics(ctx)  # from the root context
+    assert stats == nmpc.get_statistics(nmpc.GetMyContextFromRoot(ctx))
+    assert solves(nmpc, ctx) == [(0, "first", 20), (20, "forced", 5), (25, "forced", 5), (30, "forced", 5)]
+    assert [c[2] for c in fake.calls] == [20, 5, 5, 5]
+    assert stats["nmpc_solves"] == 4 and stats["nmpc_failures"] == 0
+    assert stats["messages_sent"] == 4
+    assert stats["floats_sent"] == (20 + 5 + 5 + 5) * (6 + 6)
+    assert stats["trigger_checks"] == 31
+    rec = stats["solves"][1]
+    assert rec["steps_since_last"] == 20 and rec["success"] and rec["error"] == pytest.approx(0.0)
+    assert set(rec) >= {"t", "cause", "horizon", "solve_time_s", "success", "status", "iterations", "cost"}
+
+    # The wrench follows the plans' ZOH inputs: plan c, stage floor((t - t_c) / dt).
+    # A sample at a solve time t_c itself is published before the update at t_c
+    # (Drake's event order), so it still shows the previous plan (at t = 0: the
+    # hover fallback, moments zero).
+    data = log.FindLog(ctx)
+    t, w = data.sample_times(), data.data().T
+    assert len(t) == 3.05 // 0.025 + 1
+    starts = np.array([0.0, 2.0, 2.5, 3.0])
+    for ti, wi in zip(t, w):
+        c = int(np.searchsorted(starts, ti - 1e-9, side="right") - 1)
+        if c < 0:
+            assert (wi[3], wi[4]) == (0, 0)
+            continue
+        stage = min(int(math.floor((ti - starts[c]) / 0.1 + 1e-9)), fake.calls[c][2] - 1)
+        assert (wi[3], wi[4]) == (c, stage), ti
+
+
+def test_outputs_follow_plan_zoh(hover):
+    sys, fake, sim, ctx = leaf(hover)
+    sim.AdvanceTo(0.01)
+    probe = ctx.Clone()
+    for t in [0.0, 0.04, 0.0999, 0.1, 0.55, 1.99, 2.5]:  # beyond the horizon it clamps
+        probe.SetTime(t)
+        stage = min(int(math.floor(t / 0.1 + 1e-9)), 19)
+        w = sys.GetOutputPort("wrench").Eval(probe)
+        lam = sys.GetOutputPort("lambda").Eval(probe)
+        assert (w[3], w[4], lam[0], lam[1]) == (0, stage, 0, stage), t
+        np.testing.assert_allclose(sys.GetOutputPort("predicted_state").Eval(probe), ref_state(hover))
+    assert len(fake.calls) == 1
+
+
+@pytest.mark.parametrize("offset, horizon", [(0.5, 20), (0.07, 18)])
+def test_threshold_respects_sigma_and_grow_back(hover, offset, horizon):
+    """A position step after the first solve fires the threshold at k = σ (not before).
+
+    Bound = α|ξ|_W + β ≈ 0.01·1.12 + 0.05 ≈ 0.061. A 0.5 m step is > 3 bounds:
+    grow-back to N_max. A 0.07 m step is above the bound but below 3 bounds:
+    shrink by n = min(m − 1, N − N̂) = min(2, 20) = 2 -> 18.
+    """
+    assert hover.trigger.sigma == 3
+    sys, fake, sim, ctx = leaf(hover)
+    sim.AdvanceTo(0.05)
+    x = ref_state(hover)
+    x[0] += offset
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    sim.AdvanceTo(0.25)  # checks at k = 1, 2: m < σ
+    assert len(fake.calls) == 1
+    sim.AdvanceTo(0.35)  # k = 3
+    assert solves(sys, ctx) == [(0, "first", 20), (3, "threshold", horizon)]
+    rec = sys.get_statistics(ctx)["solves"][1]
+    assert rec["error"] == pytest.approx(offset) and rec["error"] > rec["bound"]
+    np.testing.assert_allclose(fake.calls[1][1], x)  # solved from the measured state
+    # The new plan predicts the payload where it is now: no further threshold triggers.
+    sim.AdvanceTo(0.95)
+    assert len(fake.calls) == 2
+
+
+def test_contexts_are_independent(hover):
+    sys, fake, sim, ctx = leaf(hover)
+    sim.AdvanceTo(0.05)
+    saved = ctx.Clone()
+    x = ref_state(hover)
+    x[2] -= 1.0
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    sim.AdvanceTo(0.45)
+    assert sys.get_statistics(ctx)["nmpc_solves"] == 2
+    assert sys.get_statistics(saved)["nmpc_solves"] == 1
+    assert sys.get_plan(saved).t0 == 0.0 and sys.get_plan(ctx).t0 == pytest.approx(0.3)
+    assert sys.get_statistics(sys.CreateDefaultContext())["nmpc_solves"] == 0
+
+
+# --------------------------------------------------------------------------- failures and periodic mode
+
+
+def test_failed_solve_keeps_previous_plan(hover):
+    sys, fake, sim, ctx = leaf(hover, mode="periodic", successes=[True, False, False, True])
+    sim.AdvanceTo(0.25)  # k = 0 ok, k = 1 fails, k = 2 fails
+    stats = sys.get_statistics(ctx)
+    assert [r["success"] for r in stats["solves"]] == [True, False, False]
+    assert stats["solves"][1]["status"] == "iteration limit"
+    assert stats["nmpc_solves"] == 3 and stats["nmpc_failures"] == 2 and stats["messages_sent"] == 1
+    # Still plan 0, now at its stage 2.
+    w = sys.GetOutputPort("wrench").Eval(ctx)
+    assert (w[3], w[4]) == (0, 2)
+    sim.AdvanceTo(0.35)  # k = 3 succeeds: plan 3, stage 0
+    w = sys.GetOutputPort("wrench").Eval(ctx)
+    assert (w[3], w[4]) == (3, 0)
+    assert sys.get_statistics(ctx)["messages_sent"] == 2
+    assert sys.get_statistics(ctx)["floats_sent"] == 2 * 20 * 12
+
+
+def test_failed_forced_solve_retries_next_step(hover):
+    sys, fake, sim, ctx = leaf(hover, max_horizon=4, successes=[True, False, True])
+    hover_min = hover.nmpc.horizon_min
+    assert hover_min >= 4  # N_min is clamped to N_max = 4
+    sim.AdvanceTo(0.65)
+    # k = 0 first; k = 4 forced fails; k = 5 forced again (m = 5 >= 4) succeeds; k = 9 forced.
+    assert solves(sys, ctx) == [(0, "first", 4), (4, "forced", 4), (5, "forced", 4)]
+    assert [r["success"] for r in sys.get_statistics(ctx)["solves"]] == [True, False, True]
+
+
+def test_periodic_mode_solves_every_step(hover):
+    sys, fake, sim, ctx = leaf(hover, mode="periodic")
+    sim.AdvanceTo(1.05)
+    got = solves(sys, ctx)
+    assert got == [(0, "first", 20)] + [(k, "periodic", 20) for k in range(1, 11)]
+    stats = sys.get_statistics(ctx)
+    assert stats["nmpc_solves"] == stats["messages_sent"] == 11 and stats["mode"] == "periodic"
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+def test_closed_loop_with_payload_plant(hover):
+    """Closed loop through PayloadWrenchPlant (no algebraic loop).
+
+    The fake plans hold the payload still with the hover wrench. With the true
+    hover wrench the payload stays on the plan and the reference: only forced
+    solves, the horizon shrinking as in the constant-payload test. With half
+    of it the payload sinks (4.9 m/s²) and the threshold fires at k = σ = 3,
+    the drift (≈ 1.1) far above 3 bounds (≈ 0.06): horizon back to N_max.
+    """
+    plant_mod = pytest.importorskip("drake_etnmpc.plant")
+    x0 = ref_state(hover)
+    out = {}
+    for scale in (1.0, 0.5):
+        fake = FakeNmpc(hover, wrench_scale=scale, tag=False)
+        b = DiagramBuilder()
+        plant = b.AddNamedSystem("plant", plant_mod.PayloadWrenchPlant(hover.system))
+        nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc(hover, nmpc=fake))
+        b.Connect(plant.GetOutputPort("payload_state"), nmpc.GetInputPort("payload_state"))
+        b.Connect(nmpc.GetOutputPort("wrench"), plant.GetInputPort("wrench"))
+        diagram = b.Build()
+        sim = Simulator(diagram)
+        plant.GetMyMutableContextFromRoot(sim.get_mutable_context()).SetContinuousState(x0)
+        sim.AdvanceTo(2.55)
+        out[scale] = solves(nmpc, sim.get_context())
+        if scale == 1.0:
+            x_end = plant.GetMyContextFromRoot(sim.get_context()).get_continuous_state_vector().CopyToVector()
+            np.testing.assert_allclose(x_end, x0, atol=1e-9)
+    assert out[1.0] == [(0, "first", 20), (20, "forced", 5), (25, "forced", 5)]
+    assert out[0.5][:2] == [(0, "first", 20), (3, "threshold", 20)]
+
+
+class _DiscreteSampler(LeafSystem):
+    """Records the wrench it sees in a periodic discrete update (like a ZOH controller)."""
+
+    def __init__(self, period):
+        super().__init__()
+        self.u = self.DeclareVectorInputPort("u", 6)
+        self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._sample)
+        self.seen = []
+
+    def _sample(self, context, discrete_state):
+        self.seen.append((round(context.get_time(), 9), tuple(self.u.Eval(context)[3:5])))
+
+
+def test_simultaneous_discrete_update_sees_new_plan(hover):
+    b = DiagramBuilder()
+    src = b.AddSystem(ConstantVectorSource(ref_state(hover)))
+    nmpc = b.AddSystem(EventTriggeredNmpc(hover, nmpc=FakeNmpc(hover)))
+    sampler = b.AddSystem(_DiscreteSampler(0.5))
+    b.Connect(src.get_output_port(), nmpc.GetInputPort("payload_state"))
+    b.Connect(nmpc.GetOutputPort("wrench"), sampler.u)
+    Simulator(b.Build()).AdvanceTo(2.6)
+    # Solves at 0 (plan 0), 2.0 (plan 1), 2.5 (plan 2): the sample at a solve time sees the new plan.
+    assert sampler.seen == [(0.0, (0, 0)), (0.5, (0, 5)), (1.0, (0, 10)), (1.5, (0, 15)),
+                            (2.0, (1, 0)), (2.5, (2, 0))]
