@@ -184,12 +184,17 @@ class ControllerParams:
     """Gains of the quadrotor cable controllers and the geometric payload controller."""
 
     rate_hz: float = 256.0
-    # Cable direction tracking on S^2 (Lee 2014), per unit mass*length.
-    k_xi: float = 12.0
-    k_omega: float = 4.0
-    # SO(3) attitude controller of each quadrotor.
-    k_R: tuple = (0.6, 0.6, 0.3)
-    k_Omega: tuple = (0.08, 0.08, 0.05)
+    # Cable direction tracking on S^2 (Lee 2014), per unit mass*length: the linearised
+    # cable loop is θ̈ + k_omega θ̇ + k_xi θ = 0, ω_n = 5 rad/s, ζ = 0.85 (no overshoot to
+    # speak of, a 20° step settles to 1 % in about 1.2 s and needs |u⊥| ≈ 2.2 N, inside
+    # the 4.24 N thrust limit together with the hover thrust).
+    k_xi: float = 25.0
+    k_omega: float = 8.5
+    # SO(3) attitude controller of each quadrotor (absolute, N m/rad and N m s/rad):
+    # for J = 6.01e-4 kg m² roll/pitch get ω_n = 30 rad/s, ζ = 0.9 (6× the cable loop;
+    # discrete poles at 256 Hz |z| = 0.89); yaw (J = 1.076e-3) ω_n ≈ 15 rad/s.
+    k_R: tuple = (0.54, 0.54, 0.25)
+    k_Omega: tuple = (0.032, 0.032, 0.03)
     # Geometric payload controller (baseline), per unit payload mass/inertia.
     kp: float = 8.0
     kd: float = 5.0
