@@ -49,7 +49,8 @@ class SolveRecord:
         t: simulation time of the solve (s).
         step: trigger step ``k = t / h``.
         cause: ``"first"``, ``"forced"``, ``"threshold"`` or ``"periodic"``.
-        horizon: horizon requested for this solve (stages).
+        horizon: horizon of this solve (stages): the plan's when accepted, the
+            requested one otherwise.
         solve_time_s: the solver's own time (``Plan.solve_time_s``).
         wall_time_s: wall time of the ``nmpc.solve`` call, overhead included.
         success: the plan was accepted (``Plan.success`` and finite).
@@ -306,15 +307,16 @@ class EventTriggeredNmpc(LeafSystem):
         has_plan = s.plan is not None
         m = k - s.plan_step if has_plan else -1
         error = bound = math.nan
+        x_pred = None
         if has_plan:
-            error, bound = trigger_error(x_meas, np.asarray(s.plan.state_at(t)), self._trigger)
+            x_pred = np.asarray(s.plan.state_at(t), dtype=float)
+            error, bound = trigger_error(x_meas, x_pred, self._trigger)
 
         if self._mode == "periodic":
             fire, cause = True, ("periodic" if has_plan else "first")
             horizon = self._max_horizon
         else:
             N_steps = _steps(s.plan.horizon * s.plan.dt, self._period) if has_plan else 0
-            x_pred = np.asarray(s.plan.state_at(t)) if has_plan else None
             fire, cause = should_trigger(k, s.plan_step, N_steps, x_meas, x_pred, self._trigger)
             if not fire:
                 state.get_mutable_abstract_state(self._state_index).set_value(
@@ -340,18 +342,19 @@ class EventTriggeredNmpc(LeafSystem):
             solve_time_s=float(plan.solve_time_s), wall_time_s=float(wall), success=ok, status=status,
             iterations=int(plan.iterations), cost=float(cost) if cost is not None else math.nan,
             steps_since_last=int(m), error=float(error), bound=float(bound))
-        changes = dict(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
         if ok:
             plan = _frozen_plan(plan)
             H = int(plan.horizon)
+            record = dataclasses.replace(record, horizon=H)  # what was solved and broadcast
             ref = self._reference.evaluate_many(plan.t0 + plan.dt * np.arange(H + 1)).state()
             errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
             errors.flags.writeable = False
-            changes.update(plan=plan, plan_step=k, plan_errors=errors,
+            changes = dict(plan=plan, plan_step=k, plan_errors=errors,
                            messages_sent=s.messages_sent + 1,
                            floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda))
         else:
-            changes.update(failures=s.failures + 1)
+            changes = dict(failures=s.failures + 1)
+        changes.update(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
         state.get_mutable_abstract_state(self._state_index).set_value(dataclasses.replace(s, **changes))
 
     # ------------------------------------------------------------------ statistics
