@@ -57,6 +57,10 @@ def save_replay_html(result, path, *, fps: float = 25.0, meshcat=None) -> Path:
             meshcat.SetTransform(f"quad_{i}/rotor_{k}", RigidTransform([0.09 * sx, 0.09 * sy, 0.02]))
         meshcat.SetObject(f"cable_{i}", Cylinder(0.004, float(sys.cable_lengths[i])), Rgba(0.1, 0.1, 0.1, 1.0))
     ref = tr["payload_reference"][:, :3]
+    if ref.size:
+        c = 0.5 * (ref.min(axis=0) + ref.max(axis=0))
+        span = max(float(np.ptp(ref[:, 0])), float(np.ptp(ref[:, 1])), 1.0)
+        meshcat.SetCameraPose(c + np.array([1.6, -1.6, 1.4]) * span, c)
     meshcat.SetLine("reference", np.ascontiguousarray(ref.T), 2.0, Rgba(0.1, 0.6, 0.1, 1.0))
     for j, o in enumerate(sc.obstacles):
         if o.kind == "cylinder":
