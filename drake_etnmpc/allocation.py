@@ -17,7 +17,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from .rotations import cross, hat, quat_to_rot
+from .rotations import hat
 from .scenario import NmpcParams, SystemParams
 
 __all__ = [
@@ -90,6 +90,23 @@ XI_DES_SLICE = slice(3, 6)
 OMEGA_DES_SLICE = slice(6, 9)
 OMEGA_DOT_DES_SLICE = slice(9, 12)
 ACCEL_SLICE = slice(12, 15)
+
+def _hat(w: np.ndarray) -> np.ndarray:
+    """``hat`` of one 3-vector (one numpy call instead of seven)."""
+    a, b, c = w.tolist()
+    return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
+
+
+def _rotation(q: np.ndarray) -> np.ndarray:
+    """:func:`~drake_etnmpc.rotations.quat_to_rot` of one quaternion, in plain floats."""
+    w, x, y, z = q.tolist()
+    k = 2.0 / (w * w + x * x + y * y + z * z)
+    return np.array([
+        [1.0 - k * (y * y + z * z), k * (x * y - w * z), k * (x * z + w * y)],
+        [k * (x * y + w * z), 1.0 - k * (x * x + z * z), k * (y * z - w * x)],
+        [k * (x * z - w * y), k * (y * z + w * x), 1.0 - k * (x * x + y * y)],
+    ])
+
 
 # Below this desired cable-force magnitude (N) the desired direction is undefined; the
 # allocator then reports the actual cable direction with zero rates.
@@ -198,16 +215,17 @@ class TensionAllocator(LeafSystem):
         self._mL = float(system.payload_mass)
         self._JL = np.asarray(system.payload_inertia, dtype=float)
         self._JL_inv = np.linalg.inv(self._JL)
-        self._g = float(system.gravity)
-        self._ge3 = np.array([0.0, 0.0, self._g])
-        # P⁺ split into its force and moment columns, each reshaped to (N, 3, 3).
-        Pp = self._mats.P_pinv
-        self._PpF = Pp[:, :3]
-        self._PpM = Pp[:, 3:]
         self._null = self._mats.null
         self._tmin = float(nmpc.tension_min)
         self._tmax = float(nmpc.tension_max)
         self.stats = {"qp_solves": 0, "qp_infeasible": 0}
+        # Preallocated work buffers of the hot path (see _calc_allocation).
+        self._Z = np.zeros((6, 3))
+        self._B = np.zeros((9, 6))
+        self._B[3:6, 0:3] = np.eye(3)
+        self._B[6:9, 3:6] = np.eye(3)
+        self._J1 = np.array([1, 2, 0, 4, 5, 3])
+        self._J2 = np.array([2, 0, 1, 5, 3, 4])
         self._setup_qp()
 
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
@@ -264,6 +282,10 @@ class TensionAllocator(LeafSystem):
         t0 = np.sqrt(np.einsum("ij,ij->i", m0, m0))
         if np.all(t0 >= self._tmin) and np.all(t0 <= self._tmax):
             return np.zeros(self._nl)
+        return self._solve_default_lambda(m0, t0, np.asarray(up_body, dtype=float))
+
+    def _solve_default_lambda(self, m0: np.ndarray, t0: np.ndarray, up_body: np.ndarray) -> np.ndarray:
+        """The cone program of the class docstring for minimum-norm forces ``m0`` (N, 3)."""
         # Lower bound along the minimum-norm direction (or "up" if that force is tiny).
         c = np.where((t0 > 0.5 * self._tmin)[:, None], m0 / np.maximum(t0, 1e-300)[:, None], up_body[None, :])
         margin = 1e-6 * self._tmax
@@ -288,60 +310,63 @@ class TensionAllocator(LeafSystem):
     # ------------------------------------------------------------------ calc
 
     def _calc_allocation(self, context, abstract_value) -> None:
-        u = self._wrench.Eval(context)
-        F, M = u[:3], u[3:]
-        x = self._payload.Eval(context)
-        R = quat_to_rot(x[3:7])
-        Rt = R.T
-        W = x[10:13]
-        fb = Rt @ F
-        wb = np.concatenate([fb, M])
-        if self._lambda.HasValue(context):
-            lam = self._lambda.Eval(context)
-        else:
-            lam = self.default_lambda(wb, Rt[:, 2])
+        # Hot path (every controller update). On these machines each small numpy call
+        # costs ≈ 1 µs, so the count of calls is what matters: the linear maps are
+        # batched into a few matrix products on preallocated buffers, row cross
+        # products are formed in the payload frame (rotations preserve them) and all
+        # world-frame results are rotated by one product.
         n = self._n
-        m = (self._mats.P_pinv @ wb + self._null @ lam).reshape(n, 3)  # body-frame forces
-        # Payload angular acceleration under the commanded moment.
-        Wd = self._JL_inv @ (M - cross(W, self._JL @ W))
-        fb_d = -cross(W, fb)
-        fb_dd = -cross(Wd, fb) - cross(W, fb_d)
-        m_d = (self._PpF @ fb_d).reshape(n, 3)
-        m_dd = (self._PpF @ fb_dd).reshape(n, 3)
-        Wn = np.broadcast_to(W, (n, 3))
-        Wm = cross(Wn, m)
-        mu = m @ Rt
-        mu_d = (Wm + m_d) @ Rt
-        mu_dd = (cross(np.broadcast_to(Wd, (n, 3)), m) + cross(Wn, Wm) + 2.0 * cross(Wn, m_d) + m_dd) @ Rt
-        # Actual cable directions from the states.
-        a = x[:3] + self._r @ Rt
-        xq = np.stack([self._quads[i].Eval(context)[:3] for i in range(n)])
-        d = a - xq
-        xi = d / np.linalg.norm(d, axis=1, keepdims=True)
-        # Desired direction and its derivatives.
-        s = np.sqrt(np.einsum("ij,ij->i", mu, mu))
-        ok = s > _MU_EPS
-        s_safe = np.where(ok, s, 1.0)[:, None]
-        xi_des = np.where(ok[:, None], -mu / s_safe, xi)
-        ok3 = ok[:, None]
-        proj = np.einsum("ij,ij->i", xi_des, mu_d)[:, None]
-        xi_des_d = -(mu_d - proj * xi_des) / s_safe
-        xmd = cross(xi_des, mu_d)
-        om_des = np.where(ok3, -xmd / s_safe, 0.0)
-        s_d = -proj  # d|μ|/dt = μ̂ · μ̇ with μ̂ = −ξ_des
-        om_des_d = (-cross(xi_des_d, mu_d) - cross(xi_des, mu_dd)) / s_safe + xmd * s_d / s_safe**2
-        om_des_d = np.where(ok3, om_des_d, 0.0)
-        # Projection onto the actual cable.
-        mu_proj = xi * np.einsum("ij,ij->i", xi, mu)[:, None]
-        # Feed-forward acceleration of the attachment points.
-        rb = cross(np.broadcast_to(Wd, (n, 3)), self._r) + cross(Wn, cross(Wn, self._r))
-        acc = F / self._mL + rb @ Rt
+        u = self._wrench.Eval(context)
+        x = self._payload.Eval(context)
+        R = _rotation(x[3:7])
+        F, M = u[:3], u[3:]
+        W = x[10:13]
+        H = _hat(W)
+        Wd = self._JL_inv @ (M - H @ (self._JL @ W))  # payload angular acceleration
+        Hd = _hat(Wd)
+        K = Hd + H @ H  # a body-fixed vector c has d²(R c)/dt² = R K c
+        # Columns [f_b, ḟ_b, f̈_b] stacked over [M, 0, 0]: f_b = R_Lᵀ F, ḟ_b = −Ω × f_b, ...
+        Z = self._Z
+        fb = F @ R
+        fb_d = H @ fb
+        Z[:3, 0] = fb
+        Z[3:, 0] = M
+        Z[:3, 1] = -fb_d
+        Z[:3, 2] = H @ fb_d - Hd @ fb
+        mz = self._mats.P_pinv @ Z  # (3N, 3): columns m, ṁ, m̈ (body frame)
+        if self._lambda.HasValue(context):
+            mz[:, 0] += self._null @ self._lambda.Eval(context)
+        else:
+            m0 = mz[:, 0].reshape(n, 3)
+            t0 = np.sqrt(np.einsum("ij,ij->i", m0, m0))
+            if t0.min() < self._tmin or t0.max() > self._tmax:
+                mz[:, 0] += self._null @ self._solve_default_lambda(m0, t0, R[2])
+        # [m | ṁ | m̈] (N, 9) times [[Hᵀ, Kᵀ], [I, 2Hᵀ], [0, I]] gives [R_Lᵀ μ̇ | R_Lᵀ μ̈].
+        B = self._B
+        B[0:3, 0:3] = H.T
+        B[0:3, 3:6] = K.T
+        B[3:6, 3:6] = 2.0 * H.T
+        mcols = mz.reshape(n, 3, 3).transpose(0, 2, 1).reshape(n, 9)
+        m = mcols[:, 0:3]
+        bb = mcols @ B  # (N, 6)
+        # ω_des = μ × μ̇ / |μ|²,  ω̇_des = μ × μ̈ / |μ|² − 2 (μ·μ̇)/|μ|² ω_des.
+        mm = np.concatenate([m, m], axis=1)
+        cr = mm[:, self._J1] * bb[:, self._J2] - mm[:, self._J2] * bb[:, self._J1]  # (N, 6)
+        s2 = np.einsum("ij,ij->i", m, m)
+        ok = s2 > _MU_EPS**2
+        inv_s2 = np.where(ok, 1.0 / np.where(ok, s2, 1.0), 0.0)[:, None]
+        cr *= inv_s2
+        cr[:, 3:] -= (2.0 * np.einsum("ij,ij->i", m, bb[:, :3])[:, None] * inv_s2) * cr[:, :3]
+        world = np.concatenate([m, cr[:, :3], cr[:, 3:]]) @ R.T  # μ_des, ω_des, ω̇_des
+        mu = world[:n]
+        # Actual cable directions from the states, and the projection onto them.
+        d = (x[:3] + self._r @ R.T) - np.array([self._quads[i].Eval(context)[:3] for i in range(n)])
+        xi = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
         out = abstract_value.get_mutable_value()
-        out[:, MU_SLICE] = mu_proj
-        out[:, XI_DES_SLICE] = xi_des
-        out[:, OMEGA_DES_SLICE] = om_des
-        out[:, OMEGA_DOT_DES_SLICE] = om_des_d
-        out[:, ACCEL_SLICE] = acc
+        out[:, MU_SLICE] = xi * np.einsum("ij,ij->i", xi, mu)[:, None]
+        out[:, XI_DES_SLICE] = np.where(ok[:, None], mu * -np.sqrt(inv_s2), xi)
+        out[:, 6:12] = world[n:].reshape(2, n, 3).transpose(1, 0, 2).reshape(n, 6)
+        out[:, ACCEL_SLICE] = F / self._mL + self._r @ (R @ K).T
         out[:, CABLE_COMMAND_SIZE:] = mu
 
     def CalcCableCommand(self, context, output, i: int) -> None:
