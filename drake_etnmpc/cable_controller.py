@@ -30,7 +30,7 @@ Thrust ``f_i = u_iᵀ R_i e3``; desired attitude ``b3 = u_i/|u_i|``, ``b1`` from
 Desired body rates: ``Ω_des = Ω̇_des = 0`` (no finite differences, no higher
 derivatives of ``u``), as RotorTM's cooperative controller does. The price is a lag
 of about ``k_Ω/k_R`` (≈ 0.06 s with the defaults) in following a turning ``b3``, well
-inside the cable loop's time scale (ω_n = √k_ξ ≈ 5 rad/s against ≈ 30 rad/s for the
+inside the cable loop's time scale (ω_n = √k_ξ = 6 rad/s against ≈ 30 rad/s for the
 attitude loop).
 """
 from __future__ import annotations

@@ -185,19 +185,26 @@ class ControllerParams:
 
     rate_hz: float = 256.0
     # Cable direction tracking on S^2 (Lee 2014), per unit mass*length: the linearised
-    # cable loop is θ̈ + k_omega θ̇ + k_xi θ = 0, ω_n = 5 rad/s, ζ = 0.85 (no overshoot to
-    # speak of, a 20° step settles to 1 % in about 1.2 s and needs |u⊥| ≈ 2.2 N, inside
-    # the 4.24 N thrust limit together with the hover thrust).
-    k_xi: float = 25.0
-    k_omega: float = 8.5
+    # cable loop is θ̈ + k_omega θ̇ + k_xi θ = 0, ω_n = 6 rad/s, ζ = 0.85. Chosen from
+    # closed-loop runs of the team (geometric payload controller, paper-circle, 8 s):
+    # the original 12/4 (with k_R 0.6, k_Omega 0.08) diverged, 25/8.5 left a 5 cm
+    # lightly damped payload oscillation, 36/10.2 gives ≈ 3 mm RMS; 49/11.9 is as good
+    # on the circle but a 20° cable step then saturates the thrust (4.3 N > 4.24 N)
+    # and slackens the cable.
+    k_xi: float = 36.0
+    k_omega: float = 10.2
     # SO(3) attitude controller of each quadrotor (absolute, N m/rad and N m s/rad):
-    # for J = 6.01e-4 kg m² roll/pitch get ω_n = 30 rad/s, ζ = 0.9 (6× the cable loop;
-    # discrete poles at 256 Hz |z| = 0.89); yaw (J = 1.076e-3) ω_n ≈ 15 rad/s.
+    # for J = 6.01e-4 kg m² roll/pitch get ω_n = 30 rad/s, ζ = 0.9 (5× the cable loop;
+    # discrete poles at 256 Hz |z| = 0.89); yaw (J = 1.076e-3) ω_n ≈ 15 rad/s. The old
+    # 0.6/0.08 had a slow real pole at −8 rad/s, slower than the cable loop.
     k_R: tuple = (0.54, 0.54, 0.25)
     k_Omega: tuple = (0.032, 0.032, 0.03)
-    # Geometric payload controller (baseline), per unit payload mass/inertia.
-    kp: float = 8.0
-    kd: float = 5.0
+    # Geometric payload controller (baseline), per unit payload mass/inertia. The cable
+    # loop realises horizontal force only through cable tilt, so the payload loop must
+    # stay well below it: kp = 6, kd = 4 (ω_n = 2.45 rad/s, ζ = 0.82) gives ≈ 3 mm RMS
+    # on the circle; 8/5 gave 6 mm, and kd = 8 (with k_xi = 64) slackened cables.
+    kp: float = 6.0
+    kd: float = 4.0
     ki: float = 0.0
     kr: float = 6.0
     kw: float = 3.0
