@@ -2,19 +2,39 @@
 
 Two Drake ``LeafSystem`` s (DESIGN.md section 2):
 
+* :class:`CableSuspendedPayloadPlant` -- N quadrotors carrying one rigid
+  payload through N massless inextensible cables that pull but never push.
+  Cable tensions are constraint forces, solved from a small linear
+  complementarity problem (LCP) at every derivative evaluation; a slack cable
+  that becomes taut jerks (an inelastic impulse, a witness function plus an
+  unrestricted update).
 * :class:`PayloadWrenchPlant` -- the payload alone as a rigid body driven by a
   wrench ``[F world, M body]`` plus gravity; the NMPC's own prediction model,
   useful to test the NMPC loop quickly.
 
 State layout of a rigid body (DESIGN.md section 1): ``[p(3), q(4) wxyz,
-v(3) world, Ω(3) body]``.
+v(3) world, Ω(3) body]``; of the team ``[payload, quad_0, ..., quad_{N-1}]``.
+Use :data:`P_SLICE` ... :data:`W_SLICE`, :func:`body_slice` and
+:func:`split_state` rather than literal indices.
+
+Helpers others use: :func:`hover_commands`, :func:`cable_geometry`,
+:func:`solve_lcp`, :func:`team_momentum`, :func:`team_energy`.
 """
 from __future__ import annotations
 
-import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
+from typing import NamedTuple
 
-from .rotations import cross, quat_derivative
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import (
+    BasicVector,
+    LeafSystem,
+    UnrestrictedUpdateEvent,
+    ValueProducer,
+    WitnessFunctionDirection,
+)
+
+from .rotations import cross, hat, quat_derivative, quat_to_rot
 from .scenario import SystemParams
 
 __all__ = [
@@ -23,8 +43,21 @@ __all__ = [
     "Q_SLICE",
     "V_SLICE",
     "W_SLICE",
-    "PayloadWrenchPlant",
+    "PAYLOAD_SLICE",
+    "body_slice",
+    "quad_slice",
+    "split_state",
+    "plant_state_size",
+    "CableGeometry",
+    "cable_geometry",
+    "solve_lcp",
+    "team_momentum",
+    "team_energy",
     "hover_commands",
+    "hover_state",
+    "configure_simulator",
+    "CableSuspendedPayloadPlant",
+    "PayloadWrenchPlant",
 ]
 
 #: Size of one rigid-body state block.
@@ -34,6 +67,200 @@ P_SLICE = slice(0, 3)
 Q_SLICE = slice(3, 7)
 V_SLICE = slice(7, 10)
 W_SLICE = slice(10, 13)
+#: The payload block of the team's state.
+PAYLOAD_SLICE = slice(0, 13)
+
+
+def body_slice(k: int) -> slice:
+    """Slice of rigid body ``k`` in the team state (0 = payload, 1 + i = quad i)."""
+    return slice(RIGID_BODY_STATE_SIZE * k, RIGID_BODY_STATE_SIZE * (k + 1))
+
+
+def quad_slice(i: int) -> slice:
+    """Slice of quadrotor ``i``'s 13-vector in the team state."""
+    return body_slice(1 + i)
+
+
+def plant_state_size(n_quads: int) -> int:
+    """Length of the team state, ``13 (1 + N)``."""
+    return RIGID_BODY_STATE_SIZE * (1 + n_quads)
+
+
+def split_state(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Views ``(payload (13,), quads (N, 13))`` of a team state (no copy)."""
+    x = np.asarray(x)
+    return x[:RIGID_BODY_STATE_SIZE], x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)
+
+
+# ----------------------------------------------------------------- constant tensors
+# The plant's derivative is dominated by the count of small numpy calls
+# (DESIGN.md section 6), so its rotations, quaternion rates and cross products
+# are single matrix products with these constant tensors. They are built from,
+# and tested against, the helpers in rotations.py.
+
+
+def _levi_civita() -> np.ndarray:
+    eps = np.zeros((3, 3, 3))
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps[i, j, k] = 1.0
+        eps[i, k, j] = -1.0
+    return eps
+
+
+_EPS = _levi_civita()
+#: ``(a_i b_j)`` flattened (9) @ _CROSS = a × b.
+_CROSS = _EPS.reshape(9, 3)
+#: a (3) @ _HAT = hat(a) flattened row-major (9).
+_HAT = _EPS.transpose(1, 0, 2).reshape(3, 9)
+
+
+def _homogeneous_rot(q: np.ndarray) -> np.ndarray:
+    # (w² − v·v) I + 2 v vᵀ + 2 w hat(v): equals quat_to_rot(q) for unit q.
+    w, v = q[0], q[1:]
+    return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * w * hat(v)
+
+
+def _quadratic_form(fn, n_in: int) -> np.ndarray:
+    # Symmetric C (n_in*n_in, n_out) with fn(q) = (q_a q_b) flattened @ C, by polarisation.
+    eye = np.eye(n_in)
+    out = np.zeros((n_in, n_in, fn(eye[0]).size))
+    for a in range(n_in):
+        for b in range(n_in):
+            out[a, b] = 0.5 * (fn(eye[a] + eye[b]) - fn(eye[a]) - fn(eye[b])).ravel()
+    return out.reshape(n_in * n_in, -1)
+
+
+#: (q_a q_b) flattened (16) @ _QROT = R(q) flattened (9), for unit q.
+_QROT = _quadratic_form(_homogeneous_rot, 4)
+#: (q_a Ω_c) flattened (12) @ _QDOT = ½ q ⊗ [0, Ω] (bilinear).
+_QDOT = np.stack([quat_derivative(np.eye(4)[a], np.eye(3)[c]) for a in range(4) for c in range(3)])
+
+
+def _rotations(qn: np.ndarray) -> np.ndarray:
+    """Rotation matrices (k, 3, 3) of unit quaternions (k, 4); same as quat_to_rot."""
+    return ((qn[:, :, None] * qn[:, None, :]).reshape(-1, 16) @ _QROT).reshape(-1, 3, 3)
+
+
+def _quat_rates(qn: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``½ q ⊗ [0, Ω]`` for (k, 4) and (k, 3); same as quat_derivative."""
+    return (qn[:, :, None] * w[:, None, :]).reshape(-1, 12) @ _QDOT
+
+
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a × b`` of (k, 3) arrays; same as rotations.cross."""
+    return (a[:, :, None] * b[:, None, :]).reshape(-1, 9) @ _CROSS
+
+
+# --------------------------------------------------------------------------- cables
+
+
+class CableGeometry(NamedTuple):
+    """Cable kinematics of one team state (world frame, SI units).
+
+    Attributes:
+        R_L: (3, 3) payload attitude.
+        r_world: (N, 3) lever arms ``R_L r_i`` (m).
+        a: (N, 3) attachment points ``a_i = x_L + R_L r_i`` (m).
+        d: (N, 3) ``d_i = x_i − a_i`` (m).
+        n: (N, 3) unit ``n_i = d_i/|d_i|`` (attachment up to quadrotor).
+        length: (N,) ``|d_i|`` (m).
+        a_dot: (N, 3) attachment point velocities (m/s).
+        d_dot: (N, 3) ``ḋ_i`` (m/s).
+        stretch_rate: (N,) ``d|d_i|/dt = n_iᵀ ḋ_i`` (m/s).
+        length_error: (N,) ``|d_i| − l_i`` (m); > 0 over-stretched, < 0 slack.
+    """
+
+    R_L: np.ndarray
+    r_world: np.ndarray
+    a: np.ndarray
+    d: np.ndarray
+    n: np.ndarray
+    length: np.ndarray
+    a_dot: np.ndarray
+    d_dot: np.ndarray
+    stretch_rate: np.ndarray
+    length_error: np.ndarray
+
+
+def cable_geometry(system: SystemParams, x: np.ndarray) -> CableGeometry:
+    """Attachment points, cable vectors, directions, lengths and stretch rates.
+
+    Args:
+        system: the team's parameters (attachments ``r_i``, lengths ``l_i``).
+        x: team state ``[payload, quad_0, ...]`` (13 (1 + N)).
+
+    Returns:
+        A :class:`CableGeometry`.
+    """
+    pay, quads = split_state(np.asarray(x, dtype=float))
+    R_L = quat_to_rot(pay[Q_SLICE])
+    r_w = system.attachments @ R_L.T
+    a = pay[P_SLICE] + r_w
+    d = quads[:, P_SLICE] - a
+    length = np.sqrt(np.einsum("ij,ij->i", d, d))
+    n = d / length[:, None]
+    a_dot = pay[V_SLICE] + cross(R_L @ pay[W_SLICE], r_w)
+    d_dot = quads[:, V_SLICE] - a_dot
+    s_dot = np.einsum("ij,ij->i", n, d_dot)
+    return CableGeometry(R_L, r_w, a, d, n, length, a_dot, d_dot, s_dot, length - system.cable_lengths)
+
+
+def solve_lcp(G: np.ndarray, b: np.ndarray, *, max_pivots: int | None = None) -> np.ndarray:
+    """Exact solution of the LCP ``t ≥ 0, w = G t − b ≥ 0, tᵀ w = 0``.
+
+    ``G`` must be a P-matrix (here symmetric positive definite), for which the
+    LCP has exactly one solution. Fast path: the unconstrained solve
+    ``G t = b``; when every entry is non-negative that is the answer (the
+    common case of all cables pulling). Otherwise Murty's least-index
+    principal pivoting method, started from the positive set of the fast
+    path; it terminates finitely for every P-matrix and each pivot costs one
+    small dense solve. A pivot count above ``max_pivots`` (default ``4 + 2^N``
+    capped at 1000) raises ``RuntimeError`` (not seen in practice).
+
+    Args:
+        G: (k, k) symmetric positive definite.
+        b: (k,).
+
+    Returns:
+        t (k,), with exact zeros where the complementary ``w_i > 0``.
+    """
+    t = np.linalg.solve(G, b)
+    if t.min() >= 0.0:
+        return t
+    k = b.shape[0]
+    tol = 1e-12 * (np.abs(b).max() + 1e-300)
+    active = t > 0.0
+    limit = max_pivots if max_pivots is not None else min(1000, 4 + 2**k)
+    for _ in range(limit):
+        t = np.zeros(k)
+        if active.any():
+            t[active] = np.linalg.solve(G[np.ix_(active, active)], b[active])
+        w = G @ t - b
+        bad = np.flatnonzero((active & (t < -tol)) | (~active & (w < -tol)))
+        if bad.size == 0:
+            t[~active] = 0.0
+            return np.maximum(t, 0.0)
+        j = bad[0]
+        active[j] = not active[j]
+    raise RuntimeError(f"solve_lcp: no solution after {limit} pivots (G not a P-matrix?)")
+
+
+def team_momentum(system: SystemParams, x: np.ndarray) -> np.ndarray:
+    """Total linear momentum (3,) of payload and quadrotors (kg m/s)."""
+    pay, quads = split_state(np.asarray(x, dtype=float))
+    return system.payload_mass * pay[V_SLICE] + system.quad_mass * quads[:, V_SLICE].sum(axis=0)
+
+
+def team_energy(system: SystemParams, x: np.ndarray) -> float:
+    """Kinetic plus gravitational potential energy of the team (J)."""
+    pay, quads = split_state(np.asarray(x, dtype=float))
+    g = system.gravity
+    vL, wL = pay[V_SLICE], pay[W_SLICE]
+    Vq, Wq = quads[:, V_SLICE], quads[:, W_SLICE]
+    kin = 0.5 * system.payload_mass * vL @ vL + 0.5 * wL @ system.payload_inertia @ wL
+    kin += 0.5 * system.quad_mass * np.sum(Vq * Vq) + 0.5 * np.einsum("ij,jk,ik->", Wq, system.quad_inertia, Wq)
+    pot = g * (system.payload_mass * pay[2] + system.quad_mass * quads[:, 2].sum())
+    return float(kin + pot)
 
 
 def hover_commands(system: SystemParams) -> np.ndarray:
@@ -52,6 +279,419 @@ def hover_commands(system: SystemParams) -> np.ndarray:
     out = np.zeros((system.n_quads, 4))
     out[:, 0] = system.quad_mass * system.gravity + system.hover_tensions()
     return out
+
+
+def hover_state(system: SystemParams, position=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Team state at rest: payload level at ``position``, cables vertical, taut.
+
+    Quadrotors level at ``a_i + l_i e3``. With :func:`hover_commands` this is
+    an equilibrium of :class:`CableSuspendedPayloadPlant`.
+    """
+    n = system.n_quads
+    x = np.zeros(plant_state_size(n))
+    pay, quads = split_state(x)
+    pay[P_SLICE] = position
+    pay[3] = 1.0
+    quads[:, P_SLICE] = np.asarray(position, dtype=float) + system.attachments
+    quads[:, 2] += system.cable_lengths
+    quads[:, 3] = 1.0
+    return x
+
+
+def configure_simulator(simulator, *, accuracy: float = 1e-4, fixed_step: float | None = None,
+                        integrator: str = "runge_kutta3"):
+    """Apply the recommended integrator settings for the cable plant.
+
+    The witness functions of the cable plant need ``context.SetAccuracy`` (it
+    sets the witness isolation window, ``0.01 accuracy`` seconds for
+    error-controlled integration); without it Drake throws at the first
+    slack-to-taut event.
+
+    Args:
+        simulator: a ``Simulator`` whose root context holds the plant.
+        accuracy: integrator target accuracy and context accuracy.
+        fixed_step: when given, fixed-step integration with this step (s);
+            otherwise error-controlled.
+        integrator: a ``pydrake.systems.analysis.ResetIntegratorFromFlags``
+            scheme name (``runge_kutta2``, ``runge_kutta3``, ...).
+
+    Returns:
+        The simulator's integrator.
+    """
+    from pydrake.systems.analysis import ResetIntegratorFromFlags
+
+    context = simulator.get_mutable_context()
+    context.SetAccuracy(accuracy)
+    max_step = fixed_step if fixed_step is not None else 0.1
+    integ = ResetIntegratorFromFlags(simulator, integrator, max_step)
+    if fixed_step is not None:
+        integ.set_fixed_step_mode(True)
+        return integ
+    try:
+        integ.set_target_accuracy(accuracy)
+    except RuntimeError:
+        raise ValueError(f"configure_simulator: {integrator} has no error control; give fixed_step") from None
+    return integ
+
+
+class CableSuspendedPayloadPlant(LeafSystem):
+    """N quadrotors carrying a rigid payload through N taut-or-slack cables.
+
+    Dynamics of DESIGN.md section 2. Per derivative evaluation the plant
+
+    1. saturates each thrust to ``[thrust_min, thrust_max]``;
+    2. computes the free (tension-less) accelerations of every body;
+    3. solves the tension LCP ``t ≥ 0, w = G t − b ≥ 0, tᵀw = 0`` over the
+       taut cables (slack cables carry zero tension), where ``b_i`` makes the
+       length error ``e_i = |d_i| − l_i`` obey ``ë_i + 2ζω ė_i + ω² e_i = 0``
+       whenever the cable pulls (Baumgarte stabilisation on the length error
+       and on the stretch rate ``ė_i = n_iᵀ ḋ_i``);
+    4. applies ``+t_i n_i`` at ``a_i`` on the payload and ``−t_i n_i`` on
+       quadrotor i.
+
+    ``G`` is the symmetric positive definite matrix of DESIGN.md section 2;
+    the plant divides ``C̈ = b − A t`` by ``|d_i|`` and works with ``e_i``
+    directly, which is the same LCP. :func:`solve_lcp` solves it (fast path:
+    the unconstrained solve when every tension comes out non-negative;
+    otherwise exact principal pivoting).
+
+    Taut and slack (hysteresis, one mode flag per cable in discrete state):
+
+    * a *slack* cable becomes taut where ``|d_i| − l_i`` crosses 0 from
+      below: witness ``cable_i_taut`` on ``|d_i| − l_i`` (negative then
+      non-negative). Its unrestricted update applies the inelastic jerk
+      (:meth:`apply_cable_impulse`: the velocity-level LCP on ``G`` over the
+      taut cables, so that afterwards none stretches and total linear
+      momentum is unchanged) and marks the cable taut;
+    * a *taut* cable becomes slack where ``|d_i| − l_i`` falls below
+      ``−slack_tolerance`` (witness ``cable_i_slack``, default 1e-5 m; an
+      update that only changes the flag). While its tension is zero (LCP
+      ``w_i > 0``) it may shorten inside that band without an event;
+    * inside a derivative evaluation a taut cable stays in the LCP down to
+      ``|d_i| − l_i ≥ −1e-3 m`` (so the stage states of an explicit
+      Runge-Kutta step, which leave the constraint manifold by ~h² v²/l, do
+      not switch its tension off), and a slack cable stretched beyond
+      1e-4 m (an event missed by an integrator without witness isolation)
+      is treated as taut.
+
+    The flags are set from the state by an initialisation event (taut when
+    ``|d_i| − l_i ≥ −slack_tolerance``), which also applies the jerk so that
+    the initial velocities stretch no taut cable; set the continuous state
+    before ``Simulator.Initialize()``. Witness isolation needs
+    ``context.SetAccuracy(...)`` (:func:`configure_simulator`).
+
+    Quaternions: normalised inside the derivative, plus a term
+    ``−k (|q|² − 1) q`` (k = 1 /s) that pulls the state's norm back to one;
+    renormalised at every cable event; output ports carry unit quaternions.
+
+    Choices (defaults, constructor keywords): Baumgarte ``ω = 20 rad/s``,
+    ``ζ = 1`` (critically damped; fast against the 3-6 rad/s pendulum modes,
+    the eigenvalues −ω of the stabilised constraint stay well inside the
+    stability region of RK2/RK3 up to steps of 0.05 s); slack tolerance
+    ``1e-5 m``.
+
+    .. pydrake_system::
+
+        name: CableSuspendedPayloadPlant
+        input_ports:
+        - quad_0_command
+        - ...
+        - quad_{N-1}_command
+        - payload_disturbance
+        output_ports:
+        - payload_state
+        - quad_0_state
+        - ...
+        - quad_{N-1}_state
+        - cable_tensions
+        - applied_commands
+
+    Ports:
+        quad_i_command (4): ``[f (N), Mx, My, Mz (N m, body)]``; the thrust
+            is saturated inside the plant. Must be connected.
+        payload_disturbance (6): ``[F world (N), M body (N m)]`` on the
+            payload; zero when not connected.
+        payload_state (13), quad_i_state (13): ``[p (m), q wxyz, v world
+            (m/s), Ω body (rad/s)]``; state only, no direct feedthrough.
+        cable_tensions (N): tensions (N) at the current state and inputs.
+        applied_commands (4N): the commands after thrust saturation,
+            ``[quad_0 (4), quad_1 (4), ...]``.
+
+    State: continuous ``[payload (13), quad_0 (13), ..., quad_{N-1} (13)]``
+    (default :func:`hover_state` at the origin); discrete ``[taut flags (N),
+    slack-to-taut event count, taut-to-slack event count]`` (read with
+    :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
+    """
+
+    QUAT_NORM_GAIN = 1.0
+    #: A taut cable stays in the tension LCP down to this length error (m).
+    TAUT_BAND = 1e-3
+    #: A slack cable stretched beyond this (m) is treated as taut.
+    MISSED_EVENT_STRETCH = 1e-4
+    #: At a cable event, slack cables this close to taut (m) turn taut too.
+    JOIN_BAND = 1e-6
+
+    def __init__(self, system: SystemParams, *, baumgarte_omega: float = 20.0, baumgarte_zeta: float = 1.0,
+                 slack_tolerance: float = 1e-5):
+        super().__init__()
+        self.system = system
+        n = system.n_quads
+        self._n = n
+        self._mL = float(system.payload_mass)
+        self._JL = np.asarray(system.payload_inertia, dtype=float).copy()
+        self._JL_inv = np.linalg.inv(self._JL)
+        self._mq = float(system.quad_mass)
+        self._Jq = np.asarray(system.quad_inertia, dtype=float).copy()
+        self._r = np.asarray(system.attachments, dtype=float).copy()
+        self._l = np.asarray(system.cable_lengths, dtype=float).copy()
+        self._g_vec = np.array([0.0, 0.0, -float(system.gravity)])
+        self._f_min = float(system.thrust_min)
+        self._f_max = float(system.thrust_max)
+        self._G_diag = np.eye(n) / self._mq
+        self._J_all = np.concatenate((self._JL[None], np.repeat(self._Jq[None], n, axis=0)))
+        self._Jinv_all = np.linalg.inv(self._J_all)
+        self._Minv6 = np.zeros((6, 6))
+        self._Minv6[:3, :3] = np.eye(3) / self._mL
+        self._Minv6[3:, 3:] = self._JL_inv
+        self._hat_r = hat(self._r)
+        self._kp = float(baumgarte_omega) ** 2
+        self._kd = 2.0 * float(baumgarte_zeta) * float(baumgarte_omega)
+        self.slack_tolerance = float(slack_tolerance)
+        self._zero6 = np.zeros(6)
+
+        self.DeclareContinuousState(BasicVector(hover_state(system)))
+        self.DeclareDiscreteState(np.concatenate((np.ones(n), np.zeros(2))))
+
+        self.command_ports = [self.DeclareVectorInputPort(f"quad_{i}_command", 4) for i in range(n)]
+        self.disturbance_port = self.DeclareVectorInputPort("payload_disturbance", 6)
+
+        xc = {self.xc_ticket()}
+        self.payload_state_port = self.DeclareVectorOutputPort(
+            "payload_state", RIGID_BODY_STATE_SIZE, self.CalcPayloadState, prerequisites_of_calc=xc)
+        self.quad_state_ports = [
+            self.DeclareVectorOutputPort(
+                f"quad_{i}_state", RIGID_BODY_STATE_SIZE,
+                lambda context, output, i=i: self.CalcQuadState(context, output, i), prerequisites_of_calc=xc)
+            for i in range(n)
+        ]
+        self.cable_tensions_port = self.DeclareVectorOutputPort("cable_tensions", n, self.CalcCableTensions)
+        self.applied_commands_port = self.DeclareVectorOutputPort(
+            "applied_commands", 4 * n, self.CalcAppliedCommands,
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+
+        # Cached per context: the full dynamics (derivatives, tensions, thrusts),
+        # shared by the derivative and the cable_tensions output; the cable
+        # length errors (state only), shared by the witness functions.
+        self._dynamics_cache = self.DeclareCacheEntry(
+            "dynamics", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)),
+                                      calc=lambda context, value: value.set_value(self._dynamics(*self._read(context)))),
+            {self.all_sources_ticket()})
+        self._error_cache = self.DeclareCacheEntry(
+            "cable_length_errors", ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros(n)),
+                calc=lambda context, value: value.set_value(
+                    self._length_errors(context.get_continuous_state_vector().CopyToVector()))),
+            {self.xc_ticket()})
+        event = UnrestrictedUpdateEvent(self._on_cable_event)
+        self._taut_witnesses = [
+            self.MakeWitnessFunction(
+                f"cable_{i}_taut", WitnessFunctionDirection.kNegativeThenNonNegative,
+                lambda context, i=i: self._error_cache.Eval(context)[i], event)
+            for i in range(n)
+        ]
+        self._slack_witnesses = [
+            self.MakeWitnessFunction(
+                f"cable_{i}_slack", WitnessFunctionDirection.kPositiveThenNonPositive,
+                lambda context, i=i: self._error_cache.Eval(context)[i] + self.slack_tolerance, event)
+            for i in range(n)
+        ]
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._on_initialize)
+
+    # ------------------------------------------------------------------ outputs
+
+    def CalcPayloadState(self, context, output):
+        x = context.get_continuous_state_vector().CopyToVector()[:RIGID_BODY_STATE_SIZE]
+        x[Q_SLICE] /= np.sqrt(x[Q_SLICE] @ x[Q_SLICE])
+        output.SetFromVector(x)
+
+    def CalcQuadState(self, context, output, i: int):
+        x = context.get_continuous_state_vector().CopyToVector()[quad_slice(i)]
+        x[Q_SLICE] /= np.sqrt(x[Q_SLICE] @ x[Q_SLICE])
+        output.SetFromVector(x)
+
+    def CalcCableTensions(self, context, output):
+        output.SetFromVector(self._dynamics_cache.Eval(context)[1])
+
+    def CalcAppliedCommands(self, context, output):
+        U = self._commands(context)
+        U[:, 0] = np.clip(U[:, 0], self._f_min, self._f_max)
+        output.SetFromVector(U.ravel())
+
+    # ------------------------------------------------------------------ discrete state
+
+    def cable_taut_flags(self, context) -> np.ndarray:
+        """The cables' taut flags (N,) bool in this plant's context."""
+        return context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
+
+    def impulse_count(self, context) -> int:
+        """Number of slack-to-taut events (cable jerks) so far."""
+        return int(context.get_discrete_state_vector().GetAtIndex(self._n))
+
+    def slack_count(self, context) -> int:
+        """Number of taut-to-slack events so far."""
+        return int(context.get_discrete_state_vector().GetAtIndex(self._n + 1))
+
+    # ------------------------------------------------------------------ dynamics
+
+    def _commands(self, context) -> np.ndarray:
+        return np.array([p.Eval(context) for p in self.command_ports])
+
+    def _read(self, context):
+        x = context.get_continuous_state_vector().CopyToVector()
+        U = self._commands(context)
+        if self.disturbance_port.HasValue(context):
+            w = self.disturbance_port.Eval(context)
+        else:
+            w = self._zero6
+        flags = context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
+        return x, U, w, flags
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        derivatives.get_mutable_vector().SetFromVector(self._dynamics_cache.Eval(context)[0])
+
+    def _dynamics(self, x: np.ndarray, U: np.ndarray, wrench: np.ndarray, flags: np.ndarray):
+        """``(ẋ, tensions, saturated thrusts)`` of state x, commands U (N,4), disturbance (6), taut flags (N).
+
+        Written as a fixed, short sequence of batched numpy calls (no loop over
+        cables; DESIGN.md section 6): rotations, quaternion rates and cross
+        products are matrix products with constant tensors.
+        """
+        S = x.reshape(-1, RIGID_BODY_STATE_SIZE)
+        quats = S[:, 3:7]
+        nq2 = np.einsum("ij,ij->i", quats, quats)
+        qn = quats / np.sqrt(nq2)[:, None]
+        R = _rotations(qn)
+        RL = R[0]
+        V = S[:, 7:10]
+        W = S[:, 10:13]
+        # Free angular accelerations of every body: J α = M − Ω × J Ω.
+        M = np.empty_like(W)
+        M[0] = wrench[3:]
+        M[1:] = U[:, 1:]
+        alpha0 = np.einsum("kij,kj->ki", self._Jinv_all, M - _cross_rows(W, np.einsum("kij,kj->ki", self._J_all, W)))
+        # hat(ω_L) and hat(α_L,free) in world coordinates.
+        H = (np.vstack((W[0], alpha0[0])) @ RL.T) @ _HAT
+        Oh = H[0].reshape(3, 3)
+        Ah = H[1].reshape(3, 3)
+        # Cable kinematics (as in cable_geometry).
+        rW = self._r @ RL.T
+        d = S[1:, 0:3] - S[0, 0:3] - rW
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        n = d / dist[:, None]
+        ddot = V[1:] - V[0] - rW @ Oh.T
+        sdot = np.einsum("ij,ij->i", n, ddot)
+        err = dist - self._l
+        # Free linear accelerations: payload, quadrotors, attachment points.
+        f = np.clip(U[:, 0], self._f_min, self._f_max)
+        aL0 = wrench[:3] / self._mL + self._g_vec
+        aq0 = (f / self._mq)[:, None] * R[1:, :, 2] + self._g_vec
+        acc_a0 = aL0 + rW @ (Ah + Oh @ Oh).T
+        # Tension LCP on the taut cables: G t − b ≥ 0 with b making ë + kd ė + kp e = 0.
+        b = (np.einsum("ij,ij->i", n, aq0 - acc_a0)
+             + (np.einsum("ij,ij->i", ddot, ddot) - sdot * sdot) / dist + self._kd * sdot + self._kp * err)
+        Jc = np.concatenate((n, np.einsum("nij,nj->ni", self._hat_r, n @ RL)), axis=1)  # rows [n_i, ρ_i]
+        JM = Jc @ self._Minv6
+        G = JM @ Jc.T + self._G_diag
+        taut = (flags & (err >= -self.TAUT_BAND)) | (err > self.MISSED_EVENT_STRETCH)
+        if taut.all():
+            t = solve_lcp(G, b)
+        else:
+            t = np.zeros(self._n)
+            if taut.any():
+                t[taut] = solve_lcp(G[np.ix_(taut, taut)], b[taut])
+        gen = t @ JM  # [payload linear acc. (world), angular acc. (body)] from the cables
+        xdot = np.empty_like(S)
+        xdot[:, 0:3] = V
+        xdot[:, 3:7] = _quat_rates(qn, W) - (self.QUAT_NORM_GAIN * (nq2 - 1.0))[:, None] * qn
+        xdot[0, 7:10] = aL0 + gen[:3]
+        xdot[1:, 7:10] = aq0 - (t / self._mq)[:, None] * n
+        xdot[0, 10:13] = alpha0[0] + gen[3:]
+        xdot[1:, 10:13] = alpha0[1:]
+        return xdot.ravel(), t, f
+
+    def _length_errors(self, x: np.ndarray) -> np.ndarray:
+        RL = _rotations(x[None, Q_SLICE] / np.sqrt(x[Q_SLICE] @ x[Q_SLICE]))[0]
+        d = x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)[:, 0:3] - x[0:3] - self._r @ RL.T
+        return np.sqrt(np.einsum("ij,ij->i", d, d)) - self._l
+
+    # ------------------------------------------------------------------ taut <-> slack
+
+    def DoGetWitnessFunctions(self, context):
+        # Drake's Simulator asks for the active witnesses at initialisation and
+        # after every unrestricted update, which is exactly when the flags change.
+        flags = self.cable_taut_flags(context)
+        return [ws if f else wt for f, wt, ws in zip(flags, self._taut_witnesses, self._slack_witnesses)]
+
+    def _on_initialize(self, context, state):
+        x = context.get_continuous_state_vector().CopyToVector()
+        disc = context.get_discrete_state_vector().CopyToVector()
+        flags = self._length_errors(x) >= -self.slack_tolerance
+        disc[: self._n] = flags
+        state.get_mutable_continuous_state().SetFromVector(self.apply_cable_impulse(x, flags))
+        state.get_mutable_discrete_state().get_mutable_vector(0).SetFromVector(disc)
+
+    def _on_cable_event(self, context, event, state):
+        # Several witnesses may trigger together; Drake then calls this once per
+        # event with the same context, and every call writes the same result.
+        x = context.get_continuous_state_vector().CopyToVector()
+        disc = context.get_discrete_state_vector().CopyToVector()
+        old = disc[: self._n] > 0.5
+        err = self._length_errors(x)
+        new = np.where(old, err > -self.slack_tolerance, err >= -self.JOIN_BAND)
+        if (new & ~old).any():
+            x = self.apply_cable_impulse(x, new)
+            disc[self._n] += 1.0
+        if (old & ~new).any():
+            disc[self._n + 1] += 1.0
+        disc[: self._n] = new
+        state.get_mutable_continuous_state().SetFromVector(x)
+        state.get_mutable_discrete_state().get_mutable_vector(0).SetFromVector(disc)
+
+    def apply_cable_impulse(self, x: np.ndarray, taut: np.ndarray | None = None) -> np.ndarray:
+        """The team state after the inelastic cable jerk (only velocities change).
+
+        The ``taut`` cables (default: those with ``|d_i| − l_i ≥ −1e-6`` m)
+        take impulses ``Λ ≥ 0`` from the velocity-level LCP on ``G`` so that
+        afterwards none stretches: ``ṡ⁺ = ṡ − GΛ ≤ 0``, ``Λᵀ ṡ⁺ = 0``. The
+        impulses act in pairs (``+Λ_i n_i`` on the payload at ``a_i``,
+        ``−Λ_i n_i`` on quadrotor i), so total linear momentum is unchanged.
+        Quaternions are renormalised.
+
+        Args:
+            x: team state (13 (1 + N)).
+            taut: (N,) bool, the cables that take part.
+
+        Returns:
+            The new team state.
+        """
+        x = np.array(x, dtype=float)
+        S = x.reshape(-1, RIGID_BODY_STATE_SIZE)
+        S[:, 3:7] /= np.sqrt(np.einsum("ij,ij->i", S[:, 3:7], S[:, 3:7]))[:, None]
+        geo = cable_geometry(self.system, x)
+        if taut is None:
+            taut = geo.length_error >= -self.JOIN_BAND
+        taut = np.asarray(taut, dtype=bool)
+        if not taut.any():
+            return x
+        n = geo.n[taut]
+        Jc = np.concatenate((n, np.einsum("nij,nj->ni", self._hat_r[taut], n @ geo.R_L)), axis=1)
+        JM = Jc @ self._Minv6
+        lam = solve_lcp(JM @ Jc.T + np.eye(n.shape[0]) / self._mq, geo.stretch_rate[taut])
+        gen = lam @ JM
+        S[0, 7:10] += gen[:3]
+        S[0, 10:13] += gen[3:]
+        S[1:, 7:10][taut] -= (lam / self._mq)[:, None] * n
+        return x
 
 
 class PayloadWrenchPlant(LeafSystem):
