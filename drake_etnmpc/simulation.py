@@ -118,6 +118,8 @@ def simulate(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
+    # One last sample at the final time (the loggers also log on forced publish).
+    diagram.ForcedPublish(context)
 
     traj = collect_trajectory(diagram, context, scenario)
     ctrl = payload_controller_of(diagram)
