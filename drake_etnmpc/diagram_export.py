@@ -6,6 +6,7 @@ The files under ``diagrams/`` in the repository are produced by
 """
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -19,7 +20,31 @@ __all__ = ["diagram_dot", "export_diagram"]
 def diagram_dot(scenario: Scenario, controller: str) -> str:
     """The whole diagram as Graphviz DOT text (``Diagram.GetGraphvizString``)."""
     diagram = build_diagram(scenario, controller)
-    return diagram.GetGraphvizString(max_depth=1) + "\n"
+    return _stable_ids(diagram.GetGraphvizString(max_depth=1)) + "\n"
+
+
+_ID = re.compile(r"\b(s|_|cluster|clusters)(\d+)(in|out|diagram|subsystems)?\b")
+
+
+def _stable_ids(dot: str) -> str:
+    """Renumber Drake's system ids (process-wide counters) in order of appearance.
+
+    The ids in Graphviz node names depend on how many systems the process built
+    before; renumbering (and sorting the edges) makes the text a function of the
+    diagram alone.
+    """
+    ids: dict[str, int] = {}
+
+    def sub(m):
+        k = ids.setdefault(m.group(2), len(ids))
+        return f"{m.group(1)}{k}{m.group(3) or ''}"
+
+    lines = _ID.sub(sub, dot).splitlines()
+    # Drake emits the edges in an order that depends on memory layout: sort them in place.
+    edge = [i for i, line in enumerate(lines) if " -> " in line]
+    for i, line in zip(edge, sorted(lines[i] for i in edge)):
+        lines[i] = line
+    return "\n".join(lines)
 
 
 def export_diagram(scenario: Scenario, controller: str, out_dir) -> list[Path]:
