@@ -1,0 +1,1080 @@
+"""Payload NMPC (paper section III-B, DESIGN.md section 3.1), plain Python.
+
+:class:`PayloadNmpc` plans the payload's motion over a horizon of ``H`` steps
+of ``dt`` and returns a :class:`Plan`. It is not a Drake system; the
+event-triggered LeafSystem (``et_nmpc.py``) calls :meth:`PayloadNmpc.solve`.
+
+Optimal control problem
+-----------------------
+State ``X = [p, q, v, Ω]`` (13, DESIGN.md section 1), input
+``U = [F world (3), M body (3), λ (3N - 6)]``::
+
+    min  Σ_{k<H} ( |eX_k|²_Q + |eU_k|²_R + |λ_k|²_Rλ ) + |eX_H|²_{QN}
+    s.t. X_{k+1} = RK4(X_k, U_k, dt),  X_0 = x0,
+         t_min ≤ |μ_ik| ≤ t_max,                       (cables i, stages k < H)
+         d_min ≤ |x_ik - x_jk| ≤ d_max,                (pairs i < j)
+         |S (x_ik - c_o)| ≥ ρ_o,  |S (p_k - c_o)| ≥ ρ_o  (obstacles o)
+         optional wrench bounds on [F, M].
+
+* ``eX`` stacks ``p - p_ref``, the attitude error, ``v - v_ref`` and
+  ``Ω - Ω_ref`` with the weights ``q_position ... q_angular_velocity`` of
+  :class:`~drake_etnmpc.scenario.NmpcParams`; ``QN = terminal_scale · Q``.
+  ``eU = [F - mL(a_ref + g e3), M - (JL α_ref + Ω_ref × JL Ω_ref)]`` with
+  weights ``r_force, r_moment``; ``λ`` is weighted by ``r_lambda``.
+* Attitude error: the vector part of ``q_refᵀ ⊗ q`` (``rotations.quat_error_vector``),
+  ``|·|² = sin²(θ/2)``. It is *linear* in ``q`` for a given reference, so
+  the whole cost is a convex quadratic of the decision variables, and its
+  square does not depend on the sign of ``q`` (no unwinding). (The paper
+  writes ``log``; ``sin²(θ/2) ≈ θ²/4`` near the optimum, so ``q_attitude``
+  weighs ``(θ/2)²``.)
+* Cable forces are a *definition*, not variables (paper eq. 35):
+  ``[RLᵀμ_1; ...; RLᵀμ_N] = P⁺ [RLᵀF; M] + N_p λ``
+  (``allocation.allocation_matrices``); the tension bounds are constraints
+  on ``|μ_i|² = |RLᵀμ_i|²``. The implied quadrotor positions are
+  ``x_i = a_i + l_i μ_i/|μ_i|``; the separation only depends on the body
+  frame quantities ``r_i + l_i RLᵀμ_i/|μ_i|``. Stage ``k`` uses ``X_k``
+  (attitude, position) with ``U_k``; the payload's own obstacle clearance
+  is imposed on ``X_1 ... X_H`` (``X_0`` is measured, not decided).
+  Bounds are imposed on squared norms (smooth); ``S`` is ``diag(1,1,0)``
+  for a vertical cylinder and the identity for a sphere; ``ρ_o`` is the
+  radius plus ``max(obstacle.margin, nmpc.obstacle_margin)``.
+* ``R(q)`` inside the constraints is the homogeneous quadratic form of the
+  quaternion (equal to the rotation for ``|q| = 1``), so every Jacobian is a
+  polynomial; RK4 keeps ``|q|`` within ~1e-9 of one over a horizon.
+
+Dynamics, discretised with the project's own RK4 (paper eq. 23). The
+translational part is linear with a constant force over the step, for which
+RK4 is exact: ``p⁺ = p + dt v + dt²/2 (F/mL - g e3)``,
+``v⁺ = v + dt (F/mL - g e3)``; it is a constant linear equality
+constraint. Only the rotational part ``[q, Ω]`` (7 per stage, input ``M``)
+is a nonlinear constraint: the RK4 map and its analytic Jacobian, batched
+over stages.
+
+Programs and evaluators
+-----------------------
+One ``MathematicalProgram`` per (solver, horizon), built once (lazily, on
+first use of a horizon length) and cached; every solve only updates it in
+place: ``X_0`` bounds (``set_bounds``), the per-stage quadratic costs
+(``UpdateCoefficients`` with the reference at ``t + k dt``) and, for the SQP,
+the linearised constraints (``UpdateCoefficients`` with sparse matrices).
+A shorter horizon from the event trigger picks (or builds) its own program,
+so no variable of a longer program is wasted or fixed.
+
+Nonlinear constraints are numpy evaluators that compute values and analytic
+Jacobians for a *block of stages* at once and return
+``InitializeAutoDiff(value, J)`` (pydrake passes AutoDiff vectors seeded
+with the identity; ``ExtractValue`` reads the point). pydrake's AutoDiff
+values are dense per binding, so the cost of one call grows with
+(rows × variables) of the binding: the stages are grouped into a few chunks
+of about ``CHUNK_VARS`` variables each (one evaluator per chunk, never one
+per scalar), and every evaluator declares its gradient sparsity pattern so
+SNOPT and IPOPT see the sparse Jacobian.
+
+Solvers
+-------
+* ``"snopt"``, ``"ipopt"``: the full NLP, warm started from the shifted
+  previous plan (or the reference on the first call).
+* ``"osqp"``: sequential quadratic programming. The QP has the NLP's exact
+  (quadratic) cost and the constraints linearised about the current iterate
+  (rotational dynamics, tension and separation norms, obstacle distances);
+  the translational dynamics and ``X_0`` are exact. ``NmpcParams.sqp_iterations``
+  QPs per call (1 = the real-time iteration scheme); ``solve(...,
+  converge=True)`` iterates until the step is below ``sqp_tolerance``.
+
+``solve`` never raises because of the solver: a failed, infeasible or
+limited solve returns the best iterate available (or the warm start) with
+``success=False`` and the reason in ``status``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import (
+    IpoptSolver,
+    MathematicalProgram,
+    OsqpSolver,
+    SnoptSolver,
+    SolverOptions,
+)
+
+from .allocation import allocation_matrices
+from .reference import make_reference
+from .rotations import cross, hat, quat_conjugate, quat_derivative, quat_normalize
+from .scenario import NmpcParams, Scenario
+
+__all__ = ["Plan", "PayloadNmpc", "SOLVERS", "wrench_reference"]
+
+SOLVERS = ("snopt", "ipopt", "osqp")
+
+NX = 13
+P_IDX = slice(0, 3)
+Q_IDX = slice(3, 7)
+V_IDX = slice(7, 10)
+W_IDX = slice(10, 13)
+# Rotational sub-state [q, Ω] inside X.
+ROT_COLS = np.r_[3:7, 10:13]
+
+#: Target number of variables of one evaluator binding (see module docstring).
+CHUNK_VARS = 80
+#: Smallest cable-force norm used when dividing by it (N).
+_NORM_EPS = 1e-6
+
+
+# --------------------------------------------------------------------------- plan
+
+
+@dataclass
+class Plan:
+    """An NMPC solution: predicted states and inputs over the horizon.
+
+    Attributes:
+        t0: time of ``states[0]`` (s).
+        dt: step (s).
+        states: (H + 1, 13) predicted payload states ``[p, q, v, Ω]``.
+        inputs: (H, 6 + n_lambda) ``[F world (N), M body (N m), λ]``, held
+            constant over each step.
+        horizon: ``H``.
+        cost: objective value at the returned point.
+        success: the solver converged and the point satisfies the constraints.
+        status: solver status text.
+        iterations: SQP: QPs solved; SNOPT/IPOPT: evaluations of the
+            constraint Jacobian (≈ iterations; pydrake does not report the
+            iteration count of these solvers).
+        solve_time_s: wall time of ``solve`` (s), updates included.
+        solver: ``"snopt"``, ``"ipopt"`` or ``"osqp"``.
+        max_violation: largest constraint violation at the returned point
+            (state units for dynamics, N² / m² for the squared norms).
+    """
+
+    t0: float
+    dt: float
+    states: np.ndarray
+    inputs: np.ndarray
+    horizon: int
+    cost: float
+    success: bool
+    status: str
+    iterations: int
+    solve_time_s: float
+    solver: str
+    max_violation: float = float("nan")
+
+    def input_at(self, t: float) -> np.ndarray:
+        """Input held at time ``t`` (zero-order hold, clamped to the stages)."""
+        k = int(math.floor((t - self.t0) / self.dt + 1e-9))
+        k = min(max(k, 0), self.horizon - 1)
+        return self.inputs[k].copy()
+
+    def state_at(self, t: float) -> np.ndarray:
+        """Predicted state at ``t``: linear interpolation, unit quaternion."""
+        s = min(max((t - self.t0) / self.dt, 0.0), float(self.horizon))
+        k = min(int(math.floor(s)), self.horizon - 1)
+        a = s - k
+        x = (1.0 - a) * self.states[k] + a * self.states[k + 1]
+        x[Q_IDX] = quat_normalize(x[Q_IDX])
+        return x
+
+
+def wrench_reference(system, ref) -> np.ndarray:
+    """Reference wrench ``[mL(a + g e3), JL α + Ω × JL Ω]`` (T, 6) of a RefSample batch."""
+    F = system.payload_mass * (ref.acceleration + np.array([0.0, 0.0, system.gravity]))
+    Jw = ref.omega @ system.payload_inertia.T
+    M = ref.alpha @ system.payload_inertia.T + cross(ref.omega, Jw)
+    return np.concatenate([F, M], axis=-1)
+
+
+# --------------------------------------------------------------------------- model
+
+
+def _quat_left(q: np.ndarray) -> np.ndarray:
+    """Matrix ``L(q)`` (4, 4) with ``q ⊗ p = L(q) p``."""
+    w, x, y, z = q
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+
+
+def _hat(a: np.ndarray) -> np.ndarray:
+    """``hat`` of (K, 3) with one fancy assignment."""
+    out = np.zeros(a.shape[:-1] + (3, 3))
+    out[..., _HAT_ROW, _HAT_COL] = a[..., _HAT_SRC] * _HAT_SGN
+    return out
+
+
+_HAT_ROW = np.array([0, 0, 1, 1, 2, 2])
+_HAT_COL = np.array([1, 2, 0, 2, 0, 1])
+_HAT_SRC = np.array([2, 1, 2, 0, 1, 0])
+_HAT_SGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+# ∂(q ⊗ [0, Ω])/∂q: rows [0,-a,-b,-c], [a,0,c,-b], [b,-c,0,a], [c,b,-a,0] with Ω = (a, b, c).
+_DQ_ROW = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3])
+_DQ_COL = np.array([1, 2, 3, 0, 2, 3, 0, 1, 3, 0, 1, 2])
+_DQ_SRC = np.array([0, 1, 2, 0, 2, 1, 1, 2, 0, 2, 1, 0])
+_DQ_SGN = np.array([-1.0, -1, -1, 1, 1, -1, 1, -1, 1, 1, 1, -1])
+# ∂(q ⊗ [0, Ω])/∂Ω (columns 4..6 of the rotational state): rows [-x,-y,-z], [w,-z,y], [z,w,-x], [-y,x,w].
+_DW_ROW = np.repeat(np.arange(4), 3)
+_DW_COL = np.tile(np.arange(4, 7), 4)
+_DW_SRC = np.array([1, 2, 3, 0, 3, 2, 3, 0, 1, 2, 1, 0])
+_DW_SGN = np.array([-1.0, -1, -1, 1, -1, 1, 1, 1, -1, -1, 1, 1])
+
+
+class _Model:
+    """Prediction model and constraint functions, batched over stages.
+
+    Every function takes arrays with a leading stage axis ``K`` and returns
+    values and Jacobian blocks; nothing here knows about MathematicalProgram.
+    """
+
+    def __init__(self, scenario: Scenario):
+        sysp = scenario.system
+        nm = scenario.nmpc
+        self.mass = float(sysp.payload_mass)
+        self.J = np.asarray(sysp.payload_inertia, dtype=float)
+        self.Jinv = np.linalg.inv(self.J)
+        self.g = float(sysp.gravity)
+        self.dt = float(nm.dt)
+        self.n = sysp.n_quads
+        mats = allocation_matrices(sysp.attachments)
+        self.mats = mats
+        self.AF = mats.P_pinv[:, :3]
+        self.AM = mats.P_pinv[:, 3:]
+        self.Nl = mats.null
+        self.n_lambda = mats.n_lambda
+        self.nu = 6 + self.n_lambda
+        self.r = np.asarray(sysp.attachments, dtype=float)
+        self.l = np.asarray(sysp.cable_lengths, dtype=float)
+        self.pi, self.pj = np.triu_indices(self.n, 1)
+        self.n_pairs = self.pi.size
+        obs = scenario.obstacles
+        self.n_obs = len(obs)
+        self.obs_c = np.array([o.center for o in obs], dtype=float).reshape(-1, 3)
+        self.obs_mask = np.array([[1.0, 1.0, 0.0] if o.kind == "cylinder" else [1.0, 1.0, 1.0] for o in obs]).reshape(
+            -1, 3
+        )
+        self.obs_rho = np.array([o.radius + max(o.margin, nm.obstacle_margin) for o in obs], dtype=float)
+        # Rows of one stage's inequality block: tensions, separations, quad clearances.
+        self.n_stage = self.n + self.n_pairs + self.n * self.n_obs
+        self.stage_lb = np.concatenate(
+            [np.full(self.n, nm.tension_min**2), np.full(self.n_pairs, nm.separation_min**2),
+             np.repeat(self.obs_rho**2, self.n)]
+        )
+        self.stage_ub = np.concatenate(
+            [np.full(self.n, nm.tension_max**2), np.full(self.n_pairs, nm.separation_max**2),
+             np.full(self.n * self.n_obs, np.inf)]
+        )
+        self._B = np.zeros((7, 3))
+        self._B[4:] = self.Jinv
+        self._eye7 = np.eye(7)
+        self._I0 = np.hstack([self._eye7, np.zeros((7, 3))])  # d S / d[S, M]
+        self._B0 = np.hstack([np.zeros((7, 7)), self._B])  # ∂f/∂M placed in [S, M] columns
+        self._half_rows = np.array([1.0, 1, 1, 1, 0.5, 0.5, 0.5])[:, None]
+        # G[a] = -J⁻¹ (E_a J - Σ_b J_ba E_b), E_a = hat(e_a): -J⁻¹ d(Ω × JΩ)/dΩ = Σ_a Ω_a G[a].
+        E = _hat(np.eye(3))
+        self._G = np.stack([-self.Jinv @ (E[a] @ self.J - np.einsum("b,bij->ij", self.J[:, a], E)) for a in range(3)])
+
+    # ---- rotational dynamics ------------------------------------------------
+
+    def _rot_jac(self, S: np.ndarray) -> np.ndarray:
+        """Jacobian of ``[q̇, Ω̇]`` wrt ``[q, Ω]`` (K, 7, 7); it does not depend on ``M``."""
+        q, w = S[:, :4], S[:, 4:]
+        A = np.zeros((S.shape[0], 7, 7))
+        # d(½ q ⊗ [0, Ω])/dq = ½ R([0, Ω]), d/dΩ = ½ L(q)[:, 1:] (fixed index patterns).
+        A[:, _DQ_ROW, _DQ_COL] = 0.5 * w[:, _DQ_SRC] * _DQ_SGN
+        A[:, _DW_ROW, _DW_COL] = 0.5 * q[:, _DW_SRC] * _DW_SGN
+        # -J⁻¹ d(Ω × JΩ)/dΩ = -J⁻¹ (hat(Ω) J - hat(JΩ)), linear in Ω: Σ_a Ω_a G_a.
+        A[:, 4:, 4:] = np.tensordot(w, self._G, axes=1)
+        return A
+
+    def _rot_f(self, S: np.ndarray, JinvM: np.ndarray):
+        """``[q̇, Ω̇]`` (K, 7) and its Jacobian (K, 7, 7).
+
+        Both parts of the vector field are homogeneous in Ω (degree 1 and 2), so
+        ``f = [A_qΩ Ω, J⁻¹M + ½ A_ΩΩ Ω]`` reuses the Jacobian blocks.
+        """
+        A = self._rot_jac(S)
+        f = np.einsum("kij,kj->ki", A[:, :, 4:] * self._half_rows, S[:, 4:])
+        f[:, 4:] += JinvM
+        return f, A
+
+    def _rot_f_value(self, S: np.ndarray, JinvM: np.ndarray) -> np.ndarray:
+        q, w = S[:, :4], S[:, 4:]
+        f = np.empty_like(S)
+        f[:, :4] = quat_derivative(q, w)
+        f[:, 4:] = JinvM - cross(w, w @ self.J.T) @ self.Jinv.T
+        return f
+
+    def rot_step(self, S: np.ndarray, M: np.ndarray, jac: bool = True):
+        """RK4 step of ``[q, Ω]`` (K, 7) under moment ``M`` (K, 3).
+
+        Returns:
+            ``S⁺`` (K, 7) and, with ``jac``, ``∂S⁺/∂[S, M]`` (K, 7, 10).
+        """
+        h = self.dt
+        JinvM = M @ self.Jinv.T
+        if not jac:
+            f = self._rot_f_value
+            k1 = f(S, JinvM)
+            k2 = f(S + 0.5 * h * k1, JinvM)
+            k3 = f(S + 0.5 * h * k2, JinvM)
+            k4 = f(S + h * k3, JinvM)
+            return S + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        # Jacobians G_j = dk_j/d[S, M] (K, 7, 10) by the chain rule through the RK4 stages.
+        I0, B0 = self._I0, self._B0
+        k1, A1 = self._rot_f(S, JinvM)
+        G1 = np.concatenate([A1, np.broadcast_to(self._B, A1.shape[:1] + (7, 3))], axis=2)
+        k2, A2 = self._rot_f(S + 0.5 * h * k1, JinvM)
+        G2 = A2 @ (I0 + 0.5 * h * G1) + B0
+        k3, A3 = self._rot_f(S + 0.5 * h * k2, JinvM)
+        G3 = A3 @ (I0 + 0.5 * h * G2) + B0
+        k4, A4 = self._rot_f(S + h * k3, JinvM)
+        G4 = A4 @ (I0 + h * G3) + B0
+        Sn = S + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        G = (h / 6.0) * (G1 + 2.0 * G2 + 2.0 * G3 + G4)
+        G[:, :, :7] += self._eye7
+        return Sn, G
+
+    def step(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Full RK4 step of the payload model (K, 13) under inputs (K, nu)."""
+        X = np.atleast_2d(X)
+        U = np.atleast_2d(U)
+        h = self.dt
+        a = U[:, :3] / self.mass - np.array([0.0, 0.0, self.g])
+        Xn = np.empty_like(X)
+        Xn[:, P_IDX] = X[:, P_IDX] + h * X[:, V_IDX] + 0.5 * h * h * a
+        Xn[:, V_IDX] = X[:, V_IDX] + h * a
+        Xn[:, ROT_COLS] = self.rot_step(X[:, ROT_COLS], U[:, 3:6], jac=False)
+        return Xn
+
+    # ---- stage inequality constraints -----------------------------------------
+
+    def stage(self, p: np.ndarray, q: np.ndarray, U: np.ndarray, jac: bool = True):
+        """Tension, separation and quadrotor-obstacle values of each stage.
+
+        Args:
+            p, q, U: (K, 3), (K, 4), (K, nu).
+
+        Returns:
+            ``g`` (K, n_stage) and, with ``jac``, ``∂g/∂[p, q, U]``
+            (K, n_stage, 7 + nu). Rows: ``|μ_i|²`` (N), ``|x_i - x_j|²``
+            (pairs), then per obstacle the squared clearance of every quad.
+        """
+        K = p.shape[0]
+        n, nu = self.n, self.nu
+        F, M, lam = U[:, :3], U[:, 3:6], U[:, 6:]
+        w, v = q[:, 0], q[:, 1:]
+        s = w * w - np.einsum("ki,ki->k", v, v)
+        vF = np.einsum("ki,ki->k", v, F)
+        vxF = cross(v, F)
+        fb = s[:, None] * F + 2.0 * vF[:, None] * v - 2.0 * w[:, None] * vxF  # R(q)ᵀ F
+        m = fb @ self.AF.T + M @ self.AM.T + lam @ self.Nl.T  # (K, 3N)
+        mi = m.reshape(K, n, 3)
+        tau = np.einsum("kni,kni->kn", mi, mi)
+        nrm = np.sqrt(np.maximum(tau, _NORM_EPS**2))
+        nh = mi / nrm[:, :, None]
+        b = self.r[None] + self.l[None, :, None] * nh  # body-frame offsets (K, N, 3)
+        d = b[:, self.pi] - b[:, self.pj]
+        sep = np.einsum("kpi,kpi->kp", d, d)
+        if self.n_obs:
+            Rb, dRb_dq, Rq = self._rotate(q, b)
+            x = p[:, None, :] + Rb  # world quad positions (K, N, 3)
+            e = (x[:, None, :, :] - self.obs_c[None, :, None, :]) * self.obs_mask[None, :, None, :]  # (K, O, N, 3)
+            clr = np.einsum("koni,koni->kon", e, e).reshape(K, -1)
+            g = np.concatenate([tau, sep, clr], axis=1)
+        else:
+            g = np.concatenate([tau, sep], axis=1)
+        if not jac:
+            return g
+        # dm/d[p, q, U]   (K, 3N, 7 + nu)
+        Dm = np.zeros((K, 3 * n, 7 + nu))
+        dfb_dw = 2.0 * (w[:, None] * F - vxF)  # (K, 3)
+        eye3 = np.eye(3)
+        dfb_dv = 2.0 * (vF[:, None, None] * eye3 + v[:, :, None] * F[:, None, :] - F[:, :, None] * v[:, None, :]
+                        + w[:, None, None] * _hat(F))
+        dfb_dq = np.concatenate([dfb_dw[:, :, None], dfb_dv], axis=2)  # (K, 3, 4)
+        RT = (s[:, None, None] * eye3 + 2.0 * v[:, :, None] * v[:, None, :] - 2.0 * w[:, None, None] * _hat(v))
+        Dm[:, :, 3:7] = self.AF @ dfb_dq
+        Dm[:, :, 7:10] = self.AF @ RT
+        Dm[:, :, 10:13] = self.AM
+        Dm[:, :, 13:] = self.Nl
+        Dmi = Dm.reshape(K, n, 3, 7 + nu)
+        Jtau = 2.0 * np.einsum("kni,knij->knj", mi, Dmi)
+        Pi = (eye3 - nh[..., :, None] * nh[..., None, :]) / nrm[:, :, None, None]
+        Db = self.l[None, :, None, None] * (Pi @ Dmi)  # (K, N, 3, 7 + nu)
+        Jsep = 2.0 * np.einsum("kpi,kpij->kpj", d, Db[:, self.pi] - Db[:, self.pj])
+        if not self.n_obs:
+            return g, np.concatenate([Jtau, Jsep], axis=1)
+        Dx = Rq[:, None] @ Db  # (K, N, 3, 7 + nu)
+        Dx[:, :, :, 0:3] += eye3
+        Dx[:, :, :, 3:7] += dRb_dq
+        De = self.obs_mask[None, :, None, :, None] * Dx[:, None]  # (K, O, N, 3, 7+nu)
+        Jclr = 2.0 * np.einsum("koni,konij->konj", e, De).reshape(K, -1, 7 + nu)
+        return g, np.concatenate([Jtau, Jsep, Jclr], axis=1)
+
+    @staticmethod
+    def _rotate(q: np.ndarray, b: np.ndarray):
+        """``R(q) b`` for b (K, N, 3), its q-Jacobian (K, N, 3, 4) and ``R(q)`` (K, 3, 3)."""
+        w, v = q[:, 0], q[:, 1:]
+        s = w * w - np.einsum("ki,ki->k", v, v)
+        vb = np.einsum("ki,kni->kn", v, b)
+        vxb = cross(v[:, None, :], b)
+        Rb = s[:, None, None] * b + 2.0 * vb[:, :, None] * v[:, None, :] + 2.0 * w[:, None, None] * vxb
+        dw = 2.0 * (w[:, None, None] * b + vxb)
+        eye3 = np.eye(3)
+        dv = 2.0 * (vb[:, :, None, None] * eye3 + v[:, None, :, None] * b[:, :, None, :]
+                    - b[:, :, :, None] * v[:, None, None, :] - w[:, None, None, None] * _hat(b))
+        dq = np.concatenate([dw[..., None], dv], axis=3)
+        R = s[:, None, None] * eye3 + 2.0 * v[:, :, None] * v[:, None, :] + 2.0 * w[:, None, None] * _hat(v)
+        return Rb, dq, R
+
+    def payload_clearance(self, p: np.ndarray, jac: bool = True):
+        """Squared clearance of the payload to every obstacle: (K, O) and (K, O, 3)."""
+        e = (p[:, None, :] - self.obs_c[None]) * self.obs_mask[None]
+        g = np.einsum("koi,koi->ko", e, e)
+        if not jac:
+            return g
+        return g, 2.0 * e * self.obs_mask[None]
+
+
+# --------------------------------------------------------------------------- programs
+
+
+def _rot_block(G: np.ndarray) -> np.ndarray:
+    """Defect Jacobian blocks (K, 7, 17) over ``[S_k, S_k+1, M_k]`` from ``∂S⁺/∂[S, M]``."""
+    K = G.shape[0]
+    blk = np.empty((K, 7, 17))
+    blk[:, :, 0:7] = -G[:, :, :7]
+    blk[:, :, 7:14] = np.eye(7)
+    blk[:, :, 14:17] = -G[:, :, 7:]
+    return blk
+
+
+def _chunks(n_items: int, per_item_vars: int, target: int | None = None) -> list[tuple[int, int]]:
+    """Split ``range(n_items)`` into contiguous chunks of about ``target`` variables."""
+    target = CHUNK_VARS if target is None else target
+    size = max(1, int(round(target / max(per_item_vars, 1))))
+    n_chunks = max(1, int(math.ceil(n_items / size)))
+    edges = np.linspace(0, n_items, n_chunks + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
+class _BlockEvaluator:
+    """A pydrake constraint function for one chunk of stages.
+
+    ``fn(z_local) -> (values (K, r), blocks (K, r, c))`` computes values and
+    per-stage Jacobian blocks; ``rows``/``cols`` (K, r, c) place every block
+    entry in the chunk's dense Jacobian. AutoDiff inputs are evaluated with
+    numpy and returned as ``InitializeAutoDiff(value, J)``.
+    """
+
+    def __init__(self, fn, n_vars: int, n_out: int, rows: np.ndarray, cols: np.ndarray,
+                 scale: np.ndarray, counter: list | None = None):
+        # The program's variables are y = z / scale; fn works on z.
+        self.fn = fn
+        self.n_vars = n_vars
+        self.n_out = n_out
+        rows = np.asarray(rows).ravel()
+        cols = np.asarray(cols).ravel()
+        self.flat = rows * n_vars + cols
+        self.scale = np.asarray(scale, dtype=float)
+        self.block_scale = self.scale[cols]
+        self.counter = counter
+        # Exact structural pattern: only entries that can be nonzero.
+        self.pattern = list(zip(rows.tolist(), cols.tolist()))
+
+    def __call__(self, z):
+        if z.dtype != object:
+            return self.fn(np.asarray(z, dtype=float) * self.scale, False).ravel()
+        if self.counter is not None:
+            self.counter[0] += 1
+        val, blocks = self.fn(ExtractValue(z).ravel() * self.scale, True)
+        J = np.zeros(self.n_out * self.n_vars)
+        J[self.flat] = blocks.ravel() * self.block_scale
+        J = J.reshape(self.n_out, self.n_vars)
+        d0, d1 = z[0].derivatives(), z[-1].derivatives()
+        if not (d0.size == self.n_vars and d0[0] == 1.0 and d1[-1] == 1.0):
+            J = J @ ExtractGradient(z)  # a general seed (Drake's solvers pass the identity)
+        return InitializeAutoDiff(val.ravel(), J)
+
+
+class _ProgramBase:
+    """Variables, costs, ``X_0`` and the linear translational dynamics of one horizon."""
+
+    def __init__(self, nmpc: "PayloadNmpc", horizon: int, scale: np.ndarray | None = None):
+        model = nmpc.model
+        self.model = model
+        self.H = H = horizon
+        self.nu = nu = model.nu
+        self.nz = (H + 1) * NX + H * nu
+        # Decision variables y = z / scale, z = [X.ravel(), U.ravel()].
+        self.scale = np.ones(self.nz) if scale is None else np.asarray(scale, dtype=float)
+        prog = MathematicalProgram()
+        self.prog = prog
+        self.z = prog.NewContinuousVariables(self.nz, "y")
+        self.Xi = np.arange((H + 1) * NX).reshape(H + 1, NX)
+        self.Ui = (H + 1) * NX + np.arange(H * nu).reshape(H, nu)
+        # X_0 = x0 (bounds updated every solve).
+        self.x0_con = prog.AddBoundingBoxConstraint(np.zeros(NX), np.zeros(NX), self.z[self.Xi[0]])
+        # Translational dynamics (exact RK4 of a constant force): 6H rows.
+        h, m, g = model.dt, model.mass, model.g
+        rows, cols, vals = [], [], []
+        for k in range(H):
+            for a in range(3):
+                r = 6 * k + a  # p row
+                rows += [r, r, r, r]
+                cols += [self.Xi[k + 1, a], self.Xi[k, a], self.Xi[k, 7 + a], self.Ui[k, a]]
+                vals += [1.0, -1.0, -h, -0.5 * h * h / m]
+                r = 6 * k + 3 + a  # v row
+                rows += [r, r, r]
+                cols += [self.Xi[k + 1, 7 + a], self.Xi[k, 7 + a], self.Ui[k, a]]
+                vals += [1.0, -1.0, -h / m]
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(6 * H, self.nz))
+        beq = np.tile(np.array([0.0, 0.0, -0.5 * h * h * g, 0.0, 0.0, -h * g]), H)
+        self.trans_A = A
+        self.trans_b = beq
+        prog.AddLinearEqualityConstraint(A @ sp.diags(self.scale), beq, self.z)
+        # Per-stage quadratic costs, [X_k, U_k] for k < H and X_H.
+        self.costs = []
+        for k in range(H):
+            idx = np.concatenate([self.Xi[k], self.Ui[k]])
+            n_loc = idx.size
+            b = prog.AddQuadraticCost(np.eye(n_loc), np.zeros(n_loc), 0.0, self.z[idx], is_convex=True)
+            self.costs.append((b, idx))
+        b = prog.AddQuadraticCost(np.eye(NX), np.zeros(NX), 0.0, self.z[self.Xi[H]], is_convex=True)
+        self.costs.append((b, self.Xi[H]))
+        self.cost_Q = [None] * (H + 1)
+        self.cost_b = [None] * (H + 1)
+        self.cost_c = np.zeros(H + 1)
+        self.counter = [0]
+        # Wrench bounds.
+        if nmpc.wrench_bounds is not None:
+            lo, hi = (np.asarray(w, dtype=float) for w in nmpc.wrench_bounds)
+            idx = self.Ui[:, :6].ravel()
+            prog.AddBoundingBoxConstraint(np.tile(lo, H) / self.scale[idx], np.tile(hi, H) / self.scale[idx],
+                                          self.z[idx])
+
+    # ---- costs ------------------------------------------------------------------
+
+    def update_costs(self, nmpc: "PayloadNmpc", Xref: np.ndarray, Uref: np.ndarray) -> None:
+        """Per-stage ``½ zᵀQz + bᵀz + c`` from the reference (H+1, 13) and wrench (H, 6)."""
+        p = nmpc.params
+        wx = np.concatenate([np.full(3, p.q_position), np.zeros(4), np.full(3, p.q_velocity),
+                             np.full(3, p.q_angular_velocity)])
+        wu = np.concatenate([np.full(3, p.r_force), np.full(3, p.r_moment), np.full(self.nu - 6, p.r_lambda)])
+        for k, (binding, idx) in enumerate(self.costs):
+            terminal = k == self.H
+            scale = p.terminal_scale if terminal else 1.0
+            qref = Xref[k, Q_IDX]
+            E = _quat_left(quat_conjugate(qref))[1:, :]
+            Qatt = 2.0 * scale * p.q_attitude * (E.T @ E)
+            zref = Xref[k].copy()
+            zref[Q_IDX] = 0.0
+            w = scale * wx
+            if not terminal:
+                zref = np.concatenate([zref, Uref[k], np.zeros(self.nu - 6)])
+                w = np.concatenate([w, wu])
+            Q = np.diag(2.0 * w)
+            Q[3:7, 3:7] = Qatt
+            b = -2.0 * w * zref
+            c = float(np.sum(w * zref * zref))
+            sl = self.scale[idx]
+            binding.evaluator().UpdateCoefficients(Q * np.outer(sl, sl), b * sl, c, True)
+            self.cost_Q[k], self.cost_b[k], self.cost_c[k] = Q, b, c
+
+    def cost(self, z: np.ndarray) -> float:
+        total = 0.0
+        for k, (_, idx) in enumerate(self.costs):
+            zl = z[idx]
+            total += 0.5 * zl @ self.cost_Q[k] @ zl + self.cost_b[k] @ zl + self.cost_c[k]
+        return float(total)
+
+    # ---- constraint functions on the full variable vector ------------------------
+
+    def _rot_all(self, z: np.ndarray, jac: bool):
+        """Rotational defects (H, 7) and Jacobian blocks (H, 7, 17) over [S_k, S_k+1, M_k]."""
+        X = z[self.Xi]
+        U = z[self.Ui]
+        S = X[:, ROT_COLS]
+        if not jac:
+            return S[1:] - self.model.rot_step(S[:-1], U[:, 3:6], jac=False)
+        Sn, G = self.model.rot_step(S[:-1], U[:, 3:6])
+        return S[1:] - Sn, _rot_block(G)
+
+    def rot_cols(self) -> np.ndarray:
+        """Global columns (H, 17) of the rotational Jacobian blocks."""
+        S = self.Xi[:, ROT_COLS]
+        return np.concatenate([S[:-1], S[1:], self.Ui[:, 3:6]], axis=1)
+
+    def stage_cols(self) -> np.ndarray:
+        return np.concatenate([self.Xi[:-1, :7], self.Ui], axis=1)  # [p, q, U] (H, 7 + nu)
+
+    def violation(self, z: np.ndarray) -> float:
+        """Largest violation of every constraint at ``z``."""
+        m = self.model
+        X = z[self.Xi]
+        U = z[self.Ui]
+        viol = [np.abs(self.trans_A @ z - self.trans_b).max(initial=0.0),
+                np.abs(self._rot_all(z, False)).max(initial=0.0),
+                np.abs(X[0] - self.x0).max()]
+        g = m.stage(X[:-1, P_IDX], X[:-1, Q_IDX], U, jac=False)
+        viol.append(np.maximum(m.stage_lb - g, g - m.stage_ub).max(initial=0.0))
+        if m.n_obs:
+            gp = m.payload_clearance(X[1:, P_IDX], jac=False)
+            viol.append((m.obs_rho[None] ** 2 - gp).max(initial=0.0))
+        return float(max(0.0, max(viol)))
+
+    def set_x0(self, x0: np.ndarray) -> None:
+        self.x0 = x0
+        y0 = x0 / self.scale[self.Xi[0]]
+        self.x0_con.evaluator().set_bounds(y0, y0)
+
+
+class _NlpProgram(_ProgramBase):
+    """The full NLP for SNOPT or IPOPT."""
+
+    def __init__(self, nmpc: "PayloadNmpc", horizon: int, solver_name: str):
+        # SNOPT and IPOPT start from an identity Hessian (quasi-Newton): scaling every variable
+        # by 1/sqrt(its cost curvature) cut SNOPT's evaluations per warm-started solve from ~30
+        # to ~6 (H = 20, N = 4). (Drake's SetVariableScaling does the same for SNOPT only.)
+        super().__init__(nmpc, horizon, nmpc.variable_scaling(horizon))
+        m = self.model
+        H, nu = self.H, self.nu
+        prog = self.prog
+        self.solver_name = solver_name
+        scale = self.scale
+        # Rotational dynamics, chunks of stages [a, b): vars S_a..S_b, M_a..M_{b-1}.
+        S_idx = self.Xi[:, ROT_COLS]
+        for a, b in _chunks(H, 10):
+            K = b - a
+            var_idx = np.concatenate([S_idx[a:b + 1].ravel(), self.Ui[a:b, 3:6].ravel()])
+            kk = np.arange(K)
+            cols = np.concatenate(
+                [7 * kk[:, None] + np.arange(7), 7 * (kk[:, None] + 1) + np.arange(7),
+                 7 * (K + 1) + 3 * kk[:, None] + np.arange(3)], axis=1)  # (K, 17)
+            rows = 7 * kk[:, None] + np.arange(7)  # (K, 7)
+            R = np.broadcast_to(rows[:, :, None], (K, 7, 17))
+            C = np.broadcast_to(cols[:, None, :], (K, 7, 17))
+            fn = self._make_rot_fn(K)
+            ev = _BlockEvaluator(fn, var_idx.size, 7 * K, R, C, scale[var_idx], self.counter if a == 0 else None)
+            bnd = prog.AddConstraint(ev, np.zeros(7 * K), np.zeros(7 * K), self.z[var_idx], "rk4_rotation")
+            bnd.evaluator().SetGradientSparsityPattern(ev.pattern)
+        # Stage inequalities, chunks of stages: vars [p_k, q_k, U_k].
+        ns, nc = m.n_stage, 7 + nu
+        stage_idx = self.stage_cols()
+        for a, b in _chunks(H, nc):
+            K = b - a
+            var_idx = stage_idx[a:b].ravel()
+            kk = np.arange(K)
+            R = np.broadcast_to((ns * kk[:, None] + np.arange(ns))[:, :, None], (K, ns, nc))
+            C = np.broadcast_to((nc * kk[:, None] + np.arange(nc))[:, None, :], (K, ns, nc))
+            # p only enters the obstacle rows: drop the structurally zero entries.
+            keep = np.ones((K, ns, nc), dtype=bool)
+            keep[:, : m.n + m.n_pairs, 0:3] = False
+            ev = _BlockEvaluator(self._make_stage_fn(K, keep), var_idx.size, ns * K, R[keep], C[keep],
+                                 scale[var_idx])
+            lb = np.tile(m.stage_lb, K)
+            ub = np.tile(m.stage_ub, K)
+            bnd = prog.AddConstraint(ev, lb, ub, self.z[var_idx], "cable_stage")
+            bnd.evaluator().SetGradientSparsityPattern(ev.pattern)
+        # Payload clearance on X_1..X_H.
+        if m.n_obs:
+            O = m.n_obs
+            var_idx = self.Xi[1:, P_IDX].ravel()
+            kk = np.arange(H)
+            R = np.broadcast_to((O * kk[:, None] + np.arange(O))[:, :, None], (H, O, 3))
+            C = np.broadcast_to((3 * kk[:, None] + np.arange(3))[:, None, :], (H, O, 3))
+
+            def pay_fn(x, jac, K=H):
+                return m.payload_clearance(x.reshape(K, 3), jac)
+
+            ev = _BlockEvaluator(pay_fn, var_idx.size, O * H, R, C, scale[var_idx])
+            bnd = prog.AddConstraint(ev, np.tile(m.obs_rho**2, H), np.full(O * H, np.inf), self.z[var_idx],
+                                     "payload_clearance")
+            bnd.evaluator().SetGradientSparsityPattern(ev.pattern)
+        if solver_name == "snopt":
+            self.solver = SnoptSolver()
+        else:
+            self.solver = IpoptSolver()
+        self.options = nmpc._solver_options(solver_name, self.nz)
+
+    def _make_rot_fn(self, K: int):
+        model = self.model
+
+        def fn(x, jac):
+            S = x[: 7 * (K + 1)].reshape(K + 1, 7)
+            M = x[7 * (K + 1):].reshape(K, 3)
+            if not jac:
+                return S[1:] - model.rot_step(S[:-1], M, jac=False)
+            Sn, G = model.rot_step(S[:-1], M)
+            return S[1:] - Sn, _rot_block(G)
+
+        return fn
+
+    def _make_stage_fn(self, K: int, keep: np.ndarray):
+        model = self.model
+        nc = 7 + self.nu
+
+        def fn(x, jac):
+            Z = x.reshape(K, nc)
+            if not jac:
+                return model.stage(Z[:, :3], Z[:, 3:7], Z[:, 7:], jac=False)
+            g, Jb = model.stage(Z[:, :3], Z[:, 3:7], Z[:, 7:])
+            return g, Jb[keep]
+
+        return fn
+
+    def solve(self, z_init: np.ndarray, max_iterations: int):
+        self.counter[0] = 0
+        result = self.solver.Solve(self.prog, z_init / self.scale, self.options)
+        z = result.GetSolution(self.z) * self.scale
+        if self.solver_name == "snopt":
+            info = int(result.get_solver_details().info)
+            ok = info in (1, 2, 3)
+            status = f"snopt info {info} ({result.get_solution_result().name})"
+        else:
+            det = result.get_solver_details()
+            ok = result.is_success()
+            status = f"ipopt {det.ConvertStatusToString()}"
+        return z, ok, status, self.counter[0]
+
+
+class _SqpProgram(_ProgramBase):
+    """The QP of one SQP iteration (OSQP): exact cost, linearised constraints."""
+
+    def __init__(self, nmpc: "PayloadNmpc", horizon: int):
+        super().__init__(nmpc, horizon)
+        m = self.model
+        H, nu = self.H, self.nu
+        prog = self.prog
+        # Rotational dynamics: 7H rows, blocks (H, 7, 17).
+        self.rot_pattern = _CscPattern(np.broadcast_to((7 * np.arange(H)[:, None] + np.arange(7))[:, :, None],
+                                                       (H, 7, 17)),
+                                       np.broadcast_to(self.rot_cols()[:, None, :], (H, 7, 17)), 7 * H, self.nz)
+        self.rot_con = prog.AddLinearEqualityConstraint(self.rot_pattern.matrix(np.ones(self.rot_pattern.nnz)),
+                                                        np.zeros(7 * H), self.z)
+        ns, nc = m.n_stage, 7 + nu
+        keep = np.ones((H, ns, nc), dtype=bool)
+        keep[:, : m.n + m.n_pairs, 0:3] = False
+        self.stage_keep = keep
+        R = np.broadcast_to((ns * np.arange(H)[:, None] + np.arange(ns))[:, :, None], (H, ns, nc))
+        C = np.broadcast_to(self.stage_cols()[:, None, :], (H, ns, nc))
+        self.stage_pattern = _CscPattern(R[keep], C[keep], ns * H, self.nz)
+        self.stage_lb = np.tile(m.stage_lb, H)
+        self.stage_ub = np.tile(m.stage_ub, H)
+        self.stage_con = prog.AddLinearConstraint(self.stage_pattern.matrix(np.ones(self.stage_pattern.nnz)),
+                                                  self.stage_lb, self.stage_ub, self.z)
+        if m.n_obs:
+            O = m.n_obs
+            R = np.broadcast_to((O * np.arange(H)[:, None] + np.arange(O))[:, :, None], (H, O, 3))
+            C = np.broadcast_to(self.Xi[1:, None, 0:3], (H, O, 3))
+            self.pay_pattern = _CscPattern(R, C, O * H, self.nz)
+            self.pay_lb = np.tile(m.obs_rho**2, H)
+            self.pay_con = prog.AddLinearConstraint(self.pay_pattern.matrix(np.ones(self.pay_pattern.nnz)),
+                                                    self.pay_lb, np.full(O * H, np.inf), self.z)
+        self.solver = OsqpSolver()
+        self.options = nmpc._solver_options("osqp", self.nz)
+        self.options_converge = nmpc._solver_options("osqp-converge", self.nz)
+
+    def linearise(self, z: np.ndarray) -> None:
+        """Update the QP's constraints to the linearisation about ``z``."""
+        m = self.model
+        d, blk = self._rot_all(z, True)
+        A = self.rot_pattern.matrix(blk)
+        self.rot_con.evaluator().UpdateCoefficients(A, A @ z - d.ravel())
+        X = z[self.Xi]
+        U = z[self.Ui]
+        g, Jb = m.stage(X[:-1, P_IDX], X[:-1, Q_IDX], U)
+        A = self.stage_pattern.matrix(Jb[self.stage_keep])
+        off = A @ z - g.ravel()
+        self.stage_con.evaluator().UpdateCoefficients(A, self.stage_lb + off, self.stage_ub + off)
+        if m.n_obs:
+            gp, Jp = m.payload_clearance(X[1:, P_IDX])
+            A = self.pay_pattern.matrix(Jp)
+            off = A @ z - gp.ravel()
+            self.pay_con.evaluator().UpdateCoefficients(A, self.pay_lb + off, np.full(off.size, np.inf))
+
+    def solve(self, z_init: np.ndarray, iterations: int, converge: bool, tol: float):
+        z = z_init.copy()
+        options = self.options_converge if converge else self.options
+        ok = True
+        status = "osqp sqp"
+        n_qp = 0
+        step = np.inf
+        for it in range(iterations):
+            self.linearise(z)
+            result = self.solver.Solve(self.prog, z, options)
+            n_qp += 1
+            if not result.is_success():
+                ok = False
+                status = f"osqp qp {n_qp} failed ({result.get_solution_result().name})"
+                break
+            zn = result.GetSolution(self.z)
+            step = float(np.abs(zn - z).max())
+            z = zn
+            if converge and step < tol:
+                break
+        if ok:
+            status = f"osqp sqp: {n_qp} qp, last step {step:.2e}"
+        return z, ok, status, n_qp
+
+
+class _CscPattern:
+    """A fixed sparsity pattern; ``matrix(values)`` builds the CSC matrix quickly."""
+
+    def __init__(self, rows, cols, n_rows: int, n_cols: int):
+        rows = np.asarray(rows).ravel()
+        cols = np.asarray(cols).ravel()
+        self.nnz = rows.size
+        self.shape = (n_rows, n_cols)
+        order = np.lexsort((rows, cols))  # column-major
+        self.order = order
+        self.indices = rows[order].astype(np.int32)
+        counts = np.bincount(cols, minlength=n_cols)
+        self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+
+    def matrix(self, values) -> sp.csc_matrix:
+        data = np.asarray(values, dtype=float).ravel()[self.order]
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+
+# --------------------------------------------------------------------------- NMPC
+
+
+class PayloadNmpc:
+    """NMPC of the payload pose with the wrench and null-space coefficients as inputs.
+
+    Args:
+        scenario: the scenario; uses ``system``, ``reference``, ``nmpc``
+            (:class:`~drake_etnmpc.scenario.NmpcParams`) and ``obstacles``.
+        solver: ``"snopt"``, ``"ipopt"`` or ``"osqp"`` (SQP); default
+            ``scenario.nmpc.solver``.
+        horizon: the largest horizon (steps); default ``scenario.nmpc.horizon``.
+        wrench_bounds: optional ``(lower (6,), upper (6,))`` bounds on
+            ``[F, M]`` at every stage.
+        solver_options: extra options for the solver (names as the solver
+            spells them), overriding the defaults of :meth:`_solver_options`.
+
+    Attributes:
+        n_lambda: ``3N - 6``.
+        max_horizon: the largest horizon.
+        dt: step (s).
+        last_plan: the last returned :class:`Plan` (or None).
+    """
+
+    def __init__(self, scenario: Scenario, *, solver: str | None = None, horizon: int | None = None,
+                 wrench_bounds=None, solver_options: dict | None = None):
+        self.scenario = scenario
+        self.params: NmpcParams = scenario.nmpc
+        self.solver = (solver or self.params.solver).lower()
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver {solver!r}: must be one of {', '.join(SOLVERS)}")
+        self.max_horizon = int(horizon if horizon is not None else self.params.horizon)
+        if self.max_horizon < 1:
+            raise ValueError(f"horizon {horizon}: must be at least 1")
+        self.dt = float(self.params.dt)
+        self.model = _Model(scenario)
+        self.n_lambda = self.model.n_lambda
+        self.n_inputs = self.model.nu
+        self.wrench_bounds = wrench_bounds
+        self.extra_options = dict(solver_options or {})
+        self.reference = make_reference(scenario.reference)
+        self._programs: dict[int, _ProgramBase] = {}
+        self.build_time_s: dict[int, float] = {}
+        self.last_plan: Plan | None = None
+
+    # ---- programs ---------------------------------------------------------------
+
+    def program(self, horizon: int) -> _ProgramBase:
+        """The (cached) program of ``horizon`` steps, built on first use."""
+        prog = self._programs.get(horizon)
+        if prog is None:
+            t0 = time.perf_counter()
+            if self.solver == "osqp":
+                prog = _SqpProgram(self, horizon)
+            else:
+                prog = _NlpProgram(self, horizon, self.solver)
+            self._programs[horizon] = prog
+            self.build_time_s[horizon] = time.perf_counter() - t0
+        return prog
+
+    def variable_scaling(self, horizon: int) -> np.ndarray:
+        """``1/sqrt(cost curvature)`` of every decision variable ``[X.ravel(), U.ravel()]``."""
+        p = self.params
+        wx = 2.0 * np.concatenate([np.full(3, p.q_position), np.full(4, p.q_attitude), np.full(3, p.q_velocity),
+                                   np.full(3, p.q_angular_velocity)])
+        wu = 2.0 * np.concatenate([np.full(3, p.r_force), np.full(3, p.r_moment), np.full(self.n_lambda, p.r_lambda)])
+        WX = np.tile(wx, (horizon + 1, 1))
+        WX[-1] *= max(p.terminal_scale, 1e-6)
+        d = np.concatenate([WX.ravel(), np.tile(wu, horizon)])
+        return 1.0 / np.sqrt(np.maximum(d, 1e-2))
+
+    def _solver_options(self, which: str, n_vars: int) -> SolverOptions:
+        opts = SolverOptions()
+        p = self.params
+        if which == "snopt":
+            sid = SnoptSolver().solver_id()
+            defaults = {
+                "Major optimality tolerance": 1e-5,
+                "Major feasibility tolerance": 1e-6,
+                "Minor feasibility tolerance": 1e-6,
+                "Major iterations limit": int(p.max_iterations),
+                "Iterations limit": 100000,
+                "Superbasics limit": int(n_vars + 1),
+                # Drake starts SNOPT cold each solve; letting one QP add all superbasics at
+                # once (default 99) saved ~one major iteration (~20 %).
+                "New superbasics limit": int(n_vars + 1),
+            }
+        elif which == "ipopt":
+            sid = IpoptSolver().solver_id()
+            defaults = {
+                "tol": 1e-6,
+                "constr_viol_tol": 1e-6,
+                "acceptable_tol": 1e-4,
+                "max_iter": int(p.max_iterations),
+                "print_level": 0,
+                "sb": "yes",
+                # Warm-started solves: a small monotone barrier and no least-squares multiplier
+                # estimate; SPRAL with METIS ordering and no matching scaling (the default
+                # matching-based ordering/scaling cost ~10 ms per factorization here).
+                "mu_strategy": "monotone",
+                "mu_init": 1e-3,
+                "constr_mult_init_max": 0.0,
+                "spral_order": "metis",
+                "spral_scaling": "none",
+                "spral_use_gpu": "no",
+                "spral_nemin": 4,
+            }
+        else:
+            sid = OsqpSolver().solver_id()
+            converge = which == "osqp-converge"
+            defaults = {
+                "eps_abs": 1e-7 if converge else 1e-5,
+                "eps_rel": 1e-7 if converge else 1e-5,
+                "max_iter": 20000 if converge else 4000,
+                "polishing": 1 if converge else 0,
+                "warm_starting": 1,
+                "verbose": 0,
+            }
+            which = "osqp"
+        for k, v in {**defaults, **self.extra_options}.items():
+            opts.SetOption(sid, k, v)
+        return opts
+
+    # ---- solve ------------------------------------------------------------------
+
+    def references(self, t: float, horizon: int):
+        """Reference states (H+1, 13) and wrenches (H, 6) at ``t + k dt``."""
+        ts = t + self.dt * np.arange(horizon + 1)
+        ref = self.reference.evaluate_many(ts)
+        Xref = ref.state()
+        Uref = wrench_reference(self.scenario.system, ref)[:-1]
+        return Xref, Uref
+
+    def warm_start(self, t: float, x0: np.ndarray, horizon: int, Xref: np.ndarray, Uref: np.ndarray):
+        """Initial guess (X (H+1, 13), U (H, nu)): the shifted last plan, else the reference."""
+        H = horizon
+        nu = self.n_inputs
+        X = np.empty((H + 1, NX))
+        U = np.empty((H, nu))
+        plan = self.last_plan
+        shift = None
+        if plan is not None:
+            s = (t - plan.t0) / self.dt
+            shift = int(round(s))
+            if abs(s - shift) > 1e-6 or shift < 0 or shift >= plan.horizon:
+                shift = None
+        if shift is None:
+            X[:] = Xref
+            U[:, :6] = Uref
+            U[:, 6:] = 0.0
+            X[0] = x0
+            for k in range(H):  # roll the reference wrench out from x0
+                X[k + 1] = self.model.step(X[k], U[k])[0]
+            return X, U
+        n_old = plan.horizon - shift  # stages of the old plan that remain
+        n_keep = min(n_old, H)
+        U[:n_keep] = plan.inputs[shift:shift + n_keep]
+        X[: n_keep + 1] = plan.states[shift:shift + n_keep + 1]
+        lam = plan.inputs[-1, 6:]
+        if np.dot(X[0, Q_IDX], x0[Q_IDX]) < 0:
+            X[:, Q_IDX] *= -1.0
+        for k in range(n_keep, H):
+            U[k, :6] = Uref[k]
+            U[k, 6:] = lam
+            X[k + 1] = self.model.step(X[k], U[k])[0]
+        X[0] = x0
+        return X, U
+
+    def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False) -> Plan:
+        """Solve the OCP from state ``x0`` at time ``t``.
+
+        Args:
+            t: current time (s); the reference is sampled at ``t + k dt``.
+            x0: measured payload state (13,).
+            horizon: steps, ``1 ≤ horizon ≤ max_horizon`` (default the maximum).
+            converge: SQP only: iterate QPs until the step is below
+                ``sqp_tolerance`` (up to ``max_iterations``) instead of
+                ``sqp_iterations`` QPs.
+
+        Returns:
+            A :class:`Plan`; ``success`` is False (and ``status`` says why)
+            when the solver failed, hit a limit or left a constraint violated.
+        """
+        t_start = time.perf_counter()
+        H = self.max_horizon if horizon is None else int(horizon)
+        if not 1 <= H <= self.max_horizon:
+            raise ValueError(f"horizon {horizon}: must be in 1..{self.max_horizon}")
+        x0 = np.asarray(x0, dtype=float).copy()
+        Xref, Uref = self.references(t, H)
+        if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
+            X = np.repeat(Xref[:1], H + 1, axis=0)
+            U = np.zeros((H, self.n_inputs))
+            return self._plan(t, X, U, H, float("nan"), False, "invalid initial state", 0, t_start, float("nan"))
+        x0[Q_IDX] = quat_normalize(x0[Q_IDX])
+        Xg, Ug = self.warm_start(t, x0, H, Xref, Uref)
+        try:
+            prog = self.program(H)
+            prog.set_x0(x0)
+            prog.update_costs(self, Xref, Uref)
+            z0 = np.concatenate([Xg.ravel(), Ug.ravel()])
+            if self.solver == "osqp":
+                iters = self.params.max_iterations if converge else self.params.sqp_iterations
+                z, ok, status, n_it = prog.solve(z0, iters, converge, self.sqp_tolerance)
+            else:
+                z, ok, status, n_it = prog.solve(z0, self.params.max_iterations)
+            if not np.all(np.isfinite(z)):
+                z, ok, status = z0, False, status + "; non-finite solution, warm start returned"
+            viol = prog.violation(z)
+            tol = self.feasibility_tolerance if (self.solver != "osqp" or converge) else self.rti_tolerance
+            if ok and viol > tol:
+                ok = False
+                status += f"; constraint violation {viol:.2e} > {tol:.0e}"
+            cost = prog.cost(z)
+        except Exception as e:  # never let solver trouble reach the simulation
+            z, ok, status, n_it = np.concatenate([Xg.ravel(), Ug.ravel()]), False, f"error: {e}", 0
+            viol, cost = float("nan"), float("nan")
+            prog = None
+        nx = (H + 1) * NX
+        X = z[:nx].reshape(H + 1, NX)
+        U = z[nx:].reshape(H, self.n_inputs)
+        return self._plan(t, X, U, H, cost, ok, status, n_it, t_start, viol)
+
+    #: Largest constraint violation of a successful NLP / converged SQP solution.
+    feasibility_tolerance = 1e-4
+    #: Largest nonlinear-constraint violation accepted after the real-time iterations.
+    rti_tolerance = 1e-2
+    #: SQP convergence: largest step (max-norm) of the last QP.
+    sqp_tolerance = 1e-6
+
+    def _plan(self, t, X, U, H, cost, ok, status, n_it, t_start, viol) -> Plan:
+        plan = Plan(t0=float(t), dt=self.dt, states=X.copy(), inputs=U.copy(), horizon=H, cost=cost,
+                    success=bool(ok), status=status, iterations=int(n_it),
+                    solve_time_s=time.perf_counter() - t_start, solver=self.solver, max_violation=viol)
+        if np.all(np.isfinite(plan.states)) and np.all(np.isfinite(plan.inputs)):
+            self.last_plan = plan
+        return plan
+
+    def reset(self) -> None:
+        """Forget the last plan (the next solve starts from the reference)."""
+        self.last_plan = None
