@@ -299,31 +299,41 @@ def hover_state(system: SystemParams, position=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 
 def configure_simulator(simulator, *, accuracy: float = 1e-4, fixed_step: float | None = None,
-                        integrator: str = "runge_kutta3"):
-    """Apply the recommended integrator settings for the cable plant.
+                        integrator: str = "runge_kutta3", context_accuracy: float = 1e-3,
+                        max_step: float = 0.05):
+    """Apply integrator settings suited to the cable plant; returns the integrator.
 
-    The witness functions of the cable plant need ``context.SetAccuracy`` (it
-    sets the witness isolation window, ``0.01 accuracy`` seconds for
-    error-controlled integration); without it Drake throws at the first
-    slack-to-taut event.
+    Two accuracies, because Drake uses them for different things:
+
+    * ``accuracy`` -- the integrator's target accuracy (error-controlled
+      schemes only);
+    * ``context_accuracy`` -- ``context.SetAccuracy``, which Drake 1.51 uses
+      only for witness isolation: a cable event is located to within
+      ``0.01 context_accuracy`` seconds (error-controlled) or
+      ``0.01 context_accuracy h`` (fixed step h). The default 1e-3 gives
+      1e-5 s, i.e. a cable overshoots its length by at most ``ṡ × 1e-5 s``
+      before its jerk (1e-5 m at 1 m/s). Without a context accuracy Drake
+      throws at the first slack-to-taut event (error-controlled) or applies
+      it at the end of the step (fixed step).
 
     Args:
         simulator: a ``Simulator`` whose root context holds the plant.
-        accuracy: integrator target accuracy and context accuracy.
-        fixed_step: when given, fixed-step integration with this step (s);
-            otherwise error-controlled.
-        integrator: a ``pydrake.systems.analysis.ResetIntegratorFromFlags``
-            scheme name (``runge_kutta2``, ``runge_kutta3``, ...).
+        accuracy: integrator target accuracy.
+        fixed_step: when given, fixed-step integration with this step (s).
+        integrator: a ``ResetIntegratorFromFlags`` scheme name
+            (``runge_kutta2``, ``runge_kutta3``, ``runge_kutta5``, ...).
+        context_accuracy: see above.
+        max_step: largest step (s) of error-controlled integration; 0.05 s
+            keeps ``ω h ≤ 1`` for the Baumgarte modes (an exact equilibrium
+            gives the error control nothing to react to).
 
     Returns:
         The simulator's integrator.
     """
     from pydrake.systems.analysis import ResetIntegratorFromFlags
 
-    context = simulator.get_mutable_context()
-    context.SetAccuracy(accuracy)
-    max_step = fixed_step if fixed_step is not None else 0.1
-    integ = ResetIntegratorFromFlags(simulator, integrator, max_step)
+    simulator.get_mutable_context().SetAccuracy(context_accuracy)
+    integ = ResetIntegratorFromFlags(simulator, integrator, fixed_step if fixed_step is not None else max_step)
     if fixed_step is not None:
         integ.set_fixed_step_mode(True)
         return integ
@@ -378,7 +388,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     ``|d_i| − l_i ≥ −slack_tolerance``), which also applies the jerk so that
     the initial velocities stretch no taut cable; set the continuous state
     before ``Simulator.Initialize()``. Witness isolation needs
-    ``context.SetAccuracy(...)`` (:func:`configure_simulator`).
+    ``context.SetAccuracy(...)``; :func:`configure_simulator` sets it.
 
     Quaternions: normalised inside the derivative, plus a term
     ``−k (|q|² − 1) q`` (k = 1 /s) that pulls the state's norm back to one;
