@@ -35,7 +35,10 @@ State ``X = [p, q, v, Ω]`` (13, DESIGN.md section 1), input
   frame quantities ``r_i + l_i RLᵀμ_i/|μ_i|``. Stage ``k`` uses ``X_k``
   (attitude, position) with ``U_k``; the payload's own obstacle clearance
   is imposed on ``X_1 ... X_H`` (``X_0`` is measured, not decided).
-  Bounds are imposed on squared norms (smooth); ``S`` is ``diag(1,1,0)``
+  Bounds are imposed on the norms themselves (smooth wherever the bounds
+  hold, since every lower bound is positive; their linearisations have unit
+  gradients, unlike squared norms, whose linearisation at a point 2 cm from an
+  obstacle's axis asked the SQP for a 1.5 m step); ``S`` is ``diag(1,1,0)``
   for a vertical cylinder and the identity for a sphere; ``ρ_o`` is the
   radius plus ``max(obstacle.margin, nmpc.obstacle_margin)``.
 * ``R(q)`` inside the constraints is the homogeneous quadratic form of the
@@ -257,11 +260,11 @@ class _Model:
         # Rows of one stage's inequality block: tensions, separations, quad clearances.
         self.n_stage = self.n + self.n_pairs + self.n * self.n_obs
         self.stage_lb = np.concatenate(
-            [np.full(self.n, nm.tension_min**2), np.full(self.n_pairs, nm.separation_min**2),
-             np.repeat(self.obs_rho**2, self.n)]
+            [np.full(self.n, nm.tension_min), np.full(self.n_pairs, nm.separation_min),
+             np.repeat(self.obs_rho, self.n)]
         )
         self.stage_ub = np.concatenate(
-            [np.full(self.n, nm.tension_max**2), np.full(self.n_pairs, nm.separation_max**2),
+            [np.full(self.n, nm.tension_max), np.full(self.n_pairs, nm.separation_max),
              np.full(self.n * self.n_obs, np.inf)]
         )
         self._B = np.zeros((7, 3))
@@ -357,8 +360,8 @@ class _Model:
 
         Returns:
             ``g`` (K, n_stage) and, with ``jac``, ``∂g/∂[p, q, U]``
-            (K, n_stage, 7 + nu). Rows: ``|μ_i|²`` (N), ``|x_i - x_j|²``
-            (pairs), then per obstacle the squared clearance of every quad.
+            (K, n_stage, 7 + nu). Rows: ``|μ_i|`` (N), ``|x_i - x_j|``
+            (pairs), then per obstacle the clearance ``|S (x_i - c)|`` of every quad.
         """
         K = p.shape[0]
         n, nu = self.n, self.nu
@@ -370,20 +373,19 @@ class _Model:
         fb = s[:, None] * F + 2.0 * vF[:, None] * v - 2.0 * w[:, None] * vxF  # R(q)ᵀ F
         m = fb @ self.AF.T + M @ self.AM.T + lam @ self.Nl.T  # (K, 3N)
         mi = m.reshape(K, n, 3)
-        tau = np.einsum("kni,kni->kn", mi, mi)
-        nrm = np.sqrt(np.maximum(tau, _NORM_EPS**2))
+        nrm = np.sqrt(np.maximum(np.einsum("kni,kni->kn", mi, mi), _NORM_EPS**2))
         nh = mi / nrm[:, :, None]
         b = self.r[None] + self.l[None, :, None] * nh  # body-frame offsets (K, N, 3)
         d = b[:, self.pi] - b[:, self.pj]
-        sep = np.einsum("kpi,kpi->kp", d, d)
+        sep = np.sqrt(np.maximum(np.einsum("kpi,kpi->kp", d, d), _NORM_EPS**2))
         if self.n_obs:
             Rb, dRb_dq, Rq = self._rotate(q, b)
             x = p[:, None, :] + Rb  # world quad positions (K, N, 3)
             e = (x[:, None, :, :] - self.obs_c[None, :, None, :]) * self.obs_mask[None, :, None, :]  # (K, O, N, 3)
-            clr = np.einsum("koni,koni->kon", e, e).reshape(K, -1)
-            g = np.concatenate([tau, sep, clr], axis=1)
+            clr = np.sqrt(np.maximum(np.einsum("koni,koni->kon", e, e), _NORM_EPS**2))
+            g = np.concatenate([nrm, sep, clr.reshape(K, -1)], axis=1)
         else:
-            g = np.concatenate([tau, sep], axis=1)
+            g = np.concatenate([nrm, sep], axis=1)
         if not jac:
             return g
         # dm/d[p, q, U]   (K, 3N, 7 + nu)
@@ -399,17 +401,17 @@ class _Model:
         Dm[:, :, 10:13] = self.AM
         Dm[:, :, 13:] = self.Nl
         Dmi = Dm.reshape(K, n, 3, 7 + nu)
-        Jtau = 2.0 * np.einsum("kni,knij->knj", mi, Dmi)
+        Jtau = np.einsum("kni,knij->knj", nh, Dmi)
         Pi = (eye3 - nh[..., :, None] * nh[..., None, :]) / nrm[:, :, None, None]
         Db = self.l[None, :, None, None] * (Pi @ Dmi)  # (K, N, 3, 7 + nu)
-        Jsep = 2.0 * np.einsum("kpi,kpij->kpj", d, Db[:, self.pi] - Db[:, self.pj])
+        Jsep = np.einsum("kpi,kpij->kpj", d / sep[:, :, None], Db[:, self.pi] - Db[:, self.pj])
         if not self.n_obs:
             return g, np.concatenate([Jtau, Jsep], axis=1)
         Dx = Rq[:, None] @ Db  # (K, N, 3, 7 + nu)
         Dx[:, :, :, 0:3] += eye3
         Dx[:, :, :, 3:7] += dRb_dq
         De = self.obs_mask[None, :, None, :, None] * Dx[:, None]  # (K, O, N, 3, 7+nu)
-        Jclr = 2.0 * np.einsum("koni,konij->konj", e, De).reshape(K, -1, 7 + nu)
+        Jclr = np.einsum("koni,konij->konj", e / clr[..., None], De).reshape(K, -1, 7 + nu)
         return g, np.concatenate([Jtau, Jsep, Jclr], axis=1)
 
     @staticmethod
@@ -429,12 +431,12 @@ class _Model:
         return Rb, dq, R
 
     def payload_clearance(self, p: np.ndarray, jac: bool = True):
-        """Squared clearance of the payload to every obstacle: (K, O) and (K, O, 3)."""
+        """Clearance ``|S (p - c)|`` of the payload to every obstacle: (K, O) and (K, O, 3)."""
         e = (p[:, None, :] - self.obs_c[None]) * self.obs_mask[None]
-        g = np.einsum("koi,koi->ko", e, e)
+        g = np.sqrt(np.maximum(np.einsum("koi,koi->ko", e, e), _NORM_EPS**2))
         if not jac:
             return g
-        return g, 2.0 * e * self.obs_mask[None]
+        return g, e / g[..., None]
 
 
 # --------------------------------------------------------------------------- programs
@@ -609,20 +611,28 @@ class _ProgramBase:
     def stage_cols(self) -> np.ndarray:
         return np.concatenate([self.Xi[:-1, :7], self.Ui], axis=1)  # [p, q, U] (H, 7 + nu)
 
-    def violation(self, z: np.ndarray) -> float:
-        """Largest violation of every constraint at ``z``."""
+    def violation(self, z: np.ndarray, l1: bool = False):
+        """Largest violation of every constraint at ``z``; with ``l1`` also the
+        sum of the violations of the nonlinear constraints (for a merit function)."""
         m = self.model
         X = z[self.Xi]
         U = z[self.Ui]
-        viol = [np.abs(self.trans_A @ z - self.trans_b).max(initial=0.0),
-                np.abs(self._rot_all(z, False)).max(initial=0.0),
-                np.abs(X[0] - self.x0).max()]
+        d = np.abs(self._rot_all(z, False))
         g = m.stage(X[:-1, P_IDX], X[:-1, Q_IDX], U, jac=False)
-        viol.append(np.maximum(m.stage_lb - g, g - m.stage_ub).max(initial=0.0))
-        if m.n_obs:
-            gp = m.payload_clearance(X[1:, P_IDX], jac=False)
-            viol.append((m.obs_rho[None] ** 2 - gp).max(initial=0.0))
-        return float(max(0.0, max(viol)))
+        vs = np.maximum(np.maximum(m.stage_lb - g, g - m.stage_ub), 0.0)
+        vp = np.maximum(m.obs_rho[None] - m.payload_clearance(X[1:, P_IDX], jac=False), 0.0) if m.n_obs \
+            else np.zeros(0)
+        worst = max(np.abs(self.trans_A @ z - self.trans_b).max(initial=0.0), np.abs(X[0] - self.x0).max(),
+                    d.max(initial=0.0), vs.max(initial=0.0), vp.max(initial=0.0))
+        if l1:
+            return float(worst), float(d.sum() + vs.sum() + vp.sum())
+        return float(worst)
+
+    def cost_gradient(self, z: np.ndarray) -> np.ndarray:
+        grad = np.zeros_like(z)
+        for k, (_, idx) in enumerate(self.costs):
+            grad[idx] += self.cost_Q[k] @ z[idx] + self.cost_b[k]
+        return grad
 
     def set_x0(self, x0: np.ndarray) -> None:
         self.x0 = x0
@@ -689,7 +699,7 @@ class _NlpProgram(_ProgramBase):
                 return m.payload_clearance(x.reshape(K, 3), jac)
 
             ev = _BlockEvaluator(pay_fn, var_idx.size, O * H, R, C, scale[var_idx])
-            bnd = prog.AddConstraint(ev, np.tile(m.obs_rho**2, H), np.full(O * H, np.inf), self.z[var_idx],
+            bnd = prog.AddConstraint(ev, np.tile(m.obs_rho, H), np.full(O * H, np.inf), self.z[var_idx],
                                      "payload_clearance")
             bnd.evaluator().SetGradientSparsityPattern(ev.pattern)
         if solver_name == "snopt":
@@ -769,7 +779,7 @@ class _SqpProgram(_ProgramBase):
             R = np.broadcast_to((O * np.arange(H)[:, None] + np.arange(O))[:, :, None], (H, O, 3))
             C = np.broadcast_to(self.Xi[1:, None, 0:3], (H, O, 3))
             self.pay_pattern = _CscPattern(R, C, O * H, self.nz)
-            self.pay_lb = np.tile(m.obs_rho**2, H)
+            self.pay_lb = np.tile(m.obs_rho, H)
             self.pay_con = prog.AddLinearConstraint(self.pay_pattern.matrix(np.ones(self.pay_pattern.nnz)),
                                                     self.pay_lb, np.full(O * H, np.inf), self.z)
         self.solver = OsqpSolver()
@@ -794,29 +804,127 @@ class _SqpProgram(_ProgramBase):
             off = A @ z - gp.ravel()
             self.pay_con.evaluator().UpdateCoefficients(A, self.pay_lb + off, np.full(off.size, np.inf))
 
-    def solve(self, z_init: np.ndarray, iterations: int, converge: bool, tol: float):
+    def set_lagrangian_hessian(self, z: np.ndarray, y_rot: np.ndarray, y_stage: np.ndarray,
+                               y_pay: np.ndarray | None) -> None:
+        """Add the constraints' curvature ``-Σ y_j ∇²g_j`` (Drake's dual signs) to the QP cost.
+
+        The second derivatives are central differences of the analytic Jacobians
+        (stages are independent, so one batched call per direction); every
+        stage's Hessian block (cost plus curvature) is projected onto the PSD
+        cone so the QP stays convex.
+        """
+        m = self.model
+        H = self.H
+        X = z[self.Xi]
+        U = z[self.Ui]
+        nb = NX + self.nu
+        W = np.zeros((H + 1, nb, nb))
+        # Stage inequalities over [p, q, U] (local columns 0..6 and 13..).
+        Z = np.concatenate([X[:-1, :7], U], axis=1)
+        ys = y_stage.reshape(H, -1)
+        loc = np.r_[0:7, 13:nb]
+        for j in range(Z.shape[1]):
+            e = 1e-6 * max(1.0, float(np.abs(Z[:, j]).max()))
+            Zp, Zm = Z.copy(), Z.copy()
+            Zp[:, j] += e
+            Zm[:, j] -= e
+            gp = np.einsum("kr,krc->kc", ys, m.stage(Zp[:, :3], Zp[:, 3:7], Zp[:, 7:])[1])
+            gm = np.einsum("kr,krc->kc", ys, m.stage(Zm[:, :3], Zm[:, 3:7], Zm[:, 7:])[1])
+            W[:H, loc, loc[j]] -= (gp - gm) / (2.0 * e)
+        # Rotational defects d = S⁺ - Φ(S, M): curvature in [q, Ω, M] (local 3..6, 10..12, 16..18).
+        SM = np.concatenate([X[:-1][:, ROT_COLS], U[:, 3:6]], axis=1)
+        yr = y_rot.reshape(H, 7)
+        loc = np.r_[3:7, 10:13, 16:19]
+        for j in range(10):
+            e = 1e-6 * max(1.0, float(np.abs(SM[:, j]).max()))
+            Sp, Sm = SM.copy(), SM.copy()
+            Sp[:, j] += e
+            Sm[:, j] -= e
+            gp = -np.einsum("kr,krc->kc", yr, m.rot_step(Sp[:, :7], Sp[:, 7:])[1])
+            gm = -np.einsum("kr,krc->kc", yr, m.rot_step(Sm[:, :7], Sm[:, 7:])[1])
+            W[:H, loc, loc[j]] -= (gp - gm) / (2.0 * e)
+        # Payload clearance g = |S(p - c)| on p_1..p_H: ∇²g = (S - ĝ ĝᵀ) / g with ĝ = ∇g.
+        if y_pay is not None:
+            yp = y_pay.reshape(H, m.n_obs)
+            g, Jg = m.payload_clearance(X[1:, P_IDX])
+            hess = (m.obs_mask[None, :, :, None] * np.eye(3) - Jg[..., :, None] * Jg[..., None, :]) / g[..., None, None]
+            W[1:, 0:3, 0:3] -= np.einsum("ko,koij->kij", yp, hess)
+        for k, (binding, idx) in enumerate(self.costs):
+            n = idx.size
+            Q = self.cost_Q[k]
+            T = Q + 0.5 * (W[k, :n, :n] + W[k, :n, :n].T)
+            lam, V = np.linalg.eigh(T)
+            T = (V * np.maximum(lam, 0.0)) @ V.T
+            Wp = T - Q
+            binding.evaluator().UpdateCoefficients(T, self.cost_b[k] - Wp @ z[idx], 0.0, True)
+
+    def solve(self, z_init: np.ndarray, min_qps: int, max_qps: int, converge: bool, step_tol: float,
+              viol_tol: float):
+        """SQP from ``z_init``: at least ``min_qps`` QPs, then stop when converged.
+
+        ``converge``: globalised SQP, stop when the full step (max-norm) is
+        below ``step_tol`` and the constraints hold to ``viol_tol``. From the
+        second QP on, the QP Hessian includes the constraints' curvature at the
+        last multipliers (:meth:`set_lagrangian_hessian`); steps are
+        backtracked on the ℓ1 merit ``cost + ν Σ|violation|`` with ``ν`` above
+        the largest QP multiplier of a nonlinear constraint (tight OSQP
+        tolerances). Otherwise (real-time iteration): full steps, stop as soon
+        as the nonlinear constraint violation is below ``viol_tol``.
+        """
         z = z_init.copy()
         options = self.options_converge if converge else self.options
         ok = True
-        status = "osqp sqp"
         n_qp = 0
         step = np.inf
-        for it in range(iterations):
+        status = ""
+        nu = 1.0
+        alpha = 1.0
+        duals = None
+        for _ in range(max_qps):
             self.linearise(z)
+            if converge and duals is not None:
+                self.set_lagrangian_hessian(z, *duals)
             result = self.solver.Solve(self.prog, z, options)
             n_qp += 1
             if not result.is_success():
                 ok = False
                 status = f"osqp qp {n_qp} failed ({result.get_solution_result().name})"
                 break
-            zn = result.GetSolution(self.z)
-            step = float(np.abs(zn - z).max())
-            z = zn
-            if converge and step < tol:
+            dz = result.GetSolution(self.z) - z
+            step = float(np.abs(dz).max())
+            if not converge:
+                z = z + dz
+                if n_qp >= min_qps and self.violation(z) <= viol_tol:
+                    break
+                continue
+            duals = [result.GetDualSolution(c) for c in self._nonlinear_bindings()]
+            nu = max(nu, 2.0 * max(float(np.abs(y).max(initial=0.0)) for y in duals))
+            if len(duals) == 2:
+                duals.append(None)
+            worst, l1 = self.violation(z, l1=True)
+            if n_qp >= min_qps and step < step_tol and worst <= viol_tol:
                 break
+            phi0 = self.cost(z) + nu * l1
+            slope = float(self.cost_gradient(z) @ dz) - nu * l1
+            alpha = 1.0
+            while alpha > 1e-4:
+                zt = z + alpha * dz
+                if self.cost(zt) + nu * self.violation(zt, l1=True)[1] <= phi0 + 1e-4 * alpha * min(slope, 0.0):
+                    break
+                alpha *= 0.5
+            z = zt
+        if converge:  # back to the plain cost for the next (real-time) solve
+            for k, (binding, idx) in enumerate(self.costs):
+                binding.evaluator().UpdateCoefficients(self.cost_Q[k], self.cost_b[k], self.cost_c[k], True)
         if ok:
-            status = f"osqp sqp: {n_qp} qp, last step {step:.2e}"
+            status = f"osqp sqp: {n_qp} qp, last step {step:.2e}" + ("" if alpha == 1.0 else f" (α {alpha:.2g})")
         return z, ok, status, n_qp
+
+    def _nonlinear_bindings(self):
+        out = [self.rot_con, self.stage_con]
+        if self.model.n_obs:
+            out.append(self.pay_con)
+        return out
 
 
 class _CscPattern:
@@ -934,10 +1042,11 @@ class PayloadNmpc:
                 "max_iter": int(p.max_iterations),
                 "print_level": 0,
                 "sb": "yes",
-                # Warm-started solves: a small monotone barrier and no least-squares multiplier
-                # estimate; SPRAL with METIS ordering and no matching scaling (the default
-                # matching-based ordering/scaling cost ~10 ms per factorization here).
-                "mu_strategy": "monotone",
+                # Adaptive barrier from a small start (monotone: 8 instead of 6 iterations on the
+                # circle, and max-iteration failures next to an obstacle), no least-squares
+                # multiplier estimate; SPRAL with METIS ordering and no matching scaling (the
+                # default matching ordering/scaling cost ~10 ms per factorization here).
+                "mu_strategy": "adaptive",
                 "mu_init": 1e-3,
                 "constr_mult_init_max": 0.0,
                 "spral_order": "metis",
@@ -972,7 +1081,8 @@ class PayloadNmpc:
         return Xref, Uref
 
     def warm_start(self, t: float, x0: np.ndarray, horizon: int, Xref: np.ndarray, Uref: np.ndarray):
-        """Initial guess (X (H+1, 13), U (H, nu)): the shifted last plan, else the reference."""
+        """Initial guess ``(X (H+1, 13), U (H, nu), cold)``: the shifted last plan, else (``cold``)
+        the reference wrench rolled out from ``x0``."""
         H = horizon
         nu = self.n_inputs
         X = np.empty((H + 1, NX))
@@ -991,7 +1101,7 @@ class PayloadNmpc:
             X[0] = x0
             for k in range(H):  # roll the reference wrench out from x0
                 X[k + 1] = self.model.step(X[k], U[k])[0]
-            return X, U
+            return X, U, True
         n_old = plan.horizon - shift  # stages of the old plan that remain
         n_keep = min(n_old, H)
         U[:n_keep] = plan.inputs[shift:shift + n_keep]
@@ -1004,7 +1114,7 @@ class PayloadNmpc:
             U[k, 6:] = lam
             X[k + 1] = self.model.step(X[k], U[k])[0]
         X[0] = x0
-        return X, U
+        return X, U, False
 
     def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False) -> Plan:
         """Solve the OCP from state ``x0`` at time ``t``.
@@ -1032,21 +1142,26 @@ class PayloadNmpc:
             U = np.zeros((H, self.n_inputs))
             return self._plan(t, X, U, H, float("nan"), False, "invalid initial state", 0, t_start, float("nan"))
         x0[Q_IDX] = quat_normalize(x0[Q_IDX])
-        Xg, Ug = self.warm_start(t, x0, H, Xref, Uref)
+        Xg, Ug, cold = self.warm_start(t, x0, H, Xref, Uref)
         try:
             prog = self.program(H)
             prog.set_x0(x0)
             prog.update_costs(self, Xref, Uref)
             z0 = np.concatenate([Xg.ravel(), Ug.ravel()])
             if self.solver == "osqp":
-                iters = self.params.max_iterations if converge else self.params.sqp_iterations
-                z, ok, status, n_it = prog.solve(z0, iters, converge, self.sqp_tolerance)
+                p = self.params
+                if converge or cold:  # a cold start has nothing to iterate in real time from
+                    z, ok, status, n_it = prog.solve(z0, 1, p.max_iterations, True, self.sqp_tolerance,
+                                                     self.feasibility_tolerance)
+                else:
+                    z, ok, status, n_it = prog.solve(z0, p.sqp_iterations, p.sqp_iterations + self.sqp_extra_qps,
+                                                     False, self.sqp_tolerance, self.rti_tolerance)
             else:
                 z, ok, status, n_it = prog.solve(z0, self.params.max_iterations)
             if not np.all(np.isfinite(z)):
                 z, ok, status = z0, False, status + "; non-finite solution, warm start returned"
             viol = prog.violation(z)
-            tol = self.feasibility_tolerance if (self.solver != "osqp" or converge) else self.rti_tolerance
+            tol = self.feasibility_tolerance if (self.solver != "osqp" or converge or cold) else self.rti_tolerance
             if ok and viol > tol:
                 ok = False
                 status += f"; constraint violation {viol:.2e} > {tol:.0e}"
@@ -1063,9 +1178,11 @@ class PayloadNmpc:
     #: Largest constraint violation of a successful NLP / converged SQP solution.
     feasibility_tolerance = 1e-4
     #: Largest nonlinear-constraint violation accepted after the real-time iterations.
-    rti_tolerance = 1e-2
+    rti_tolerance = 1e-3
     #: SQP convergence: largest step (max-norm) of the last QP.
     sqp_tolerance = 1e-6
+    #: Real-time iteration: extra QPs allowed when the violation exceeds ``rti_tolerance``.
+    sqp_extra_qps = 4
 
     def _plan(self, t, X, U, H, cost, ok, status, n_it, t_start, viol) -> Plan:
         plan = Plan(t0=float(t), dt=self.dt, states=X.copy(), inputs=U.copy(), horizon=H, cost=cost,

@@ -1,0 +1,324 @@
+"""Tests of drake_etnmpc.nmpc (PayloadNmpc, Plan) and drake_etnmpc.bench.
+
+Constraint checks are independent of the NMPC's own code: the dynamics are
+re-integrated here with a plain 13-state RK4 of DESIGN.md section 3.1, cable
+forces come from ``allocation.cable_forces_world`` and rotations from
+``rotations.quat_to_rot``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_etnmpc.allocation import allocation_matrices, cable_forces_world
+from drake_etnmpc.bench import nmpc_benchmark
+from drake_etnmpc.nmpc import Plan, PayloadNmpc
+from drake_etnmpc.plant import PayloadWrenchPlant
+from drake_etnmpc.rotations import quat_derivative, quat_from_axis_angle, quat_to_rot
+from drake_etnmpc.scenario import load_scenario, scenario_from_dict
+
+SOLVERS = ["snopt", "ipopt", "osqp"]
+
+
+@pytest.fixture(scope="module")
+def circle():
+    return load_scenario("paper-circle")
+
+
+@pytest.fixture(scope="module")
+def obstacle():
+    return load_scenario("obstacle")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def rk4_payload(system, x, u, dt):
+    """One RK4 step of the payload driven by ``u = [F world, M body, ...]``."""
+    m, J = system.payload_mass, system.payload_inertia
+    Jinv = np.linalg.inv(J)
+    F, M = u[:3], u[3:6]
+
+    def f(x):
+        q, w = x[3:7], x[10:13]
+        return np.concatenate([x[7:10], quat_derivative(q, w), F / m - [0.0, 0.0, system.gravity],
+                               Jinv @ (M - np.cross(w, J @ w))])
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def quad_positions(system, mats, x, u):
+    """Cable forces μ_i (N, 3) and the implied quadrotor positions (N, 3)."""
+    R = quat_to_rot(x[3:7])
+    mu = cable_forces_world(mats, R, u[:3], u[3:6], u[6:])
+    n = mu / np.linalg.norm(mu, axis=1, keepdims=True)
+    a = x[:3] + system.attachments @ R.T
+    return mu, a + system.cable_lengths[:, None] * n
+
+
+def clearance(obstacle, p):
+    d = np.asarray(p, dtype=float) - np.asarray(obstacle.center)
+    if obstacle.kind == "cylinder":
+        d = d[..., :2]
+    return np.linalg.norm(d, axis=-1)
+
+
+def plan_violations(scenario, plan, x0):
+    """Largest violation of every constraint of ``plan``, computed independently."""
+    sysp, nm = scenario.system, scenario.nmpc
+    mats = allocation_matrices(sysp.attachments)
+    X, U = plan.states, plan.inputs
+    out = {"initial_state": float(np.abs(X[0] - x0).max())}
+    out["dynamics"] = max(float(np.abs(X[k + 1] - rk4_payload(sysp, X[k], U[k], plan.dt)).max())
+                          for k in range(plan.horizon))
+    alloc, tension, sep, obst = 0.0, 0.0, 0.0, 0.0
+    iu = np.triu_indices(sysp.n_quads, 1)
+    for k in range(plan.horizon):
+        mu, xq = quad_positions(sysp, mats, X[k], U[k])
+        R = quat_to_rot(X[k, 3:7])
+        wrench = mats.P @ (mu @ R).ravel()  # Σ RLᵀμ_i and Σ r_i × RLᵀμ_i
+        alloc = max(alloc, float(np.abs(wrench - np.concatenate([R.T @ U[k, :3], U[k, 3:6]])).max()))
+        t = np.linalg.norm(mu, axis=1)
+        tension = max(tension, float(np.max(np.maximum(nm.tension_min - t, t - nm.tension_max))))
+        d = np.linalg.norm(xq[:, None] - xq[None], axis=2)[iu]
+        sep = max(sep, float(np.max(np.maximum(nm.separation_min - d, d - nm.separation_max))))
+        for o in scenario.obstacles:
+            rho = o.radius + max(o.margin, nm.obstacle_margin)
+            obst = max(obst, float(np.max(rho - clearance(o, xq))))
+            obst = max(obst, float(rho - clearance(o, X[k + 1, :3])))
+    out.update(allocation=alloc, tension=max(tension, 0.0), separation=max(sep, 0.0), obstacle=max(obst, 0.0))
+    return out
+
+
+def closed_loop(scenario, solver, horizon, x0, t0, duration):
+    """Receding horizon on the payload-only plant (Drake Simulator, ZOH wrench)."""
+    nmpc = PayloadNmpc(scenario, solver=solver, horizon=horizon)
+    plant = PayloadWrenchPlant(scenario.system)
+    sim = Simulator(plant)
+    ctx = sim.get_mutable_context()
+    ctx.SetTime(t0)
+    ctx.SetContinuousState(x0)
+    sim.get_mutable_integrator().set_target_accuracy(1e-8)
+    ts, xs, plans = [], [], []
+    for k in range(int(round(duration / nmpc.dt))):
+        t = t0 + k * nmpc.dt
+        x = plant.get_output_port(0).Eval(ctx).copy()
+        plan = nmpc.solve(t, x)
+        plant.get_input_port(0).FixValue(ctx, plan.input_at(t)[:6])
+        sim.AdvanceTo(t + nmpc.dt)
+        ts.append(t)
+        xs.append(x)
+        plans.append(plan)
+    return nmpc, np.array(ts), np.array(xs), plans
+
+
+# --------------------------------------------------------------------------- unit tests
+
+
+def test_plan_hold_and_interpolation():
+    q1 = quat_from_axis_angle(np.array([0.0, 0.0, 0.4]))
+    states = np.zeros((3, 13))
+    states[:, 3] = 1.0
+    states[2, 3:7] = q1
+    states[:, 0] = [0.0, 1.0, 3.0]
+    inputs = np.arange(2 * 12, dtype=float).reshape(2, 12)
+    plan = Plan(t0=1.0, dt=0.5, states=states, inputs=inputs, horizon=2, cost=0.0, success=True,
+                status="", iterations=1, solve_time_s=0.0, solver="snopt")
+    np.testing.assert_array_equal(plan.input_at(0.0), inputs[0])  # clamped before t0
+    np.testing.assert_array_equal(plan.input_at(1.49), inputs[0])
+    np.testing.assert_array_equal(plan.input_at(1.5), inputs[1])
+    np.testing.assert_array_equal(plan.input_at(9.0), inputs[1])  # clamped after the horizon
+    x = plan.state_at(1.25)
+    assert x[0] == pytest.approx(0.5)
+    x = plan.state_at(1.75)
+    assert x[0] == pytest.approx(2.0)
+    assert np.linalg.norm(x[3:7]) == pytest.approx(1.0)
+    np.testing.assert_allclose(plan.state_at(5.0), states[2])
+
+
+def test_model_jacobians_match_finite_differences(obstacle):
+    nmpc = PayloadNmpc(obstacle, solver="osqp", horizon=3)
+    model = nmpc.model
+    rng = np.random.default_rng(1)
+    K = 4
+    S = np.concatenate([quat_from_axis_angle(rng.normal(scale=0.3, size=(K, 3))), rng.normal(size=(K, 3))], 1)
+    M = rng.normal(scale=0.05, size=(K, 3))
+    _, G = model.rot_step(S, M)
+    SM = np.concatenate([S, M], 1)
+    eps = 1e-6
+    for j in range(10):
+        e = np.zeros(10)
+        e[j] = eps
+        a, b = SM + e, SM - e
+        fd = (model.rot_step(a[:, :7], a[:, 7:], jac=False) - model.rot_step(b[:, :7], b[:, 7:], jac=False)) / (2 * eps)
+        np.testing.assert_allclose(G[:, :, j], fd, atol=1e-7)
+    Z = np.concatenate([rng.normal(size=(K, 3)), S[:, :4] * 1.001,
+                        rng.normal(size=(K, 3)) + [0.0, 0.0, 2.3], rng.normal(scale=0.1, size=(K, 3)),
+                        rng.normal(scale=0.3, size=(K, nmpc.n_lambda))], 1)
+    _, J = model.stage(Z[:, :3], Z[:, 3:7], Z[:, 7:])
+    for j in range(Z.shape[1]):
+        e = np.zeros(Z.shape[1])
+        e[j] = eps
+        a, b = Z + e, Z - e
+        fd = (model.stage(a[:, :3], a[:, 3:7], a[:, 7:], jac=False)
+              - model.stage(b[:, :3], b[:, 3:7], b[:, 7:], jac=False)) / (2 * eps)
+        np.testing.assert_allclose(J[:, :, j], fd, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_receding_horizon_converges_onto_circle(circle, solver):
+    """From 0.3 m off the circle (at rest) onto it; 10 s of 0.1 s solves."""
+    ref = PayloadNmpc(circle, solver="osqp", horizon=1).reference
+    x0 = ref.state(0.0)
+    x0[0] += 0.3
+    x0[7:10] = 0.0
+    nmpc, ts, xs, plans = closed_loop(circle, solver, horizon=10, x0=x0, t0=0.0, duration=10.0)
+    err = np.linalg.norm(xs[:, :3] - ref.evaluate_many(ts).position, axis=1)
+    assert err[0] == pytest.approx(0.3)
+    last = ts >= ts[-1] + nmpc.dt - 5.0 - 1e-9
+    assert last.sum() == 50
+    rmse = float(np.sqrt(np.mean(err[last] ** 2)))
+    assert rmse <= 0.01, f"{solver}: position RMSE over the last 5 s {rmse:.4f} m"
+    assert all(p.success for p in plans), [p.status for p in plans if not p.success][:3]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_cylinder_on_the_circle_is_avoided_with_margin(obstacle, solver):
+    """The reference runs through the cylinder at t = 3.75 s; the team goes around it."""
+    o = obstacle.obstacles[0]
+    rho = o.radius + max(o.margin, obstacle.nmpc.obstacle_margin)
+    nmpc, ts, xs, plans = closed_loop(obstacle, solver, horizon=10,
+                                      x0=PayloadNmpc(obstacle, solver="osqp", horizon=1).reference.state(2.5),
+                                      t0=2.5, duration=3.0)
+    ref_clear = clearance(o, nmpc.reference.evaluate_many(ts).position)
+    assert ref_clear.min() < 0.05  # the reference really runs through the obstacle
+    pay = clearance(o, xs[:, :3])
+    quads = np.array([clearance(o, quad_positions(obstacle.system, nmpc.model.mats, x, p.inputs[0])[1]).min()
+                      for x, p in zip(xs, plans)])
+    # Stage-wise constraint: checked at the control instants (the RTI plan is a QP solution).
+    tol = 1e-3 if solver == "osqp" else 1e-4
+    assert pay.min() >= rho - tol, f"payload clearance {pay.min():.4f} < {rho}"
+    assert quads.min() >= rho - tol, f"quadrotor clearance {quads.min():.4f} < {rho}"
+    assert pay.min() <= rho + 0.02  # it went around closely, not far away
+    assert all(p.success for p in plans), [p.status for p in plans if not p.success][:3]
+
+
+# --------------------------------------------------------------------------- single problems
+
+
+def _tight_circle():
+    """paper-circle with t_max = 0.75 N so that tension bounds are active."""
+    return scenario_from_dict({"name": "tight", "nmpc": {"tension_max": 0.75}})
+
+
+def _offset_state(scenario, t=0.0):
+    ref = PayloadNmpc(scenario, solver="osqp", horizon=1).reference
+    x0 = ref.state(t)
+    x0[0:3] += [0.25, -0.15, 0.1]
+    x0[3:7] = quat_from_axis_angle(np.array([0.1, -0.05, 0.2]))
+    x0[7:10] = 0.0
+    x0[10:13] = [0.2, 0.0, -0.1]
+    return x0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+@pytest.mark.parametrize("case", ["tight-circle", "obstacle"])
+def test_solution_satisfies_its_constraints(circle, obstacle, solver, case):
+    if case == "tight-circle":
+        scenario, t, x0 = _tight_circle(), 0.0, _offset_state(_tight_circle())
+    else:  # 0.31 m before the cylinder, moving towards it
+        scenario, t = obstacle, 3.0
+        x0 = PayloadNmpc(obstacle, solver="osqp", horizon=1).reference.state(t)
+    nmpc = PayloadNmpc(scenario, solver=solver, horizon=10)
+    plan = nmpc.solve(t, x0, converge=True)
+    assert plan.success, plan.status
+    assert plan.states.shape == (11, 13) and plan.inputs.shape == (10, 12) and plan.horizon == 10
+    v = plan_violations(scenario, plan, x0)
+    assert v["initial_state"] < 1e-9
+    assert v["dynamics"] < 1e-6, v
+    assert v["allocation"] < 1e-9, v
+    assert v["tension"] < 1e-4 and v["separation"] < 1e-4 and v["obstacle"] < 1e-4, v
+    assert np.isfinite(plan.cost) and plan.solve_time_s > 0 and plan.iterations >= 1
+    if case == "tight-circle":  # the comparison below is about an active tension bound
+        mats = nmpc.model.mats
+        t_max = max(np.linalg.norm(quad_positions(scenario.system, mats, x, u)[0], axis=1).max()
+                    for x, u in zip(plan.states, plan.inputs))
+        assert t_max == pytest.approx(0.75, abs=1e-3)
+
+
+def test_solvers_reach_the_same_optimal_cost():
+    scenario = _tight_circle()
+    x0 = _offset_state(scenario)
+    costs = {s: PayloadNmpc(scenario, solver=s, horizon=10).solve(0.0, x0, converge=True) for s in SOLVERS}
+    assert all(p.success for p in costs.values()), {s: p.status for s, p in costs.items()}
+    c = {s: p.cost for s, p in costs.items()}
+    assert c["snopt"] > 1.0  # a nontrivial problem
+    assert abs(c["ipopt"] - c["snopt"]) <= 0.01 * c["snopt"], c
+    assert abs(c["osqp"] - c["snopt"]) <= 0.01 * c["snopt"], c
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_problem_reports_failure_without_raising(solver):
+    """t_max below the hover share and a wrench bound that forbids letting the payload sink.
+
+    (Without the lower bound on F_z the problem is feasible: the plan lets the
+    payload sink, which is what a weak team would have to do.)
+    """
+    base = load_scenario("paper-circle")
+    share = base.system.hover_tensions().max()
+    scenario = scenario_from_dict({"nmpc": {"tension_max": 0.8 * share}})
+    mg = base.system.payload_mass * base.system.gravity
+    lo = np.array([-np.inf, -np.inf, mg, -np.inf, -np.inf, -np.inf])
+    hi = np.full(6, np.inf)
+    nmpc = PayloadNmpc(scenario, solver=solver, horizon=5, wrench_bounds=(lo, hi))
+    x0 = nmpc.reference.state(0.0)
+    plan = nmpc.solve(0.0, x0)
+    assert not plan.success
+    assert plan.status
+    assert plan.states.shape == (6, 13) and np.all(np.isfinite(plan.states))
+    # The next solve still works (no exception, warm start from the failed plan).
+    plan2 = nmpc.solve(0.1, plan.states[1])
+    assert not plan2.success
+
+
+def test_bad_initial_state_does_not_raise(circle):
+    nmpc = PayloadNmpc(circle, solver="osqp", horizon=5)
+    x0 = np.full(13, np.nan)
+    plan = nmpc.solve(0.0, x0)
+    assert not plan.success and "invalid" in plan.status
+    with pytest.raises(ValueError):
+        nmpc.solve(0.0, nmpc.reference.state(0.0), horizon=6)
+
+
+@pytest.mark.parametrize("solver", ["snopt", "osqp"])
+def test_shrinking_horizon_uses_one_cached_program_per_length(circle, solver):
+    nmpc = PayloadNmpc(circle, solver=solver, horizon=12)
+    x = _offset_state(circle)
+    t = 0.0
+    for H in (12, 9, 9, 6, 12):
+        plan = nmpc.solve(t, x, horizon=H)
+        assert plan.success, plan.status
+        assert plan.horizon == H and plan.states.shape == (H + 1, 13)
+        v = plan_violations(circle, plan, x)
+        assert v["dynamics"] < 1e-4 and v["tension"] < 1e-4
+        x, t = plan.states[1], t + nmpc.dt
+    assert sorted(nmpc._programs) == [6, 9, 12]
+
+
+def test_benchmark_reports_times_per_solver():
+    r = nmpc_benchmark(None, ["snopt", "osqp"], 5, 3, 3)
+    assert r["n_quads"] == 3 and r["horizon"] == 5 and r["repeats"] == 3
+    for s in ("snopt", "osqp"):
+        d = r["solvers"][s]
+        st = d["solve_time_ms"]
+        assert 0 < st["median"] <= st["p95"] <= st["max"]
+        assert d["build_time_ms"] > 0 and d["failures"] == 0
+        assert d["iterations"]["median"] >= 1
