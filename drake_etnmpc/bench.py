@@ -85,13 +85,15 @@ def _bench_one(scenario: Scenario, solver: str, horizon: int, repeats: int, seed
     dt = nmpc.dt
     x = _perturb(nmpc.reference.state(0.0), rng, sd)
     first = nmpc.solve(0.0, x)
-    times, iters, costs, viol = [], [], [], []
+    times, cpu, iters, costs, viol = [], [], [], [], []
     failures = 0
     statuses: dict[str, int] = {}
     plan = first
     for k in range(1, repeats + 1):
         x = _perturb(plan.states[1], rng, sd)
+        c0 = time.process_time()
         plan = nmpc.solve(k * dt, x)
+        cpu.append((time.process_time() - c0) * 1e3)
         times.append(plan.solve_time_s * 1e3)
         iters.append(plan.iterations)
         costs.append(plan.cost)
@@ -106,6 +108,7 @@ def _bench_one(scenario: Scenario, solver: str, horizon: int, repeats: int, seed
         "first_solve_ms": first.solve_time_s * 1e3,
         "first_solve_success": bool(first.success),
         "solve_time_ms": _stats(times),
+        "cpu_time_ms": _stats(cpu),
         "iterations": {"median": float(np.median(it)) if it.size else None,
                        "max": float(it.max()) if it.size else None},
         "failures": failures,
@@ -140,7 +143,8 @@ def nmpc_benchmark(scenario: Scenario | str | None = None, solver: str | Iterabl
         A JSON-ready dict: ``scenario, n_quads, horizon, dt, repeats, seed,
         perturbation, cpu, scenario_changes`` and ``solvers`` mapping each
         solver to ``build_time_ms, first_solve_ms, first_solve_success,
-        solve_time_ms {median, p95, max}, iterations {median, max}, failures,
+        solve_time_ms {median, p95, max} (wall), cpu_time_ms (process CPU time,
+        less sensitive to other load on the machine), iterations {median, max}, failures,
         failure_status, cost_median, max_violation``.
     """
     if scenario is None:

@@ -200,6 +200,12 @@ def _quat_left(q: np.ndarray) -> np.ndarray:
     return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
 
+def _rot_T(q: np.ndarray) -> np.ndarray:
+    """``R(q)ᵀ`` of the homogeneous quadratic form (``|q|² R(q/|q|)ᵀ``), single q."""
+    w, v = q[0], q[1:]
+    return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) - 2.0 * w * _hat(v)
+
+
 def _hat(a: np.ndarray) -> np.ndarray:
     """``hat`` of (K, 3) with one fancy assignment."""
     out = np.zeros(a.shape[:-1] + (3, 3))
@@ -272,41 +278,42 @@ class _Model:
         self._eye7 = np.eye(7)
         self._I0 = np.hstack([self._eye7, np.zeros((7, 3))])  # d S / d[S, M]
         self._B0 = np.hstack([np.zeros((7, 7)), self._B])  # ∂f/∂M placed in [S, M] columns
-        self._half_rows = np.array([1.0, 1, 1, 1, 0.5, 0.5, 0.5])[:, None]
-        # G[a] = -J⁻¹ (E_a J - Σ_b J_ba E_b), E_a = hat(e_a): -J⁻¹ d(Ω × JΩ)/dΩ = Σ_a Ω_a G[a].
-        E = _hat(np.eye(3))
-        self._G = np.stack([-self.Jinv @ (E[a] @ self.J - np.einsum("b,bij->ij", self.J[:, a], E)) for a in range(3)])
+        # R(q)ᵀ as a quadratic form of q: C[a, b] (3, 3) with R(q)ᵀ = Σ_ab C[a, b] q_a q_b.
+        E4 = np.eye(4)
+        C = np.empty((4, 4, 3, 3))
+        for a_ in range(4):
+            for b_ in range(4):
+                C[a_, b_] = 0.5 * (_rot_T(E4[a_] + E4[b_]) - _rot_T(E4[a_]) - _rot_T(E4[b_]))
+        self._C = C
+        # Hessian tensor T[i, j, l] of the quadratic field (exact by polarisation).
+        E7 = np.eye(7)
+        f0 = self._rot_quadratic(E7)
+        T = np.empty((7, 7, 7))
+        for j in range(7):
+            T[:, j, :] = (self._rot_quadratic(E7[j] + E7) - f0[j] - f0).T
+        self._T = T
 
     # ---- rotational dynamics ------------------------------------------------
 
-    def _rot_jac(self, S: np.ndarray) -> np.ndarray:
-        """Jacobian of ``[q̇, Ω̇]`` wrt ``[q, Ω]`` (K, 7, 7); it does not depend on ``M``."""
-        q, w = S[:, :4], S[:, 4:]
-        A = np.zeros((S.shape[0], 7, 7))
-        # d(½ q ⊗ [0, Ω])/dq = ½ R([0, Ω]), d/dΩ = ½ L(q)[:, 1:] (fixed index patterns).
-        A[:, _DQ_ROW, _DQ_COL] = 0.5 * w[:, _DQ_SRC] * _DQ_SGN
-        A[:, _DW_ROW, _DW_COL] = 0.5 * q[:, _DW_SRC] * _DW_SGN
-        # -J⁻¹ d(Ω × JΩ)/dΩ = -J⁻¹ (hat(Ω) J - hat(JΩ)), linear in Ω: Σ_a Ω_a G_a.
-        A[:, 4:, 4:] = np.tensordot(w, self._G, axes=1)
-        return A
-
-    def _rot_f(self, S: np.ndarray, JinvM: np.ndarray):
-        """``[q̇, Ω̇]`` (K, 7) and its Jacobian (K, 7, 7).
-
-        Both parts of the vector field are homogeneous in Ω (degree 1 and 2), so
-        ``f = [A_qΩ Ω, J⁻¹M + ½ A_ΩΩ Ω]`` reuses the Jacobian blocks.
-        """
-        A = self._rot_jac(S)
-        f = np.einsum("kij,kj->ki", A[:, :, 4:] * self._half_rows, S[:, 4:])
-        f[:, 4:] += JinvM
-        return f, A
-
-    def _rot_f_value(self, S: np.ndarray, JinvM: np.ndarray) -> np.ndarray:
+    def _rot_quadratic(self, S: np.ndarray) -> np.ndarray:
+        """The moment-free part of ``[q̇, Ω̇]``: ``[½ q ⊗ [0, Ω], -J⁻¹(Ω × JΩ)]`` (K, 7)."""
         q, w = S[:, :4], S[:, 4:]
         f = np.empty_like(S)
         f[:, :4] = quat_derivative(q, w)
-        f[:, 4:] = JinvM - cross(w, w @ self.J.T) @ self.Jinv.T
+        f[:, 4:] = -cross(w, w @ self.J.T) @ self.Jinv.T
         return f
+
+    def _rot_f(self, S: np.ndarray, JinvM: np.ndarray, jac: bool):
+        """``[q̇, Ω̇]`` (K, 7) and (with ``jac``) its Jacobian wrt ``[q, Ω]`` (K, 7, 7).
+
+        Without the moment the field is a homogeneous quadratic of ``S``:
+        ``f_i = ½ Σ_jl T_ijl S_j S_l`` with the constant symmetric tensor ``T``
+        (its Hessian), so ``∂f/∂S = T·S`` and ``f = ½ (T·S) S + [0, J⁻¹M]``.
+        """
+        A = np.tensordot(S, self._T, axes=([1], [2]))  # (K, 7, 7)
+        f = 0.5 * np.einsum("kij,kj->ki", A, S)
+        f[:, 4:] += JinvM
+        return (f, A) if jac else f
 
     def rot_step(self, S: np.ndarray, M: np.ndarray, jac: bool = True):
         """RK4 step of ``[q, Ω]`` (K, 7) under moment ``M`` (K, 3).
@@ -316,22 +323,22 @@ class _Model:
         """
         h = self.dt
         JinvM = M @ self.Jinv.T
+        f = self._rot_f
         if not jac:
-            f = self._rot_f_value
-            k1 = f(S, JinvM)
-            k2 = f(S + 0.5 * h * k1, JinvM)
-            k3 = f(S + 0.5 * h * k2, JinvM)
-            k4 = f(S + h * k3, JinvM)
+            k1 = f(S, JinvM, False)
+            k2 = f(S + 0.5 * h * k1, JinvM, False)
+            k3 = f(S + 0.5 * h * k2, JinvM, False)
+            k4 = f(S + h * k3, JinvM, False)
             return S + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         # Jacobians G_j = dk_j/d[S, M] (K, 7, 10) by the chain rule through the RK4 stages.
         I0, B0 = self._I0, self._B0
-        k1, A1 = self._rot_f(S, JinvM)
+        k1, A1 = f(S, JinvM, True)
         G1 = np.concatenate([A1, np.broadcast_to(self._B, A1.shape[:1] + (7, 3))], axis=2)
-        k2, A2 = self._rot_f(S + 0.5 * h * k1, JinvM)
+        k2, A2 = f(S + 0.5 * h * k1, JinvM, True)
         G2 = A2 @ (I0 + 0.5 * h * G1) + B0
-        k3, A3 = self._rot_f(S + 0.5 * h * k2, JinvM)
+        k3, A3 = f(S + 0.5 * h * k2, JinvM, True)
         G3 = A3 @ (I0 + 0.5 * h * G2) + B0
-        k4, A4 = self._rot_f(S + h * k3, JinvM)
+        k4, A4 = f(S + h * k3, JinvM, True)
         G4 = A4 @ (I0 + h * G3) + B0
         Sn = S + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         G = (h / 6.0) * (G1 + 2.0 * G2 + 2.0 * G3 + G4)
@@ -366,11 +373,10 @@ class _Model:
         K = p.shape[0]
         n, nu = self.n, self.nu
         F, M, lam = U[:, :3], U[:, 3:6], U[:, 6:]
-        w, v = q[:, 0], q[:, 1:]
-        s = w * w - np.einsum("ki,ki->k", v, v)
-        vF = np.einsum("ki,ki->k", v, F)
-        vxF = cross(v, F)
-        fb = s[:, None] * F + 2.0 * vF[:, None] * v - 2.0 * w[:, None] * vxF  # R(q)ᵀ F
+        # R(q)ᵀ = Σ_ab C_ab q_a q_b (homogeneous); Cq[k, a] = Σ_b C_ab q_b.
+        Cq = np.tensordot(q, self._C, axes=([1], [1]))  # (K, 4, 3, 3)
+        RT = np.einsum("ka,kaij->kij", q, Cq)
+        fb = np.einsum("kij,kj->ki", RT, F)  # R(q)ᵀ F
         m = fb @ self.AF.T + M @ self.AM.T + lam @ self.Nl.T  # (K, 3N)
         mi = m.reshape(K, n, 3)
         nrm = np.sqrt(np.maximum(np.einsum("kni,kni->kn", mi, mi), _NORM_EPS**2))
@@ -389,15 +395,13 @@ class _Model:
         if not jac:
             return g
         # dm/d[p, q, U]   (K, 3N, 7 + nu)
-        Dm = np.zeros((K, 3 * n, 7 + nu))
-        dfb_dw = 2.0 * (w[:, None] * F - vxF)  # (K, 3)
         eye3 = np.eye(3)
-        dfb_dv = 2.0 * (vF[:, None, None] * eye3 + v[:, :, None] * F[:, None, :] - F[:, :, None] * v[:, None, :]
-                        + w[:, None, None] * _hat(F))
-        dfb_dq = np.concatenate([dfb_dw[:, :, None], dfb_dv], axis=2)  # (K, 3, 4)
-        RT = (s[:, None, None] * eye3 + 2.0 * v[:, :, None] * v[:, None, :] - 2.0 * w[:, None, None] * _hat(v))
-        Dm[:, :, 3:7] = self.AF @ dfb_dq
-        Dm[:, :, 7:10] = self.AF @ RT
+        Dm = np.empty((K, 3 * n, 7 + nu))
+        Dm[:, :, 0:3] = 0.0
+        dfb = np.empty((K, 3, 7))  # d(R(q)ᵀF)/d[q, F]
+        dfb[:, :, :4] = 2.0 * np.einsum("kaij,kj->kia", Cq, F)
+        dfb[:, :, 4:] = RT
+        Dm[:, :, 3:10] = self.AF @ dfb
         Dm[:, :, 10:13] = self.AM
         Dm[:, :, 13:] = self.Nl
         Dmi = Dm.reshape(K, n, 3, 7 + nu)
@@ -536,7 +540,8 @@ class _ProgramBase:
         self.trans_A = A
         self.trans_b = beq
         prog.AddLinearEqualityConstraint(A @ sp.diags(self.scale), beq, self.z)
-        # Per-stage quadratic costs, [X_k, U_k] for k < H and X_H.
+        # Per-stage quadratic costs, [X_k, U_k] for k < H and X_H. (Splitting them into 3- to
+        # 6-variable diagonal groups for SNOPT/IPOPT made no measurable difference.)
         self.costs = []
         for k in range(H):
             idx = np.concatenate([self.Xi[k], self.Ui[k]])
@@ -545,9 +550,13 @@ class _ProgramBase:
             self.costs.append((b, idx))
         b = prog.AddQuadraticCost(np.eye(NX), np.zeros(NX), 0.0, self.z[self.Xi[H]], is_convex=True)
         self.costs.append((b, self.Xi[H]))
-        self.cost_Q = [None] * (H + 1)
-        self.cost_b = [None] * (H + 1)
-        self.cost_c = np.zeros(H + 1)
+        self.cidx = np.concatenate([self.Xi[:H], self.Ui], axis=1)  # (H, 13 + nu)
+        sc = np.ones((H + 1, NX + nu))
+        sc[:H] = self.scale[self.cidx]
+        sc[H, :NX] = self.scale[self.Xi[H]]
+        self.scale_stacked = sc
+        self.scale_outer = sc[:, :, None] * sc[:, None, :]
+        self._cost_key = None
         self.counter = [0]
         # Wrench bounds.
         if nmpc.wrench_bounds is not None:
@@ -559,37 +568,62 @@ class _ProgramBase:
     # ---- costs ------------------------------------------------------------------
 
     def update_costs(self, nmpc: "PayloadNmpc", Xref: np.ndarray, Uref: np.ndarray) -> None:
-        """Per-stage ``½ zᵀQz + bᵀz + c`` from the reference (H+1, 13) and wrench (H, 6)."""
+        """Per-stage ``½ zᵀQz + bᵀz + c`` from the reference (H+1, 13) and wrench (H, 6).
+
+        The attitude term ``q_att |E q|²`` with ``E`` the vector rows of
+        ``L(q_ref⁻¹)`` has ``EᵀE = I - q_ref q_refᵀ`` (unit ``q_ref``); ``Q``
+        only changes with the reference attitude, so it is rebuilt only then.
+        """
         p = nmpc.params
-        wx = np.concatenate([np.full(3, p.q_position), np.zeros(4), np.full(3, p.q_velocity),
-                             np.full(3, p.q_angular_velocity)])
-        wu = np.concatenate([np.full(3, p.r_force), np.full(3, p.r_moment), np.full(self.nu - 6, p.r_lambda)])
+        H, nu = self.H, self.nu
+        nb = NX + nu
+        w = np.empty((H + 1, nb))
+        w[:, :NX] = np.concatenate([np.full(3, p.q_position), np.zeros(4), np.full(3, p.q_velocity),
+                                    np.full(3, p.q_angular_velocity)])
+        w[:, NX:] = np.concatenate([np.full(3, p.r_force), np.full(3, p.r_moment), np.full(nu - 6, p.r_lambda)])
+        w[H] *= p.terminal_scale
+        w[H, NX:] = 0.0
+        qr = quat_normalize(Xref[:, Q_IDX])
+        key = (qr.tobytes(), id(p))
+        if key != self._cost_key:
+            Q = np.zeros((H + 1, nb, nb))
+            Q[:, np.arange(nb), np.arange(nb)] = 2.0 * w
+            att = 2.0 * p.q_attitude * np.where(np.arange(H + 1) == H, p.terminal_scale, 1.0)
+            Q[:, 3:7, 3:7] = att[:, None, None] * (np.eye(4) - qr[:, :, None] * qr[:, None, :])
+            self.Qs = Q
+            self.Qs_scaled = Q * self.scale_outer
+            self._cost_key = key
+        zref = np.zeros((H + 1, nb))
+        zref[:, :NX] = Xref
+        zref[:, Q_IDX] = 0.0
+        zref[:H, NX:NX + 6] = Uref
+        b = -2.0 * w * zref
+        c = np.sum(w * zref * zref, axis=1)
+        self.bs, self.cs = b, c
+        bsc = b * self.scale_stacked
         for k, (binding, idx) in enumerate(self.costs):
-            terminal = k == self.H
-            scale = p.terminal_scale if terminal else 1.0
-            qref = Xref[k, Q_IDX]
-            E = _quat_left(quat_conjugate(qref))[1:, :]
-            Qatt = 2.0 * scale * p.q_attitude * (E.T @ E)
-            zref = Xref[k].copy()
-            zref[Q_IDX] = 0.0
-            w = scale * wx
-            if not terminal:
-                zref = np.concatenate([zref, Uref[k], np.zeros(self.nu - 6)])
-                w = np.concatenate([w, wu])
-            Q = np.diag(2.0 * w)
-            Q[3:7, 3:7] = Qatt
-            b = -2.0 * w * zref
-            c = float(np.sum(w * zref * zref))
-            sl = self.scale[idx]
-            binding.evaluator().UpdateCoefficients(Q * np.outer(sl, sl), b * sl, c, True)
-            self.cost_Q[k], self.cost_b[k], self.cost_c[k] = Q, b, c
+            n = idx.size
+            binding.evaluator().UpdateCoefficients(self.Qs_scaled[k, :n, :n], bsc[k, :n], float(c[k]), True)
+        self.cost_Q = [self.Qs[k, :idx.size, :idx.size] for k, (_, idx) in enumerate(self.costs)]
+        self.cost_b = [b[k, :idx.size] for k, (_, idx) in enumerate(self.costs)]
+        self.cost_c = c
 
     def cost(self, z: np.ndarray) -> float:
-        total = 0.0
-        for k, (_, idx) in enumerate(self.costs):
-            zl = z[idx]
-            total += 0.5 * zl @ self.cost_Q[k] @ zl + self.cost_b[k] @ zl + self.cost_c[k]
-        return float(total)
+        Z = z[self.cidx]  # (H, nb)
+        zt = z[self.Xi[self.H]]
+        H = self.H
+        val = 0.5 * np.einsum("ki,kij,kj->", Z, self.Qs[:H], Z) + np.sum(self.bs[:H] * Z) + self.cs.sum()
+        val += 0.5 * zt @ self.Qs[H, :NX, :NX] @ zt + self.bs[H, :NX] @ zt
+        return float(val)
+
+    def cost_gradient(self, z: np.ndarray) -> np.ndarray:
+        grad = np.zeros_like(z)
+        H = self.H
+        Z = z[self.cidx]
+        np.add.at(grad, self.cidx, np.einsum("kij,kj->ki", self.Qs[:H], Z) + self.bs[:H])
+        zt = z[self.Xi[H]]
+        grad[self.Xi[H]] += self.Qs[H, :NX, :NX] @ zt + self.bs[H, :NX]
+        return grad
 
     # ---- constraint functions on the full variable vector ------------------------
 
@@ -627,12 +661,6 @@ class _ProgramBase:
         if l1:
             return float(worst), float(d.sum() + vs.sum() + vp.sum())
         return float(worst)
-
-    def cost_gradient(self, z: np.ndarray) -> np.ndarray:
-        grad = np.zeros_like(z)
-        for k, (_, idx) in enumerate(self.costs):
-            grad[idx] += self.cost_Q[k] @ z[idx] + self.cost_b[k]
-        return grad
 
     def set_x0(self, x0: np.ndarray) -> None:
         self.x0 = x0
@@ -746,7 +774,7 @@ class _NlpProgram(_ProgramBase):
             det = result.get_solver_details()
             ok = result.is_success()
             status = f"ipopt {det.ConvertStatusToString()}"
-        return z, ok, status, self.counter[0]
+        return z, ok, status, self.counter[0], None
 
 
 class _SqpProgram(_ProgramBase):
@@ -874,6 +902,7 @@ class _SqpProgram(_ProgramBase):
         z = z_init.copy()
         options = self.options_converge if converge else self.options
         ok = True
+        worst = None
         n_qp = 0
         step = np.inf
         status = ""
@@ -894,8 +923,10 @@ class _SqpProgram(_ProgramBase):
             step = float(np.abs(dz).max())
             if not converge:
                 z = z + dz
-                if n_qp >= min_qps and self.violation(z) <= viol_tol:
-                    break
+                if n_qp >= min_qps:
+                    worst = self.violation(z)
+                    if worst <= viol_tol:
+                        break
                 continue
             duals = [result.GetDualSolution(c) for c in self._nonlinear_bindings()]
             nu = max(nu, 2.0 * max(float(np.abs(y).max(initial=0.0)) for y in duals))
@@ -913,12 +944,13 @@ class _SqpProgram(_ProgramBase):
                     break
                 alpha *= 0.5
             z = zt
+            worst = None
         if converge:  # back to the plain cost for the next (real-time) solve
             for k, (binding, idx) in enumerate(self.costs):
                 binding.evaluator().UpdateCoefficients(self.cost_Q[k], self.cost_b[k], self.cost_c[k], True)
         if ok:
             status = f"osqp sqp: {n_qp} qp, last step {step:.2e}" + ("" if alpha == 1.0 else f" (α {alpha:.2g})")
-        return z, ok, status, n_qp
+        return z, ok, status, n_qp, worst
 
     def _nonlinear_bindings(self):
         out = [self.rot_con, self.stage_con]
@@ -1032,6 +1064,7 @@ class PayloadNmpc:
                 # Drake starts SNOPT cold each solve; letting one QP add all superbasics at
                 # once (default 99) saved ~one major iteration (~20 %).
                 "New superbasics limit": int(n_vars + 1),
+                "Verify level": -1,  # no finite-difference check of our analytic Jacobians
             }
         elif which == "ipopt":
             sid = IpoptSolver().solver_id()
@@ -1151,16 +1184,18 @@ class PayloadNmpc:
             if self.solver == "osqp":
                 p = self.params
                 if converge or cold:  # a cold start has nothing to iterate in real time from
-                    z, ok, status, n_it = prog.solve(z0, 1, p.max_iterations, True, self.sqp_tolerance,
-                                                     self.feasibility_tolerance)
+                    z, ok, status, n_it, viol = prog.solve(z0, 1, p.max_iterations, True, self.sqp_tolerance,
+                                                           self.feasibility_tolerance)
                 else:
-                    z, ok, status, n_it = prog.solve(z0, p.sqp_iterations, p.sqp_iterations + self.sqp_extra_qps,
-                                                     False, self.sqp_tolerance, self.rti_tolerance)
+                    z, ok, status, n_it, viol = prog.solve(z0, p.sqp_iterations,
+                                                           p.sqp_iterations + self.sqp_extra_qps, False,
+                                                           self.sqp_tolerance, self.rti_tolerance)
             else:
-                z, ok, status, n_it = prog.solve(z0, self.params.max_iterations)
+                z, ok, status, n_it, viol = prog.solve(z0, self.params.max_iterations)
             if not np.all(np.isfinite(z)):
-                z, ok, status = z0, False, status + "; non-finite solution, warm start returned"
-            viol = prog.violation(z)
+                z, ok, status, viol = z0, False, status + "; non-finite solution, warm start returned", None
+            if viol is None:
+                viol = prog.violation(z)
             tol = self.feasibility_tolerance if (self.solver != "osqp" or converge or cold) else self.rti_tolerance
             if ok and viol > tol:
                 ok = False
