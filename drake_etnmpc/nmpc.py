@@ -96,7 +96,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 from pydrake.solvers import (
     IpoptSolver,
     MathematicalProgram,
@@ -494,7 +494,10 @@ class _BlockEvaluator:
             return self.fn(np.asarray(z, dtype=float) * self.scale, False).ravel()
         if self.counter is not None:
             self.counter[0] += 1
-        val, blocks = self.fn(ExtractValue(z).ravel() * self.scale, True)
+        # Reading .value() of each element is cheaper than ExtractValue, which first copies the
+        # whole (n × n identity) derivative seed into an Eigen matrix.
+        x = np.fromiter((zi.value() for zi in z), float, self.n_vars)
+        val, blocks = self.fn(x * self.scale, True)
         J = np.zeros(self.n_out * self.n_vars)
         J[self.flat] = blocks.ravel() * self.block_scale
         J = J.reshape(self.n_out, self.n_vars)
@@ -1069,7 +1072,7 @@ class PayloadNmpc:
         elif which == "ipopt":
             sid = IpoptSolver().solver_id()
             defaults = {
-                "tol": 1e-6,
+                "tol": 1e-5,
                 "constr_viol_tol": 1e-6,
                 "acceptable_tol": 1e-4,
                 "max_iter": int(p.max_iterations),
