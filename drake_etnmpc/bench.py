@@ -49,12 +49,11 @@ def team_variant(scenario: Scenario, n_quads: int) -> tuple[Scenario, dict]:
     att = polygon_attachments(n_quads, radius, z, phase=np.pi / n_quads if n_quads == 4 else 0.0)
     raw = {k: (dict(v) if isinstance(v, dict) else v) for k, v in scenario.raw.items()}
     raw["cables"] = {"attachments": att.tolist(), "lengths": [float(sysp.cable_lengths[0])] * n_quads}
-    changes = {"attachment_radius_m": round(radius, 4)}
-    d_max = 2.0 * radius + 0.2
+    changes = {"attachment_radius_m": round(float(radius), 4)}
+    d_max = round(float(2.0 * radius + 0.2), 4)
     if d_max > nm.separation_max:
-        raw.setdefault("nmpc", {})
-        raw["nmpc"] = {**raw["nmpc"], "separation_max": round(d_max, 4)}
-        changes["separation_max_m"] = round(d_max, 4)
+        raw["nmpc"] = {**raw.get("nmpc", {}), "separation_max": d_max}
+        changes["separation_max_m"] = d_max
     raw["name"] = f"{scenario.name}-{n_quads}q"
     return scenario_from_dict(raw), changes
 

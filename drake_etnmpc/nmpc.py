@@ -1052,6 +1052,14 @@ class PayloadNmpc:
         d = np.concatenate([WX.ravel(), np.tile(wu, horizon)])
         return 1.0 / np.sqrt(np.maximum(d, 1e-2))
 
+    def build(self, horizons=None) -> None:
+        """Build the programs of ``horizons`` now (default ``horizon_min ... max_horizon``), so
+        that an event-triggered loop never pays a build inside a solve."""
+        if horizons is None:
+            horizons = range(min(self.params.horizon_min, self.max_horizon), self.max_horizon + 1)
+        for h in horizons:
+            self.program(int(h))
+
     def _solver_options(self, which: str, n_vars: int) -> SolverOptions:
         opts = SolverOptions()
         p = self.params
@@ -1124,13 +1132,9 @@ class PayloadNmpc:
         X = np.empty((H + 1, NX))
         U = np.empty((H, nu))
         plan = self.last_plan
-        shift = None
-        if plan is not None:
-            s = (t - plan.t0) / self.dt
-            shift = int(round(s))
-            if abs(s - shift) > 1e-6 or shift < 0 or shift >= plan.horizon:
-                shift = None
-        if shift is None:
+        dt = self.dt
+        usable = plan is not None and -1e-9 <= t - plan.t0 < plan.horizon * dt - 1e-9
+        if not usable:
             X[:] = Xref
             U[:, :6] = Uref
             U[:, 6:] = 0.0
@@ -1138,13 +1142,17 @@ class PayloadNmpc:
             for k in range(H):  # roll the reference wrench out from x0
                 X[k + 1] = self.model.step(X[k], U[k])[0]
             return X, U, True
-        n_old = plan.horizon - shift  # stages of the old plan that remain
-        n_keep = min(n_old, H)
-        U[:n_keep] = plan.inputs[shift:shift + n_keep]
-        X[: n_keep + 1] = plan.states[shift:shift + n_keep + 1]
+        # The previous plan, sampled at t + k dt (exact for whole-step shifts), then the
+        # reference wrench (and the last λ) rolled out beyond its end.
+        t_end = plan.t0 + plan.horizon * dt
+        n_keep = min(H, int(math.floor((t_end - t) / dt + 1e-9)))
+        for k in range(n_keep + 1):
+            X[k] = plan.state_at(t + k * dt)
+        for k in range(n_keep):
+            U[k] = plan.input_at(t + k * dt)
         lam = plan.inputs[-1, 6:]
         if np.dot(X[0, Q_IDX], x0[Q_IDX]) < 0:
-            X[:, Q_IDX] *= -1.0
+            X[: n_keep + 1, Q_IDX] *= -1.0
         for k in range(n_keep, H):
             U[k, :6] = Uref[k]
             U[k, 6:] = lam

@@ -311,6 +311,11 @@ def test_shrinking_horizon_uses_one_cached_program_per_length(circle, solver):
         assert v["dynamics"] < 1e-4 and v["tension"] < 1e-4
         x, t = plan.states[1], t + nmpc.dt
     assert sorted(nmpc._programs) == [6, 9, 12]
+    # A solve off the dt grid (half a step later) still warm-starts from the interpolated plan.
+    plan = nmpc.solve(t - 0.5 * nmpc.dt, plan.state_at(t - 0.5 * nmpc.dt), horizon=9)
+    assert plan.success, plan.status
+    if solver == "osqp":
+        assert plan.iterations == 1  # a real-time iteration, not a cold start
 
 
 def test_benchmark_reports_times_per_solver():
