@@ -30,7 +30,7 @@ State ``X = [p, q, v, Ω]`` (13, DESIGN.md section 1), input
 * Cable forces are a *definition*, not variables (paper eq. 35):
   ``[RLᵀμ_1; ...; RLᵀμ_N] = P⁺ [RLᵀF; M] + N_p λ``
   (``allocation.allocation_matrices``); the tension bounds are constraints
-  on ``|μ_i|² = |RLᵀμ_i|²``. The implied quadrotor positions are
+  on ``|μ_i| = |RLᵀμ_i|``. The implied quadrotor positions are
   ``x_i = a_i + l_i μ_i/|μ_i|``; the separation only depends on the body
   frame quantities ``r_i + l_i RLᵀμ_i/|μ_i|``. Stage ``k`` uses ``X_k``
   (attitude, position) with ``U_k``; the payload's own obstacle clearance
@@ -55,44 +55,69 @@ over stages.
 
 Programs and evaluators
 -----------------------
-One ``MathematicalProgram`` per (solver, horizon), built once (lazily, on
-first use of a horizon length) and cached; every solve only updates it in
-place: ``X_0`` bounds (``set_bounds``), the per-stage quadratic costs
-(``UpdateCoefficients`` with the reference at ``t + k dt``) and, for the SQP,
-the linearised constraints (``UpdateCoefficients`` with sparse matrices).
-A shorter horizon from the event trigger picks (or builds) its own program,
-so no variable of a longer program is wasted or fixed.
+One ``MathematicalProgram`` per (solver, horizon), built once and cached;
+every solve only updates it in place: ``X_0`` bounds (``set_bounds``), the
+per-stage quadratic costs (``UpdateCoefficients`` with the reference at
+``t + k dt``) and, for the SQP, the linearised constraints
+(``UpdateCoefficients`` with sparse matrices of a fixed pattern).
+
+Variable horizon: a shorter horizon (the event trigger shrinks it) uses its
+own program, built on first use (3-20 ms for H = 10-40, N = 4) or ahead of
+time with :meth:`PayloadNmpc.build`; no variables are wasted or fixed, and
+the warm start is the last plan sampled at ``t + k dt`` (interpolated, so
+solves off the ``dt`` grid stay warm), continued beyond its end by rolling
+the reference wrench out.
 
 Nonlinear constraints are numpy evaluators that compute values and analytic
 Jacobians for a *block of stages* at once and return
-``InitializeAutoDiff(value, J)`` (pydrake passes AutoDiff vectors seeded
-with the identity; ``ExtractValue`` reads the point). pydrake's AutoDiff
-values are dense per binding, so the cost of one call grows with
-(rows × variables) of the binding: the stages are grouped into a few chunks
-of about ``CHUNK_VARS`` variables each (one evaluator per chunk, never one
-per scalar), and every evaluator declares its gradient sparsity pattern so
-SNOPT and IPOPT see the sparse Jacobian.
+``InitializeAutoDiff(value, J)``; pydrake passes AutoDiff vectors seeded
+with the identity (checked; any other seed is handled with
+``ExtractGradient``). AutoDiff values are dense per binding, so the stages
+are grouped into chunks of about ``CHUNK_VARS`` variables (one evaluator
+per chunk, never one per stage or scalar; 40-10000 made no measurable
+difference at H = 20), and every evaluator declares its gradient sparsity
+pattern, so SNOPT and IPOPT see the sparse Jacobian.
+
+SNOPT and IPOPT are quasi-Newton (Drake gives them no Hessian) and start
+from an identity Hessian every solve. The program's variables are therefore
+scaled, ``y = z / s`` with ``s = 1/sqrt(cost curvature)``, so that the
+cost Hessian in ``y`` is about the identity: this took warm-started solves
+from ~30 (SNOPT) and >200 (IPOPT, iteration limit) to ~5 evaluations or
+iterations. (Drake's ``SetVariableScaling`` does the same for SNOPT only.)
 
 Solvers
 -------
-* ``"snopt"``, ``"ipopt"``: the full NLP, warm started from the shifted
-  previous plan (or the reference on the first call).
-* ``"osqp"``: sequential quadratic programming. The QP has the NLP's exact
-  (quadratic) cost and the constraints linearised about the current iterate
-  (rotational dynamics, tension and separation norms, obstacle distances);
-  the translational dynamics and ``X_0`` are exact. ``NmpcParams.sqp_iterations``
-  QPs per call (1 = the real-time iteration scheme); ``solve(...,
-  converge=True)`` iterates until the step is below ``sqp_tolerance``.
+* ``"snopt"``, ``"ipopt"``: the full NLP, warm started as above (or, on
+  the first call, from the reference wrench rolled out from ``x0``).
+* ``"osqp"``: sequential quadratic programming with one QP program per
+  horizon. The QP has the NLP's exact (quadratic) cost and the constraints
+  linearised about the current iterate (rotational RK4, tension, separation
+  and obstacle norms); the translational dynamics and ``X_0`` are exact.
+
+  - Real-time iteration (default): ``NmpcParams.sqp_iterations`` QPs per
+    call from the shifted plan, full steps, Gauss-Newton Hessian (the cost's
+    own); if the nonlinear violation is then above ``rti_tolerance``, up to
+    ``sqp_extra_qps`` more QPs.
+  - Converged (``solve(..., converge=True)``, and every cold start): a
+    globalised SQP, which adds the constraints' curvature ``-Σ y ∇²g`` at
+    the last QP multipliers to the QP Hessian (central differences of the
+    analytic Jacobians, each stage block projected onto the PSD cone) and
+    backtracks on an ℓ1 merit function; it stops when the step is below
+    ``sqp_tolerance``. With the Gauss-Newton Hessian alone it crept for 200
+    QPs on a problem with active tension bounds; with the curvature it
+    converged in 12-13.
 
 ``solve`` never raises because of the solver: a failed, infeasible or
 limited solve returns the best iterate available (or the warm start) with
-``success=False`` and the reason in ``status``.
+``success=False`` and the reason in ``status``; ``success`` also requires
+the returned point to satisfy every constraint to ``feasibility_tolerance``
+(``rti_tolerance`` for a real-time iteration).
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -107,7 +132,7 @@ from pydrake.solvers import (
 
 from .allocation import allocation_matrices
 from .reference import make_reference
-from .rotations import cross, hat, quat_conjugate, quat_derivative, quat_normalize
+from .rotations import cross, quat_derivative, quat_normalize
 from .scenario import NmpcParams, Scenario
 
 __all__ = ["Plan", "PayloadNmpc", "SOLVERS", "wrench_reference"]
@@ -194,12 +219,6 @@ def wrench_reference(system, ref) -> np.ndarray:
 # --------------------------------------------------------------------------- model
 
 
-def _quat_left(q: np.ndarray) -> np.ndarray:
-    """Matrix ``L(q)`` (4, 4) with ``q ⊗ p = L(q) p``."""
-    w, x, y, z = q
-    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
-
-
 def _rot_T(q: np.ndarray) -> np.ndarray:
     """``R(q)ᵀ`` of the homogeneous quadratic form (``|q|² R(q/|q|)ᵀ``), single q."""
     w, v = q[0], q[1:]
@@ -217,16 +236,6 @@ _HAT_ROW = np.array([0, 0, 1, 1, 2, 2])
 _HAT_COL = np.array([1, 2, 0, 2, 0, 1])
 _HAT_SRC = np.array([2, 1, 2, 0, 1, 0])
 _HAT_SGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
-# ∂(q ⊗ [0, Ω])/∂q: rows [0,-a,-b,-c], [a,0,c,-b], [b,-c,0,a], [c,b,-a,0] with Ω = (a, b, c).
-_DQ_ROW = np.array([0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3])
-_DQ_COL = np.array([1, 2, 3, 0, 2, 3, 0, 1, 3, 0, 1, 2])
-_DQ_SRC = np.array([0, 1, 2, 0, 2, 1, 1, 2, 0, 2, 1, 0])
-_DQ_SGN = np.array([-1.0, -1, -1, 1, 1, -1, 1, -1, 1, 1, 1, -1])
-# ∂(q ⊗ [0, Ω])/∂Ω (columns 4..6 of the rotational state): rows [-x,-y,-z], [w,-z,y], [z,w,-x], [-y,x,w].
-_DW_ROW = np.repeat(np.arange(4), 3)
-_DW_COL = np.tile(np.arange(4, 7), 4)
-_DW_SRC = np.array([1, 2, 3, 0, 3, 2, 3, 0, 1, 2, 1, 0])
-_DW_SGN = np.array([-1.0, -1, -1, 1, -1, 1, 1, 1, -1, -1, 1, 1])
 
 
 class _Model:

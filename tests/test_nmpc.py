@@ -7,6 +7,8 @@ forces come from ``allocation.cable_forces_world`` and rotations from
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -15,7 +17,7 @@ from drake_etnmpc.allocation import allocation_matrices, cable_forces_world
 from drake_etnmpc.bench import nmpc_benchmark
 from drake_etnmpc.nmpc import Plan, PayloadNmpc
 from drake_etnmpc.plant import PayloadWrenchPlant
-from drake_etnmpc.rotations import quat_derivative, quat_from_axis_angle, quat_to_rot
+from drake_etnmpc.rotations import quat_derivative, quat_error_vector, quat_from_axis_angle, quat_to_rot
 from drake_etnmpc.scenario import load_scenario, scenario_from_dict
 
 SOLVERS = ["snopt", "ipopt", "osqp"]
@@ -254,6 +256,35 @@ def test_solution_satisfies_its_constraints(circle, obstacle, solver, case):
         assert t_max == pytest.approx(0.75, abs=1e-3)
 
 
+def stated_cost(scenario, plan, ref):
+    """The objective of DESIGN.md 3.1 evaluated on a plan (attitude error: quaternion vector part)."""
+    p, s = scenario.nmpc, scenario.system
+    r = ref.evaluate_many(plan.t0 + plan.dt * np.arange(plan.horizon + 1))
+    F_ref = s.payload_mass * (r.acceleration + [0.0, 0.0, s.gravity])
+    M_ref = r.alpha @ s.payload_inertia.T + np.cross(r.omega, r.omega @ s.payload_inertia.T)
+    X = plan.states
+
+    def state_cost(k):
+        e_q = quat_error_vector(X[k, 3:7], r.quaternion[k])
+        return (p.q_position * np.sum((X[k, :3] - r.position[k]) ** 2) + p.q_attitude * e_q @ e_q
+                + p.q_velocity * np.sum((X[k, 7:10] - r.velocity[k]) ** 2)
+                + p.q_angular_velocity * np.sum((X[k, 10:13] - r.omega[k]) ** 2))
+
+    total = p.terminal_scale * state_cost(plan.horizon)
+    for k in range(plan.horizon):
+        u = plan.inputs[k]
+        total += state_cost(k) + p.r_force * np.sum((u[:3] - F_ref[k]) ** 2) \
+            + p.r_moment * np.sum((u[3:6] - M_ref[k]) ** 2) + p.r_lambda * np.sum(u[6:] ** 2)
+    return float(total)
+
+
+def test_plan_cost_is_the_stated_objective(circle):
+    nmpc = PayloadNmpc(circle, solver="osqp", horizon=8)
+    plan = nmpc.solve(0.3, _offset_state(circle, 0.3), converge=True)
+    assert plan.success, plan.status
+    assert plan.cost == pytest.approx(stated_cost(circle, plan, nmpc.reference), rel=1e-9)
+
+
 def test_solvers_reach_the_same_optimal_cost():
     scenario = _tight_circle()
     x0 = _offset_state(scenario)
@@ -320,6 +351,7 @@ def test_shrinking_horizon_uses_one_cached_program_per_length(circle, solver):
 
 def test_benchmark_reports_times_per_solver():
     r = nmpc_benchmark(None, ["snopt", "osqp"], 5, 3, 3)
+    json.dumps(r)  # the CLI prints it as JSON
     assert r["n_quads"] == 3 and r["horizon"] == 5 and r["repeats"] == 3
     for s in ("snopt", "osqp"):
         d = r["solvers"][s]
