@@ -17,8 +17,19 @@ v(3) world, Ω(3) body]``; of the team ``[payload, quad_0, ..., quad_{N-1}]``.
 Use :data:`P_SLICE` ... :data:`W_SLICE`, :func:`body_slice` and
 :func:`split_state` rather than literal indices.
 
-Helpers others use: :func:`hover_commands`, :func:`cable_geometry`,
-:func:`solve_lcp`, :func:`team_momentum`, :func:`team_energy`.
+Helpers others use: :func:`hover_commands`, :func:`hover_state`,
+:func:`cable_geometry`, :func:`solve_lcp`, :func:`team_momentum`,
+:func:`team_energy`, :func:`configure_simulator`.
+
+Simulator settings (measured with ``drake_etnmpc/plant_bench.py``, N = 4,
+plant alone, 2-core machine): open loop, error-controlled RK3 at accuracy
+1e-4 runs a swinging payload at ~60x real time with cable length errors
+~2e-6 m. With 256 Hz discrete controllers the simulator stops every
+1/256 s anyway; fixed-step RK2 at h = 1/256 s (2 derivatives per period)
+gave ~16x real time and 8e-7 m, error-controlled RK3 ~11x and 7e-9 m.
+Recommended for closed loop: ``configure_simulator(sim,
+integrator="runge_kutta2", fixed_step=1/256)``. Every cable event costs
+~25 integrator steps (witness isolation), ~10-15 ms of wall time.
 """
 from __future__ import annotations
 
@@ -217,6 +228,12 @@ def solve_lcp(G: np.ndarray, b: np.ndarray, *, max_pivots: int | None = None) ->
     small dense solve. A pivot count above ``max_pivots`` (default ``4 + 2^N``
     capped at 1000) raises ``RuntimeError`` (not seen in practice).
 
+    Measured against pydrake's ``MobyLcpSolver`` (through a
+    ``MathematicalProgram``; the Lemke entry point is not bound in pydrake
+    1.51): all tensions positive, 5-7 µs here against 17-50 µs; about half
+    the cables slack, 24-42 µs against 11-30 µs. The all-taut case is the
+    common one in a derivative evaluation, so this solver is used.
+
     Args:
         G: (k, k) symmetric positive definite.
         b: (k,).
@@ -299,30 +316,31 @@ def hover_state(system: SystemParams, position=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 
 def configure_simulator(simulator, *, accuracy: float = 1e-4, fixed_step: float | None = None,
-                        integrator: str = "runge_kutta3", context_accuracy: float = 1e-3,
+                        integrator: str = "runge_kutta3", isolation_window: float = 1e-5,
                         max_step: float = 0.05):
     """Apply integrator settings suited to the cable plant; returns the integrator.
 
-    Two accuracies, because Drake uses them for different things:
+    Drake uses two accuracies for different things:
 
-    * ``accuracy`` -- the integrator's target accuracy (error-controlled
+    * the integrator's target accuracy (``accuracy``; error-controlled
       schemes only);
-    * ``context_accuracy`` -- ``context.SetAccuracy``, which Drake 1.51 uses
-      only for witness isolation: a cable event is located to within
-      ``0.01 context_accuracy`` seconds (error-controlled) or
-      ``0.01 context_accuracy h`` (fixed step h). The default 1e-3 gives
-      1e-5 s, i.e. a cable overshoots its length by at most ``ṡ × 1e-5 s``
-      before its jerk (1e-5 m at 1 m/s). Without a context accuracy Drake
+    * the context's accuracy, which drake 1.51 uses only for witness
+      isolation: a cable event is located to within ``0.01 a`` seconds
+      (error-controlled) or ``0.01 a h`` (fixed step h), with ``a`` the
+      context accuracy. This function sets ``a`` so that the window is
+      ``isolation_window`` (default 1e-5 s: a cable overshoots its length by
+      at most ``ṡ × 1e-5 s`` before its jerk, 2e-5 m at 2 m/s; smaller
+      windows cost more steps per event). Without a context accuracy Drake
       throws at the first slack-to-taut event (error-controlled) or applies
       it at the end of the step (fixed step).
 
     Args:
         simulator: a ``Simulator`` whose root context holds the plant.
-        accuracy: integrator target accuracy.
+        accuracy: integrator target accuracy (error-controlled only).
         fixed_step: when given, fixed-step integration with this step (s).
         integrator: a ``ResetIntegratorFromFlags`` scheme name
             (``runge_kutta2``, ``runge_kutta3``, ``runge_kutta5``, ...).
-        context_accuracy: see above.
+        isolation_window: witness isolation window (s), see above.
         max_step: largest step (s) of error-controlled integration; 0.05 s
             keeps ``ω h ≤ 1`` for the Baumgarte modes (an exact equilibrium
             gives the error control nothing to react to).
@@ -332,8 +350,10 @@ def configure_simulator(simulator, *, accuracy: float = 1e-4, fixed_step: float 
     """
     from pydrake.systems.analysis import ResetIntegratorFromFlags
 
+    h = fixed_step if fixed_step is not None else max_step
+    context_accuracy = isolation_window / (0.01 * (fixed_step if fixed_step is not None else 1.0))
     simulator.get_mutable_context().SetAccuracy(context_accuracy)
-    integ = ResetIntegratorFromFlags(simulator, integrator, fixed_step if fixed_step is not None else max_step)
+    integ = ResetIntegratorFromFlags(simulator, integrator, h)
     if fixed_step is not None:
         integ.set_fixed_step_mode(True)
         return integ
@@ -602,7 +622,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         sdot = np.einsum("ij,ij->i", n, ddot)
         err = dist - self._l
         # Free linear accelerations: payload, quadrotors, attachment points.
-        f = np.clip(U[:, 0], self._f_min, self._f_max)
+        f = np.minimum(np.maximum(U[:, 0], self._f_min), self._f_max)
         aL0 = wrench[:3] / self._mL + self._g_vec
         aq0 = (f / self._mq)[:, None] * R[1:, :, 2] + self._g_vec
         acc_a0 = aL0 + rW @ (Ah + Oh @ Oh).T

@@ -33,6 +33,7 @@ from drake_etnmpc.plant import (
     team_energy,
     team_momentum,
 )
+from drake_etnmpc.plant_bench import plant_benchmark, team_system
 from drake_etnmpc.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
 from drake_etnmpc.scenario import load_scenario
 
@@ -424,9 +425,9 @@ def test_slack_cable_carries_no_tension(system):
 # --------------------------------------------------------------------------- simulations
 
 
-@pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6"])
+@pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6", "16-ring"])
 def test_hover_is_an_exact_equilibrium(name):
-    system = load_scenario(name).system
+    system = team_system(16) if name == "16-ring" else load_scenario(name).system
     plant, ctx = _fixed_plant(system, hover_commands(system))
     x0 = hover_state(system, (0.3, -0.4, 1.0))
     ctx.SetContinuousState(x0)
@@ -571,7 +572,11 @@ def _dropped_state(system, height=0.2, payload_velocity=(0.0, 0.0, 0.0)):
     return x
 
 
-def test_slack_payload_falls_as_a_parabola_then_jerks(system):
+@pytest.mark.parametrize("settings", [
+    dict(integrator="runge_kutta3", accuracy=1e-4),
+    dict(integrator="runge_kutta2", fixed_step=1 / 256),
+], ids=["rk3-1e-4", "rk2-fixed-256Hz"])
+def test_slack_payload_falls_as_a_parabola_then_jerks(system, settings):
     n, g, height = system.n_quads, system.gravity, 0.2
     U = np.zeros((n, 4))
     U[:, 0] = system.quad_mass * g  # each quadrotor holds only itself
@@ -579,7 +584,7 @@ def test_slack_payload_falls_as_a_parabola_then_jerks(system):
     x0 = _dropped_state(system, height)
     ctx.SetContinuousState(x0)
     sim = Simulator(plant, ctx)
-    configure_simulator(sim)
+    configure_simulator(sim, **settings)
     sim.Initialize()
     assert not plant.cable_taut_flags(ctx).any()
     t_hit = np.sqrt(2 * height / g)
@@ -599,6 +604,7 @@ def test_slack_payload_falls_as_a_parabola_then_jerks(system):
     x = ctx.get_continuous_state_vector().CopyToVector()
     geo = cable_geometry(system, x)
     assert np.abs(geo.stretch_rate).max() < 1e-4
+    # Overshoot before the jerk ≤ speed × isolation window (2 m/s × 1e-5 s), then Baumgarte pulls it back.
     assert np.abs(geo.length_error).max() < 2e-5
     tt = ctx.get_time()
     P_expected = P0 - system.payload_mass * g * tt * np.array([0, 0, 1.0])
@@ -753,3 +759,18 @@ def test_agrees_with_multibody_plant_with_distance_constraints(system):
     assert t_min > 0.1  # bilateral MBP constraints are only comparable while every cable pulls
     assert np.abs(p_ours - p_ours[0]).max() > 0.2  # a real manoeuvre
     assert np.abs(p_ours - p_mbp).max() < 1e-3
+
+
+# --------------------------------------------------------------------------- benchmark entry point
+
+
+def test_plant_benchmark_reports_its_numbers():
+    r = plant_benchmark((4,), duration=0.3, repeats=1, settings=("rk3_1e-4",), cases=("swing",))
+    run = r["teams"]["4"]["runs"]["swing"]["rk3_1e-4"]
+    assert run["realtime_factor"] > 0 and run["derivative_evaluations"] > 0
+    assert run["max_cable_length_error_m"] < 1e-4
+    assert r["teams"]["4"]["derivative"]["dynamics_numpy_us"] > 0
+    assert set(r["lcp"]) == {"4", "8", "16"}
+    for row in r["lcp"].values():
+        for case in row.values():
+            assert case["max_abs_difference"] is not None and case["max_abs_difference"] < 1e-9
