@@ -103,7 +103,7 @@ def build_diagram(
     controller: str = "etnmpc",
     *,
     solver: str | None = None,
-    log_period: float = 0.01,
+    log_period: float = 1.0 / 64.0,
     nmpc=None,
 ) -> Diagram:
     """Build the closed-loop diagram for ``scenario``.

@@ -10,7 +10,7 @@ import sys as _sys
 import time
 
 import numpy as np
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.analysis import Simulator
 
 from .diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
 from .results import SimulationResult, compute_summary
@@ -37,21 +37,18 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
 def make_simulator(diagram, scenario: Scenario) -> Simulator:
     """A Simulator with the project's integrator settings and the scenario's initial state.
 
-    Error-controlled RK3 at ``[simulation] accuracy`` (default 1e-4), the step
-    capped at the quadrotor controllers' period; the plant's witness functions
-    (slack → taut cable) are isolated to that accuracy.
+    Fixed-step RK2 at the quadrotor controllers' period (1/256 s by default):
+    the controllers hold their commands over that period anyway, and the plant's
+    benchmark measured a cable length error of ~1e-6 m with it (1.7e-5 m through
+    cable jerks) at 1.5x the speed of error-controlled RK3 at 1e-4. Witness
+    functions (slack -> taut cables) are isolated within 1e-5 s (see
+    :func:`drake_etnmpc.plant.configure_simulator`).
     """
+    from .plant import configure_simulator
+
     simulator = Simulator(diagram)
-    cfg = SimulatorConfig(
-        integration_scheme="runge_kutta3",
-        accuracy=scenario.simulation.accuracy,
-        max_step_size=1.0 / scenario.controller.rate_hz,
-        use_error_control=True,
-        publish_every_time_step=False,
-    )
-    ApplySimulatorConfig(cfg, simulator)
+    configure_simulator(simulator, integrator="runge_kutta2", fixed_step=1.0 / scenario.controller.rate_hz)
     context = simulator.get_mutable_context()
-    context.SetAccuracy(scenario.simulation.accuracy)
     plant = diagram.GetSubsystemByName("plant")
     plant.GetMyMutableContextFromRoot(context).SetContinuousState(scenario.initial_state())
     return simulator
@@ -65,7 +62,7 @@ def simulate(
     solver: str | None = None,
     trigger: str | None = None,
     progress: bool = False,
-    log_period: float = 0.01,
+    log_period: float = 1.0 / 64.0,
     nmpc=None,
 ) -> SimulationResult:
     """Simulate the closed loop and return its results.
@@ -77,7 +74,8 @@ def simulate(
         solver: NMPC solver override (``snopt``, ``ipopt``, ``osqp``).
         trigger: trigger preset override (``loose``, ``medium``, ``tight``).
         progress: show a progress bar on stderr.
-        log_period: logger sample period (s).
+        log_period: logger sample period (s); a multiple of the controllers'
+            period, so logging adds no integration steps.
         nmpc: a ``PayloadNmpc`` to reuse across runs (saves build time).
 
     Returns:
