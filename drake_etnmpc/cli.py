@@ -177,14 +177,12 @@ def cmd_bench(args) -> int:
 
         for s in args.solver or ():
             _check_solver(s, scenario)
-        res = nmpc_benchmark(
-            scenario,
-            solvers=tuple(args.solver or SOLVERS),
-            horizons=tuple(args.horizon or (scenario.nmpc.horizon,)),
-            n_quads=tuple(args.quads or (scenario.n_quads,)),
-            repeats=args.repeats,
-            progress=not args.quiet,
-        )
+        runs = [
+            nmpc_benchmark(scenario, list(args.solver or SOLVERS), h, n, args.repeats)
+            for h in (args.horizon or (scenario.nmpc.horizon,))
+            for n in (args.quads or (scenario.n_quads,))
+        ]
+        res = runs[0] if len(runs) == 1 else runs
     print(json.dumps(res, indent=2))
     return 0
 

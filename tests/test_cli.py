@@ -58,3 +58,14 @@ def test_out_is_a_file(tmp_path):
     f.write_text("x")
     rc, out, err = run("simulate", "--out", str(f))
     assert_one_line_error(rc, err, "--out", "not a directory")
+
+
+def test_bench_prints_json():
+    import json
+
+    rc, out, err = run("bench", "--solver", "osqp", "--horizon", "10", "--repeats", "3", "--quiet")
+    assert rc == 0, err
+    res = json.loads(out)
+    st = res["solvers"]["osqp"]["solve_time_ms"]
+    assert res["horizon"] == 10 and res["repeats"] == 3
+    assert 0 < st["median"] <= st["p95"] <= st["max"]
