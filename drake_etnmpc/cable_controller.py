@@ -130,7 +130,9 @@ class QuadrotorCableController(LeafSystem):
         return self._index
 
     def _update(self, context, discrete_state) -> None:
-        cmd, _ = self.control(self._cable.Eval(context), self._quad.Eval(context), self._payload.Eval(context))
+        # Each input read once; the law on plain floats, without the diagnostics of control().
+        cmd = self._law(self._cable.Eval(context).tolist(), self._quad.Eval(context).tolist(),
+                        self._payload.Eval(context).tolist())[0]
         discrete_state.get_mutable_vector(self._state).SetFromVector(cmd)
 
     def control(self, cable_command: np.ndarray, quad_state: np.ndarray,
@@ -151,11 +153,20 @@ class QuadrotorCableController(LeafSystem):
             ``e_R``, ``e_Omega`` (attitude), ``u`` (control force, N), ``xi``,
             ``omega`` (cable direction and angular velocity), ``R_des``.
         """
+        cmd, e_xi, e_om, e_R, W, u, xi, om, Rd = self._law(
+            np.asarray(cable_command, dtype=float).tolist(), np.asarray(quad_state, dtype=float).tolist(),
+            np.asarray(payload_state, dtype=float).tolist())
+        info = {
+            "e_xi": np.array(e_xi), "e_omega": np.array(e_om), "e_R": np.array(e_R), "e_Omega": np.array(W),
+            "u": np.array(u), "xi": np.array(xi), "omega": np.array(om), "R_des": np.array(Rd).T,
+        }
+        return np.array(cmd), info
+
+    def _law(self, c: list, qs: list, ps: list) -> tuple:
+        """The law of :meth:`control` on plain lists; returns ``(command list, e_xi, e_omega,
+        e_R, e_Omega, u, xi, omega, rows of R_desᵀ)``."""
         m, l = self._m, self._l
-        c = np.asarray(cable_command, dtype=float).tolist()
         mu_in, xi_d, om_d, om_d_dot, acc = c[0:3], c[3:6], c[6:9], c[9:12], c[12:15]
-        qs = np.asarray(quad_state, dtype=float).tolist()
-        ps = np.asarray(payload_state, dtype=float).tolist()
         xq, vq, W = qs[0:3], qs[7:10], qs[10:13]
         R = _rot(qs[3:7])
         RL = _rot(ps[3:7])
@@ -174,10 +185,15 @@ class QuadrotorCableController(LeafSystem):
         w_d = _dot(xi, om_d)
         t_dd = _cross(xi, _cross(xi, om_d_dot))
         kx, kw = self._k_xi, self._k_om
-        inner = tuple(-kx * e_xi[k] - kw * e_om[k] - w_d * xi_d_dot[k] - t_dd[k] for k in range(3))
+        inner = (-kx * e_xi[0] - kw * e_om[0] - w_d * xi_d_dot[0] - t_dd[0],
+                 -kx * e_xi[1] - kw * e_om[1] - w_d * xi_d_dot[1] - t_dd[1],
+                 -kx * e_xi[2] - kw * e_om[2] - w_d * xi_d_dot[2] - t_dd[2])
         ml_inner = _cross(xi, inner)
         xxa = _cross(xi, _cross(xi, acc))
-        u = tuple(k_par * xi[k] + m * l * ml_inner[k] - m * xxa[k] for k in range(3))
+        ml = m * l
+        u = (k_par * xi[0] + ml * ml_inner[0] - m * xxa[0],
+             k_par * xi[1] + ml * ml_inner[1] - m * xxa[1],
+             k_par * xi[2] + ml * ml_inner[2] - m * xxa[2])
         f = u[0] * R[0][2] + u[1] * R[1][2] + u[2] * R[2][2]
         # Desired attitude: b3 along u, heading from yaw 0.
         nu = sqrt(_dot(u, u))
@@ -191,22 +207,25 @@ class QuadrotorCableController(LeafSystem):
         else:
             b2 = _scale(b2, 1.0 / nb2)
             b1 = _cross(b2, b3)
-        # e_R = ½ (R_desᵀ R − Rᵀ R_des)^∨ with R_des = [b1 b2 b3] (columns).
+        # e_R = ½ (R_desᵀ R − Rᵀ R_des)^∨ with R_des = [b1 b2 b3] (columns); only the
+        # off-diagonal entries of E = R_desᵀ R are needed (E[i][j] = b_i · column j of R).
         Rd = (b1, b2, b3)  # rows of R_desᵀ
-        Rc = tuple((R[0][j], R[1][j], R[2][j]) for j in range(3))  # columns of R
-        E = [[_dot(Rd[i], Rc[j]) for j in range(3)] for i in range(3)]  # R_desᵀ R
-        e_R = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
+        R0, R1, R2 = R
+        E01 = b1[0] * R0[1] + b1[1] * R1[1] + b1[2] * R2[1]
+        E02 = b1[0] * R0[2] + b1[1] * R1[2] + b1[2] * R2[2]
+        E10 = b2[0] * R0[0] + b2[1] * R1[0] + b2[2] * R2[0]
+        E12 = b2[0] * R0[2] + b2[1] * R1[2] + b2[2] * R2[2]
+        E20 = b3[0] * R0[0] + b3[1] * R1[0] + b3[2] * R2[0]
+        E21 = b3[0] * R0[1] + b3[1] * R1[1] + b3[2] * R2[1]
+        e_R = (0.5 * (E21 - E12), 0.5 * (E02 - E20), 0.5 * (E10 - E01))
         J = self._Jt
         JW = (J[0] * W[0], J[1] * W[1], J[2] * W[2])
         WxJW = _cross(W, JW)
         kR, kW = self._kRt, self._kWt
         # Ω_des = Ω̇_des = 0 (see the module docstring), so e_Ω = Ω.
-        cmd = np.array([f] + [-kR[k] * e_R[k] - kW[k] * W[k] + WxJW[k] for k in range(3)])
-        info = {
-            "e_xi": np.array(e_xi), "e_omega": np.array(e_om), "e_R": np.array(e_R), "e_Omega": np.array(W),
-            "u": np.array(u), "xi": np.array(xi), "omega": np.array(om), "R_des": np.array(Rd).T,
-        }
-        return cmd, info
+        cmd = [f, -kR[0] * e_R[0] - kW[0] * W[0] + WxJW[0], -kR[1] * e_R[1] - kW[1] * W[1] + WxJW[1],
+               -kR[2] * e_R[2] - kW[2] * W[2] + WxJW[2]]
+        return cmd, e_xi, e_om, e_R, W, u, xi, om, Rd
 
 
 def _rot(q) -> tuple:

@@ -4,7 +4,10 @@ Every reference gives, at time ``t``, the payload's desired position and its
 first three derivatives (velocity, acceleration, jerk), attitude (level, fixed
 yaw, so the body rates and accelerations are zero) and a 13-vector
 ``[p, q, v, Ω]`` in the plant's state layout. ``evaluate_many`` is the batched
-form used by the NMPC over a horizon.
+form used by the NMPC over a horizon; ``evaluate``/``state``/``sample`` are the
+one-time forms used by the systems at every controller update (plain floats for
+the circle and hover, one short numpy sequence for the rectangle: ≈ 3-10 µs
+instead of ≈ 20 µs through ``evaluate_many`` on a 1-element array).
 
 * ``circle``: ``c + r (cos ωt, sin ωt)`` at constant height, ``ω = 2π / period``;
   it starts at ``c + (r, 0)``.
@@ -18,6 +21,7 @@ form used by the NMPC over a horizon.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +59,26 @@ class Reference:
         self._c = np.array([params.center[0], params.center[1], params.height], dtype=float)
         if params.kind == "rectangle":
             self._setup_rectangle()
+        # Constants of the one-time fast path (``sample``).
+        self._qt = tuple(self._q.tolist())
+        self._ct = tuple(self._c.tolist())
+        if params.kind != "hover":
+            w = 2.0 * math.pi / params.period
+            self._w = w
+            if params.kind == "circle":
+                self._rw = tuple(params.radius * w**k for k in range(4))  # r ω^k, as in _derivatives
+            else:
+                # d^k/dt^k (a cos + b sin) at phases ωh t = (ωh)^k (C_k cos + S_k sin) with
+                # (C_k, S_k) = (a, b), (b, −a), (−a, −b), (−b, a) for k = 0 … 3; stacked so that
+                # [cos(ωh t), sin(ωh t)] @ _m8 = [x_0, y_0, x_1, y_1, …, y_3] in one product.
+                wh = w * self._harm
+                a, b = self._a, self._b
+                CS = [(a, b), (b, -a), (-a, -b), (-b, a)]
+                self._wh = wh
+                self._m8 = np.concatenate([
+                    np.concatenate([(wh**k)[:, None] * CS[k][0] for k in range(4)], axis=1),
+                    np.concatenate([(wh**k)[:, None] * CS[k][1] for k in range(4)], axis=1),
+                ])  # (2H, 8)
 
     # The derivative of order k of the translational path, batched over t (T,).
     def _derivatives(self, t: np.ndarray) -> list[np.ndarray]:
@@ -119,13 +143,47 @@ class Reference:
         zero = np.zeros((T, 3))
         return RefSample(t, p, v, a, j, np.broadcast_to(self._q, (T, 4)).copy(), zero, zero.copy())
 
+    def sample(self, t: float) -> tuple:
+        """The reference at one time ``t`` as plain-float 3-tuples (the systems' fast path).
+
+        Returns:
+            ``(position, velocity, acceleration, jerk, quaternion, omega, alpha)``, the
+            fields of :class:`RefSample` (``quaternion`` a 4-tuple), same values as
+            ``evaluate_many([t])`` up to rounding.
+        """
+        kind = self.params.kind
+        if kind == "circle":
+            ph = self._w * t
+            c, s = math.cos(ph), math.sin(ph)
+            r0, r1, r2, r3 = self._rw
+            cx, cy, cz = self._ct
+            pos = (r0 * c + cx, r0 * s + cy, cz)
+            vel, acc, jerk = (r1 * -s, r1 * c, 0.0), (r2 * -c, r2 * -s, 0.0), (r3 * s, r3 * -c, 0.0)
+        elif kind == "hover":
+            pos, vel, acc, jerk = self._ct, _ZERO3, _ZERO3, _ZERO3
+        else:
+            pos, vel, acc, jerk = self._sample_rectangle(t)
+        return pos, vel, acc, jerk, self._qt, _ZERO3, _ZERO3
+
+    def _sample_rectangle(self, t: float) -> tuple:
+        ph = self._wh * t
+        x0, y0, x1, y1, x2, y2, x3, y3 = (np.concatenate([np.cos(ph), np.sin(ph)]) @ self._m8).tolist()
+        mx, my = self._mean.tolist()
+        return (x0 + mx, y0 + my, self._ct[2]), (x1, y1, 0.0), (x2, y2, 0.0), (x3, y3, 0.0)
+
     def evaluate(self, t: float) -> RefSample:
-        s = self.evaluate_many([t])
-        return RefSample(*(getattr(s, f)[0] for f in ("t", "position", "velocity", "acceleration", "jerk",
-                                                        "quaternion", "omega", "alpha")))
+        """The reference at one time ``t`` (arrays of shape (3,) and (4,); see :meth:`sample`)."""
+        p, v, a, j, q, w, al = self.sample(t)
+        return RefSample(np.array(t, dtype=float), np.array(p), np.array(v), np.array(a), np.array(j),
+                         np.array(q), np.array(w), np.array(al))
 
     def state(self, t: float) -> np.ndarray:
-        return self.evaluate(t).state()
+        """``[p, q, v, Ω]`` (13,) at one time ``t``."""
+        p, v, _, _, q, w, _ = self.sample(t)
+        return np.array(p + q + v + w)
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def make_reference(params: ReferenceParams) -> Reference:
