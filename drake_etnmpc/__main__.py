@@ -3,4 +3,6 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+# Guarded: dask's worker processes (spawned for ``sweep``) import the main module again.
+if __name__ == "__main__":
+    sys.exit(main())

@@ -33,7 +33,7 @@ integrator="runge_kutta2", fixed_step=1/256)``. Every cable event costs
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -47,6 +47,9 @@ from pydrake.systems.framework import (
 
 from .rotations import cross, hat, quat_derivative, quat_to_rot
 from .scenario import SystemParams
+
+if TYPE_CHECKING:
+    from .scenario import MassChangeParams
 
 __all__ = [
     "RIGID_BODY_STATE_SIZE",
@@ -451,6 +454,15 @@ class CableSuspendedPayloadPlant(LeafSystem):
     (default :func:`hover_state` at the origin); discrete ``[taut flags (N),
     slack-to-taut event count, taut-to-slack event count]`` (read with
     :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
+
+    Fault hook (issue #7): ``mass_change`` (a
+    :class:`~drake_etnmpc.scenario.MassChangeParams`) scales the payload's mass
+    and inertia from ``mass_change.time`` on. It is a scheduled parameter, a
+    function of the context time (no state, no event): both parameter sets are
+    precomputed and the derivative picks one, velocities stay continuous (the
+    added mass moves with the payload). With the project's fixed steps at the
+    controller period a change time on that grid falls on a step boundary.
+    Without ``mass_change`` the derivative path is the one without the hook.
     """
 
     QUAT_NORM_GAIN = 1.0
@@ -462,7 +474,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     JOIN_BAND = 1e-6
 
     def __init__(self, system: SystemParams, *, baumgarte_omega: float = 20.0, baumgarte_zeta: float = 1.0,
-                 slack_tolerance: float = 1e-5):
+                 slack_tolerance: float = 1e-5, mass_change: "MassChangeParams | None" = None):
         super().__init__()
         self.system = system
         n = system.n_quads
@@ -483,6 +495,17 @@ class CableSuspendedPayloadPlant(LeafSystem):
         self._Minv6 = np.zeros((6, 6))
         self._Minv6[:3, :3] = np.eye(3) / self._mL
         self._Minv6[3:, 3:] = self._JL_inv
+        # Payload parameter sets (mass, J_all, J_all⁻¹, 6x6 inverse mass): [0] nominal,
+        # [1] after the scheduled mass change, if any.
+        self._payload_sets = [(self._mL, self._J_all, self._Jinv_all, self._Minv6)]
+        self.mass_change = mass_change if (mass_change is not None and mass_change.active) else None
+        if self.mass_change is not None:
+            mL1 = self._mL * float(self.mass_change.mass_factor)
+            J1 = np.concatenate((self._JL[None] * float(self.mass_change.inertia_factor), self._J_all[1:]))
+            Minv1 = np.zeros((6, 6))
+            Minv1[:3, :3] = np.eye(3) / mL1
+            Minv1[3:, 3:] = np.linalg.inv(J1[0])
+            self._payload_sets.append((mL1, J1, np.linalg.inv(J1), Minv1))
         self._hat_r = hat(self._r)
         self._kp = float(baumgarte_omega) ** 2
         self._kd = 2.0 * float(baumgarte_zeta) * float(baumgarte_omega)
@@ -512,9 +535,14 @@ class CableSuspendedPayloadPlant(LeafSystem):
         # Cached per context: the full dynamics (derivatives, tensions, thrusts),
         # shared by the derivative and the cable_tensions output; the cable
         # length errors (state only), shared by the witness functions.
+        if self.mass_change is None:
+            def calc_dynamics(context, value):
+                value.set_value(self._dynamics(*self._read(context)))
+        else:
+            def calc_dynamics(context, value):
+                value.set_value(self._dynamics(*self._read(context), self.payload_phase(context)))
         self._dynamics_cache = self.DeclareCacheEntry(
-            "dynamics", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)),
-                                      calc=lambda context, value: value.set_value(self._dynamics(*self._read(context)))),
+            "dynamics", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)), calc=calc_dynamics),
             {self.all_sources_ticket()})
         self._error_cache = self.DeclareCacheEntry(
             "cable_length_errors", ValueProducer(
@@ -571,6 +599,16 @@ class CableSuspendedPayloadPlant(LeafSystem):
         """Number of taut-to-slack events so far."""
         return int(context.get_discrete_state_vector().GetAtIndex(self._n + 1))
 
+    def payload_phase(self, context) -> int:
+        """0 before the scheduled payload mass change, 1 from its time on (always 0 without one)."""
+        if self.mass_change is None:
+            return 0
+        return int(context.get_time() >= self.mass_change.time)
+
+    def payload_mass(self, context) -> float:
+        """The payload mass (kg) the plant simulates at the context's time."""
+        return self._payload_sets[self.payload_phase(context)][0]
+
     # ------------------------------------------------------------------ dynamics
 
     def _commands(self, context) -> np.ndarray:
@@ -589,13 +627,15 @@ class CableSuspendedPayloadPlant(LeafSystem):
     def DoCalcTimeDerivatives(self, context, derivatives):
         derivatives.get_mutable_vector().SetFromVector(self._dynamics_cache.Eval(context)[0])
 
-    def _dynamics(self, x: np.ndarray, U: np.ndarray, wrench: np.ndarray, flags: np.ndarray):
+    def _dynamics(self, x: np.ndarray, U: np.ndarray, wrench: np.ndarray, flags: np.ndarray, phase: int = 0):
         """``(ẋ, tensions, saturated thrusts)`` of state x, commands U (N,4), disturbance (6), taut flags (N).
 
+        ``phase`` selects the payload parameters (see :meth:`payload_phase`).
         Written as a fixed, short sequence of batched numpy calls (no loop over
         cables; DESIGN.md section 6): rotations, quaternion rates and cross
         products are matrix products with constant tensors.
         """
+        mL, J_all, Jinv_all, Minv6 = self._payload_sets[phase]
         S = x.reshape(-1, RIGID_BODY_STATE_SIZE)
         quats = S[:, 3:7]
         nq2 = np.einsum("ij,ij->i", quats, quats)
@@ -608,7 +648,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         M = np.empty_like(W)
         M[0] = wrench[3:]
         M[1:] = U[:, 1:]
-        alpha0 = np.einsum("kij,kj->ki", self._Jinv_all, M - _cross_rows(W, np.einsum("kij,kj->ki", self._J_all, W)))
+        alpha0 = np.einsum("kij,kj->ki", Jinv_all, M - _cross_rows(W, np.einsum("kij,kj->ki", J_all, W)))
         # hat(ω_L) and hat(α_L,free) in world coordinates.
         H = (np.vstack((W[0], alpha0[0])) @ RL.T) @ _HAT
         Oh = H[0].reshape(3, 3)
@@ -623,14 +663,14 @@ class CableSuspendedPayloadPlant(LeafSystem):
         err = dist - self._l
         # Free linear accelerations: payload, quadrotors, attachment points.
         f = np.minimum(np.maximum(U[:, 0], self._f_min), self._f_max)
-        aL0 = wrench[:3] / self._mL + self._g_vec
+        aL0 = wrench[:3] / mL + self._g_vec
         aq0 = (f / self._mq)[:, None] * R[1:, :, 2] + self._g_vec
         acc_a0 = aL0 + rW @ (Ah + Oh @ Oh).T
         # Tension LCP on the taut cables: G t − b ≥ 0 with b making ë + kd ė + kp e = 0.
         b = (np.einsum("ij,ij->i", n, aq0 - acc_a0)
              + (np.einsum("ij,ij->i", ddot, ddot) - sdot * sdot) / dist + self._kd * sdot + self._kp * err)
         Jc = np.concatenate((n, np.einsum("nij,nj->ni", self._hat_r, n @ RL)), axis=1)  # rows [n_i, ρ_i]
-        JM = Jc @ self._Minv6
+        JM = Jc @ Minv6
         G = JM @ Jc.T + self._G_diag
         taut = (flags & (err >= -self.TAUT_BAND)) | (err > self.MISSED_EVENT_STRETCH)
         if taut.all():
@@ -667,7 +707,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
         disc = context.get_discrete_state_vector().CopyToVector()
         flags = self._length_errors(x) >= -self.slack_tolerance
         disc[: self._n] = flags
-        state.get_mutable_continuous_state().SetFromVector(self.apply_cable_impulse(x, flags))
+        state.get_mutable_continuous_state().SetFromVector(
+            self.apply_cable_impulse(x, flags, phase=self.payload_phase(context)))
         state.get_mutable_discrete_state().get_mutable_vector(0).SetFromVector(disc)
 
     def _on_cable_event(self, context, event, state):
@@ -679,7 +720,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         err = self._length_errors(x)
         new = np.where(old, err > -self.slack_tolerance, err >= -self.JOIN_BAND)
         if (new & ~old).any():
-            x = self.apply_cable_impulse(x, new)
+            x = self.apply_cable_impulse(x, new, phase=self.payload_phase(context))
             disc[self._n] += 1.0
         if (old & ~new).any():
             disc[self._n + 1] += 1.0
@@ -687,7 +728,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         state.get_mutable_continuous_state().SetFromVector(x)
         state.get_mutable_discrete_state().get_mutable_vector(0).SetFromVector(disc)
 
-    def apply_cable_impulse(self, x: np.ndarray, taut: np.ndarray | None = None) -> np.ndarray:
+    def apply_cable_impulse(self, x: np.ndarray, taut: np.ndarray | None = None, *, phase: int = 0) -> np.ndarray:
         """The team state after the inelastic cable jerk (only velocities change).
 
         The ``taut`` cables (default: those with ``|d_i| − l_i ≥ −1e-6`` m)
@@ -700,6 +741,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         Args:
             x: team state (13 (1 + N)).
             taut: (N,) bool, the cables that take part.
+            phase: payload parameter set (:meth:`payload_phase`).
 
         Returns:
             The new team state.
@@ -715,7 +757,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
             return x
         n = geo.n[taut]
         Jc = np.concatenate((n, np.einsum("nij,nj->ni", self._hat_r[taut], n @ geo.R_L)), axis=1)
-        JM = Jc @ self._Minv6
+        JM = Jc @ self._payload_sets[phase][3]
         lam = solve_lcp(JM @ Jc.T + np.eye(n.shape[0]) / self._mq, geo.stretch_rate[taut])
         gen = lam @ JM
         S[0, 7:10] += gen[:3]

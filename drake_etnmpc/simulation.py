@@ -2,7 +2,10 @@
 
 A run that is interrupted (Ctrl-C) or whose simulation raises part-way still
 returns what was computed up to then, with ``summary["completed"] = False`` and
-the reason in ``summary["stopped_because"]``, so nothing is lost.
+the reason in ``summary["stopped_because"]``, so nothing is lost. Any exception
+inside the stepping loop counts (``"simulation error: ..."`` for Drake's own
+``RuntimeError`` s, ``"internal error: <type>: ..."`` for the rest, with
+``summary["internal_error"] = True``).
 """
 from __future__ import annotations
 
@@ -111,17 +114,24 @@ def simulate(
     except KeyboardInterrupt:
         stopped_because = "interrupted"
     except RuntimeError as e:  # e.g. an integrator failure: keep what was computed
-        stopped_because = f"simulation error: {str(e).splitlines()[0]}"
+        stopped_because = f"simulation error: {_first_line(e)}"
+    except Exception as e:  # a bug somewhere in the loop: still keep what was computed
+        stopped_because = f"internal error: {type(e).__name__}: {_first_line(e)}"
     finally:
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
     # One last sample at the final time (the loggers also log on forced publish).
-    diagram.ForcedPublish(context)
+    try:
+        diagram.ForcedPublish(context)
+    except Exception:  # noqa: BLE001 - the loop already stopped on this error; keep the logs as they are
+        if stopped_because is None:
+            raise
 
     traj = collect_trajectory(diagram, context, scenario)
     ctrl = payload_controller_of(diagram)
-    extra = {"completed": stopped_because is None, "stopped_because": stopped_because}
+    extra = {"completed": stopped_because is None, "stopped_because": stopped_because,
+             "internal_error": bool(stopped_because and stopped_because.startswith("internal error"))}
     solves = []
     solver_name = None
     if controller in NMPC_CONTROLLERS:
@@ -142,7 +152,14 @@ def simulate(
                      "sigma": scenario.trigger.sigma, "epsilon": scenario.trigger.epsilon,
                      "weights": list(scenario.trigger.weights)},
             trigger_causes={c: int(np.sum(traj["solve_cause"] == c)) for c in ("first", "forced", "threshold", "periodic")},
+            injected_solver_failures=int(sum(1 for s in solves if not s["success"] and (
+                str(s["status"]).startswith("injected failure") or str(s["status"]).startswith("time limit")))),
         )
+        if diagram.HasSubsystemNamed("plan_channel"):
+            channel = diagram.GetSubsystemByName("plan_channel")
+            sent = [s["t"] for s in solves if s["success"]]
+            t_end = float(traj["t"][-1]) if traj["t"].size else 0.0
+            extra.update(channel.message_fates(sent, t_end))
     summary = compute_summary(scenario, traj, controller=controller, solver=solver_name, wall_time_s=wall, extra=extra)
     return SimulationResult(scenario=scenario, summary=summary, trajectory=traj, solves=solves)
 
@@ -157,8 +174,11 @@ def collect_trajectory(diagram, context, scenario: Scenario) -> dict:
         log = lg.FindLog(context)
         return log.sample_times(), log.data().T
 
+    # Every logger has the same samples, except after an error inside a publish (the run
+    # stopped part-way through the loggers): then keep the samples all of them have.
+    T = min(lg.FindLog(context).num_samples() for lg in logs.values())
     t, payload = data("payload_state")
-    T = t.shape[0]
+    t, payload = t[:T], payload[:T]
 
     def aligned(name):
         _, d = data(name)
@@ -175,4 +195,11 @@ def collect_trajectory(diagram, context, scenario: Scenario) -> dict:
         "wrench": aligned("wrench"),
         "payload_disturbance": aligned("payload_disturbance"),
     }
+    if "payload_state_measured" in logs:
+        traj["payload_state_measured"] = aligned("payload_state_measured")
     return traj
+
+
+def _first_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return lines[0] if lines else type(e).__name__
