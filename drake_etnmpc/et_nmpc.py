@@ -10,11 +10,24 @@ from state and time only. No output depends on the input port, so the system
 has no direct feedthrough and closing the loop through the plant makes no
 algebraic loop; and since solves happen only inside the update event,
 evaluating an output any number of times never solves.
+
+Input delay. When the NMPC declares an input delay ``L = nmpc.input_delay``
+of the lower layer (and its ``solve`` takes ``u_committed``), the plan is
+broadcast as a :class:`LeadPlan`: its delayed channels
+(``nmpc.delayed_channels``: horizontal force, yaw moment, λ) are sent ``L``
+ahead of their stage, so that the allocator/cable layer delivers them to the
+payload when the plan says. Each solve then gets what the payload receives
+over its first ``floor(L / dt)`` stages, already sent (``u_committed``,
+averaged over each stage from the broadcast history), and what it received
+over the last step (``u_prev``, for the NMPC's input-rate term). The plan is
+used up (forced trigger) when its delayed channels run out, ``L`` before the
+end of its horizon. With ``L = 0`` everything is the plain scheme.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -31,7 +44,7 @@ from .trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_tr
 if TYPE_CHECKING:  # the Plan / PayloadNmpc interface of docs/INTERFACES.md
     from .nmpc import PayloadNmpc, Plan
 
-__all__ = ["EventTriggeredNmpc", "SolveRecord", "NmpcRunState", "MODES"]
+__all__ = ["EventTriggeredNmpc", "SolveRecord", "NmpcRunState", "LeadPlan", "MODES"]
 
 MODES = ("event", "periodic")
 STATE_SIZE = 13
@@ -104,6 +117,7 @@ class NmpcRunState:
     failures: int = 0
     messages_sent: int = 0
     floats_sent: int = 0
+    history: tuple = ()
 
     # Contexts copy abstract state by deepcopy (on every unrestricted update and
     # every Clone). This object and everything in it is never mutated (updates
@@ -124,6 +138,43 @@ def _frozen_plan(plan):
         a.flags.writeable = False
         object.__setattr__(out, name, a)
     return out
+
+
+class LeadPlan:
+    """A plan as broadcast to the team when the lower layer has an input delay ``L``.
+
+    Everything is the wrapped (frozen) plan's, except :meth:`input_at`: the
+    input to *send* at ``t``, i.e. the plan's stage at ``t`` with the delayed
+    channels (``mask``) taken at ``t + L``, so that the payload receives them at
+    ``t + L`` as planned. :meth:`stage_input_at` is the plan's own zero-order
+    hold. Whoever applies a broadcast plan (the allocator through this
+    system's outputs, or a communication channel holding the plan) applies
+    ``input_at(t)`` and gets the same signal.
+    """
+
+    __slots__ = ("_plan", "lead", "mask")
+
+    def __init__(self, plan, lead: float, mask: np.ndarray):
+        self._plan = plan
+        self.lead = float(lead)
+        self.mask = mask
+
+    def __getattr__(self, name):
+        return getattr(self._plan, name)
+
+    def stage_input_at(self, t: float) -> np.ndarray:
+        return self._plan.input_at(t)
+
+    def input_at(self, t: float) -> np.ndarray:
+        u = np.array(self._plan.input_at(t), dtype=float)
+        u[self.mask] = np.asarray(self._plan.input_at(t + self.lead), dtype=float)[self.mask]
+        return u
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
 
 
 def _steps(duration: float, h: float) -> int:
@@ -172,7 +223,8 @@ class EventTriggeredNmpc(LeafSystem):
     * ``mode="periodic"``: a solve at every step with the fixed horizon
       ``nmpc.max_horizon`` (cause ``"periodic"``, ``"first"`` for the first).
 
-    Then ``nmpc.solve(t, x_meas, horizon=N)``. A plan with ``success`` False
+    Then ``nmpc.solve(t, x_meas, horizon=N)`` (plus ``u_prev`` and
+    ``u_committed`` when the NMPC takes them, see the module docstring). A plan with ``success`` False
     (or non-finite numbers) is recorded and counted as a failure and the
     previous plan stays in use, with its ``k_j`` and horizon, so the trigger
     tries again at the next step whenever its condition still holds.
@@ -217,6 +269,23 @@ class EventTriggeredNmpc(LeafSystem):
         self._max_horizon = int(nmpc.max_horizon)
         self._min_horizon = min(int(scenario.nmpc.horizon_min), self._max_horizon)
         self._reference = make_reference(scenario.reference)
+        try:
+            params = inspect.signature(nmpc.solve).parameters
+            kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
+            self._pass_u_prev = kw or "u_prev" in params
+            pass_committed = kw or "u_committed" in params
+        except (TypeError, ValueError):
+            self._pass_u_prev = pass_committed = False
+        # Input delay L of the lower layer: the delayed channels of the outputs lead the plan
+        # by L, and each solve gets the inputs the payload receives over its first stages
+        # (already sent) as committed (module docstring).
+        self._lead = float(getattr(nmpc, "input_delay", 0.0) or 0.0) if pass_committed else 0.0
+        self._n_committed = int(getattr(nmpc, "committed_stages", 0) or 0) if self._lead > 0 else 0
+        mask = getattr(nmpc, "delayed_channels", None)
+        self._lead_mask = (np.ones(WRENCH_SIZE + self._n_lambda, dtype=bool) if mask is None
+                           else np.asarray(mask, dtype=bool).copy())
+        # Plans kept to reconstruct what was sent over the last L + dt seconds.
+        self._history_len = 2 + int(math.ceil((self._lead + self._dt) / self._period + 1e-9))
         self._hover_wrench = np.zeros(WRENCH_SIZE)
         self._hover_wrench[2] = scenario.system.payload_mass * scenario.system.gravity
 
@@ -275,19 +344,39 @@ class EventTriggeredNmpc(LeafSystem):
     def _run_state(self, context) -> NmpcRunState:
         return context.get_abstract_state(self._state_index).get_value()
 
+    def _sent_input(self, plan, t: float) -> np.ndarray:
+        """The input sent at ``t`` by a broadcast plan (the hover wrench and λ = 0 without one)."""
+        if plan is None:
+            return self._idle_input()
+        return np.array(plan.input_at(t), dtype=float)
+
+    @staticmethod
+    def _plan_active(history, t: float):
+        """The plan in use at time ``t``: the latest of ``history`` with ``t0 ≤ t``."""
+        for plan in reversed(history):
+            if plan.t0 <= t + 1e-9:
+                return plan
+        return None
+
+    def _received(self, history, t0: float, t1: float, samples: int = 20) -> np.ndarray:
+        """Mean over ``[t0, t1)`` of the input the payload receives: the sent input, its
+        delayed channels as sent ``L`` earlier."""
+        acc = np.zeros(WRENCH_SIZE + self._n_lambda)
+        for tau in t0 + (np.arange(samples) + 0.5) * (t1 - t0) / samples:
+            u = self._sent_input(self._plan_active(history, tau), tau)
+            if self._lead:
+                u[self._lead_mask] = self._sent_input(self._plan_active(history, tau - self._lead),
+                                                      tau - self._lead)[self._lead_mask]
+            acc += u
+        return acc / samples
+
     def CalcWrench(self, context, output):
         plan = self._run_state(context).plan
-        if plan is None:
-            output.SetFromVector(self._hover_wrench)
-        else:
-            output.SetFromVector(np.asarray(plan.input_at(context.get_time()))[:WRENCH_SIZE])
+        output.SetFromVector(self._sent_input(plan, context.get_time())[:WRENCH_SIZE])
 
     def CalcLambda(self, context, output):
         plan = self._run_state(context).plan
-        if plan is None:
-            output.SetFromVector(np.zeros(self._n_lambda))
-        else:
-            output.SetFromVector(np.asarray(plan.input_at(context.get_time()))[WRENCH_SIZE:])
+        output.SetFromVector(self._sent_input(plan, context.get_time())[WRENCH_SIZE:])
 
     def CalcPredictedState(self, context, output):
         plan = self._run_state(context).plan
@@ -316,7 +405,10 @@ class EventTriggeredNmpc(LeafSystem):
             fire, cause = True, ("periodic" if has_plan else "first")
             horizon = self._max_horizon
         else:
-            N_steps = _steps(s.plan.horizon * s.plan.dt, self._period) if has_plan else 0
+            # The plan is used up when it has no fresh input left to send: with the lead L its
+            # delayed channels reach the end of the horizon L earlier.
+            N_steps = (max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)) if has_plan
+                       else 0)
             fire, cause = should_trigger(k, s.plan_step, N_steps, x_meas, x_pred, self._trigger)
             if not fire:
                 state.get_mutable_abstract_state(self._state_index).set_value(
@@ -332,7 +424,14 @@ class EventTriggeredNmpc(LeafSystem):
                 horizon = self._max_horizon
 
         wall0 = time.perf_counter()
-        plan = self._nmpc.solve(t, x_meas, horizon=horizon)
+        kwargs = {}
+        hist = s.history
+        if self._pass_u_prev:  # what the payload received over the last step
+            kwargs["u_prev"] = self._received(hist, t - self._dt, t)
+        if self._n_committed:  # what it receives over the next stages, already sent
+            kwargs["u_committed"] = np.array([self._received(hist, t + i * self._dt, t + (i + 1) * self._dt)
+                                              for i in range(self._n_committed)])
+        plan = self._nmpc.solve(t, x_meas, horizon=horizon, **kwargs)
         wall = time.perf_counter() - wall0
         ok = bool(plan.success) and bool(np.all(np.isfinite(plan.states))) and bool(np.all(np.isfinite(plan.inputs)))
         status = str(plan.status) if (ok or not plan.success) else f"{plan.status} (non-finite plan)"
@@ -344,18 +443,26 @@ class EventTriggeredNmpc(LeafSystem):
             steps_since_last=int(m), error=float(error), bound=float(bound))
         if ok:
             plan = _frozen_plan(plan)
+            if self._lead:
+                plan = LeadPlan(plan, self._lead, self._lead_mask)
             H = int(plan.horizon)
             record = dataclasses.replace(record, horizon=H)  # what was solved and broadcast
             ref = self._reference.evaluate_many(plan.t0 + plan.dt * np.arange(H + 1)).state()
             errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
             errors.flags.writeable = False
             changes = dict(plan=plan, plan_step=k, plan_errors=errors,
+                           history=(s.history + (plan,))[-self._history_len:],
                            messages_sent=s.messages_sent + 1,
                            floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda))
         else:
             changes = dict(failures=s.failures + 1)
         changes.update(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
         state.get_mutable_abstract_state(self._state_index).set_value(dataclasses.replace(s, **changes))
+
+    def _idle_input(self) -> np.ndarray:
+        """The input sent before the first plan: the hover wrench, λ = 0."""
+        return np.concatenate([self._hover_wrench, np.zeros(self._n_lambda)])
+
 
     # ------------------------------------------------------------------ statistics
 

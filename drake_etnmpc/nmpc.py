@@ -9,12 +9,19 @@ Optimal control problem
 State ``X = [p, q, v, Ω]`` (13, DESIGN.md section 1), input
 ``U = [F world (3), M body (3), λ (3N - 6)]``::
 
-    min  Σ_{k<H} ( |eX_k|²_Q + |eU_k|²_R + |λ_k|²_Rλ ) + |eX_H|²_{QN}
+    min  Σ_{k<H} ( |eX_k|²_Q + |eU_k|²_R + |λ_k|²_Rλ + |U_k - U_{k-1}|²_RΔ ) + |eX_H|²_{QN}
     s.t. X_{k+1} = RK4(X_k, U_k, dt),  X_0 = x0,
          t_min ≤ |μ_ik| ≤ t_max,                       (cables i, stages k < H)
          d_min ≤ |x_ik - x_jk| ≤ d_max,                (pairs i < j)
          |S (x_ik - c_o)| ≥ ρ_o,  |S (p_k - c_o)| ≥ ρ_o  (obstacles o)
+         U_k[delayed] = committed_k,  k < d            (only when given, see below)
          optional wrench bounds on [F, M].
+
+The terms beyond DESIGN.md 3.1 (the input rate ``RΔ`` and the committed
+stages) exist because the NMPC's input is not applied to the payload
+directly: it is realised by the allocator, the quadrotors' cable controllers
+and the cables, and the closed loop on the cable plant diverged when the plan
+ignored that (see "Closed loop on the cable plant" below).
 
 * ``eX`` stacks ``p - p_ref``, the attitude error, ``v - v_ref`` and
   ``Ω - Ω_ref`` with the weights ``q_position ... q_angular_velocity`` of
@@ -44,6 +51,41 @@ State ``X = [p, q, v, Ω]`` (13, DESIGN.md section 1), input
 * ``R(q)`` inside the constraints is the homogeneous quadratic form of the
   quaternion (equal to the rotation for ``|q| = 1``), so every Jacobian is a
   polynomial; RK4 keeps ``|q|`` within ~1e-9 of one over a horizon.
+
+* Input rate (``r_force_rate``, ``r_moment_rate``, ``r_lambda_rate``,
+  diagonal ``RΔ``): ``U_{-1}`` is the input applied just before the solve
+  (``solve(..., u_prev=...)``; the ET-NMPC passes what the payload received
+  over the last step). The rate terms are constant convex quadratics on
+  ``[U_{k-1}, U_k]``; the ``k = 0`` term is folded into stage 0's cost.
+
+Closed loop on the cable plant
+------------------------------
+The model's input is the cable wrench on the payload, but the team realises
+it through the cable-direction loop of every quadrotor (Lee's S² controller,
+``k_ξ = 36``, ``k_ω = 10.2``: ω_n = 6 rad/s, ζ = 0.85), which follows a new
+cable direction with a group delay of about ``k_ω / k_ξ ≈ 0.28 s``. The
+horizontal force, the yaw moment and λ need the cables to tilt and arrive
+late (measured in closed loop: the horizontal force lags the command by
+0.2-0.25 s); the vertical force and roll/pitch moments are tension
+magnitudes along near-vertical cables and arrive at once. Two consequences:
+
+* Bandwidth. With ``q_position = 200`` against ``r_force = 0.05`` the
+  payload loop asked for ω_n ≈ 16 rad/s, well above the cable loop: the first
+  plan asked 1.6 N sideways of a 0.232 kg payload, the cables could not
+  follow, the measured state left the plan, the real-time iterations
+  diverged and the run with it (11 m error in 4 s). The weights now keep the
+  payload loop below the cable loop (see the defaults of
+  :class:`~drake_etnmpc.scenario.NmpcParams`).
+* Input delay ``L = NmpcParams.input_delay`` (s). The caller (the ET-NMPC)
+  sends the delayed channels ``delayed_channels`` (F_x, F_y, M_z, λ) of the
+  plan ``L`` early, so that the payload receives them when planned, and
+  gives the solve the inputs the payload will receive over the first
+  ``d = floor(L / dt)`` stages, which were sent before the solve:
+  ``u_committed``. Those stages' delayed channels are fixed to them (bounds on
+  the variables), so the plan's first predicted states account for what is
+  already on its way; the stage that is only partly committed (``L/dt``
+  fractional) is left free. Without ``u_committed`` the stages are free and
+  the problem is DESIGN.md's.
 
 Dynamics, discretised with the project's own RK4 (paper eq. 23). The
 translational part is linear with a constant force over the step, for which
@@ -106,6 +148,22 @@ Solvers
     ``sqp_tolerance``. With the Gauss-Newton Hessian alone it crept for 200
     QPs on a problem with active tension bounds; with the curvature it
     converged in 12-13.
+
+  - A real-time iteration that does not reach ``rti_tolerance`` (the
+    measured state far from the warm start) is not returned as a failure at
+    once: the globalised SQP runs from the better of the warm start and the
+    last iterate, up to ``sqp_fallback_qps`` QPs, and its result is accepted
+    when it satisfies ``rti_tolerance``.
+  - The ℓ1 merit counts *every* constraint the QP step satisfies to first
+    order, the linear ones (translational dynamics, ``X_0``) included, and
+    the warm start satisfies the translational dynamics exactly (rolled out
+    from ``x0``): with the linear constraints left out of the merit, a step
+    that repaired them looked like an ascent direction and the line search
+    stalled at α ≈ 6e-5 for 200 QPs (2-3 s per solve, then a failure).
+
+Warm starts come from the last *successful* plan only; a failed real-time
+iterate can be far from any solution, and warm-starting from it made
+failures cascade in the closed loop.
 
 ``solve`` never raises because of the solver: a failed, infeasible or
 limited solve returns the best iterate available (or the warm start) with
@@ -176,7 +234,9 @@ class Plan:
         solve_time_s: wall time of ``solve`` (s), updates included.
         solver: ``"snopt"``, ``"ipopt"`` or ``"osqp"``.
         max_violation: largest constraint violation at the returned point
-            (state units for dynamics, N² / m² for the squared norms).
+            (state units for dynamics, N and m for the norm constraints).
+        u_prev: the input ``U_(-1)`` the rate term of ``U_0`` was measured
+            against (``None`` for plans not made by :class:`PayloadNmpc`).
     """
 
     t0: float
@@ -191,6 +251,7 @@ class Plan:
     solve_time_s: float
     solver: str
     max_violation: float = float("nan")
+    u_prev: np.ndarray | None = None
 
     def input_at(self, t: float) -> np.ndarray:
         """Input held at time ``t`` (zero-order hold, clamped to the stages)."""
@@ -562,6 +623,18 @@ class _ProgramBase:
             self.costs.append((b, idx))
         b = prog.AddQuadraticCost(np.eye(NX), np.zeros(NX), 0.0, self.z[self.Xi[H]], is_convex=True)
         self.costs.append((b, self.Xi[H]))
+        # Input rate |U_k - U_(k-1)|²_W for k = 1 .. H-1: constant convex costs on [U_(k-1), U_k]
+        # (the k = 0 term, against the applied input, is part of stage 0's cost).
+        self.rate_w = nmpc.rate_weights()
+        self.rate_costs = []
+        if np.any(self.rate_w > 0.0):
+            Wd = np.diag(self.rate_w)
+            Qr = 2.0 * np.block([[Wd, -Wd], [-Wd, Wd]])
+            for k in range(1, H):
+                idx = np.concatenate([self.Ui[k - 1], self.Ui[k]])
+                s_ = self.scale[idx]
+                self.rate_costs.append(prog.AddQuadraticCost(Qr * np.outer(s_, s_), np.zeros(2 * nu), 0.0,
+                                                             self.z[idx], is_convex=True))
         self.cidx = np.concatenate([self.Xi[:H], self.Ui], axis=1)  # (H, 13 + nu)
         sc = np.ones((H + 1, NX + nu))
         sc[:H] = self.scale[self.cidx]
@@ -570,21 +643,40 @@ class _ProgramBase:
         self.scale_outer = sc[:, :, None] * sc[:, None, :]
         self._cost_key = None
         self.counter = [0]
-        # Wrench bounds.
+        # Committed inputs: the delayed channels of the first d stages may be fixed to the inputs already sent to the
+        # lower layer (input delay, see the module docstring); free (only the wrench bounds)
+        # when the caller gives none.
+        self.d = d = max(0, min(int(nmpc.committed_stages), H - 1))
+        lo_u, hi_u = np.full(nu, -np.inf), np.full(nu, np.inf)
         if nmpc.wrench_bounds is not None:
             lo, hi = (np.asarray(w, dtype=float) for w in nmpc.wrench_bounds)
-            idx = self.Ui[:, :6].ravel()
-            prog.AddBoundingBoxConstraint(np.tile(lo, H) / self.scale[idx], np.tile(hi, H) / self.scale[idx],
+            lo_u[:6], hi_u[:6] = lo, hi
+        mask = nmpc.delayed_channels
+        self.free_lb, self.free_ub = np.tile(lo_u[mask], d), np.tile(hi_u[mask], d)
+        self.fix_idx = self.Ui[:d][:, mask].ravel()
+        self.fix_mask = mask
+        self.fix_con = None
+        if d > 0:
+            self.fix_con = prog.AddBoundingBoxConstraint(self.free_lb / self.scale[self.fix_idx],
+                                                         self.free_ub / self.scale[self.fix_idx],
+                                                         self.z[self.fix_idx])
+        # Wrench bounds on the other stages.
+        if nmpc.wrench_bounds is not None and d < H:
+            idx = self.Ui[d:, :6].ravel()
+            prog.AddBoundingBoxConstraint(np.tile(lo, H - d) / self.scale[idx], np.tile(hi, H - d) / self.scale[idx],
                                           self.z[idx])
 
     # ---- costs ------------------------------------------------------------------
 
-    def update_costs(self, nmpc: "PayloadNmpc", Xref: np.ndarray, Uref: np.ndarray) -> None:
+    def update_costs(self, nmpc: "PayloadNmpc", Xref: np.ndarray, Uref: np.ndarray,
+                     u_prev: np.ndarray | None = None) -> None:
         """Per-stage ``½ zᵀQz + bᵀz + c`` from the reference (H+1, 13) and wrench (H, 6).
 
         The attitude term ``q_att |E q|²`` with ``E`` the vector rows of
         ``L(q_ref⁻¹)`` has ``EᵀE = I - q_ref q_refᵀ`` (unit ``q_ref``); ``Q``
         only changes with the reference attitude, so it is rebuilt only then.
+        Stage 0 also holds the rate term ``|U_0 - u_prev|²_W`` (``u_prev``, the
+        input applied before the solve, ``nu``; zero when None).
         """
         p = nmpc.params
         H, nu = self.H, self.nu
@@ -602,6 +694,7 @@ class _ProgramBase:
             Q[:, np.arange(nb), np.arange(nb)] = 2.0 * w
             att = 2.0 * p.q_attitude * np.where(np.arange(H + 1) == H, p.terminal_scale, 1.0)
             Q[:, 3:7, 3:7] = att[:, None, None] * (np.eye(4) - qr[:, :, None] * qr[:, None, :])
+            Q[0, NX + np.arange(nu), NX + np.arange(nu)] += 2.0 * self.rate_w
             self.Qs = Q
             self.Qs_scaled = Q * self.scale_outer
             self._cost_key = key
@@ -611,6 +704,10 @@ class _ProgramBase:
         zref[:H, NX:NX + 6] = Uref
         b = -2.0 * w * zref
         c = np.sum(w * zref * zref, axis=1)
+        if u_prev is not None:
+            u_prev = np.asarray(u_prev, dtype=float)
+            b[0, NX:] -= 2.0 * self.rate_w * u_prev
+            c[0] += float(np.sum(self.rate_w * u_prev * u_prev))
         self.bs, self.cs = b, c
         bsc = b * self.scale_stacked
         for k, (binding, idx) in enumerate(self.costs):
@@ -626,6 +723,9 @@ class _ProgramBase:
         H = self.H
         val = 0.5 * np.einsum("ki,kij,kj->", Z, self.Qs[:H], Z) + np.sum(self.bs[:H] * Z) + self.cs.sum()
         val += 0.5 * zt @ self.Qs[H, :NX, :NX] @ zt + self.bs[H, :NX] @ zt
+        if self.rate_costs:
+            dU = np.diff(z[self.Ui], axis=0)
+            val += np.sum(self.rate_w * dU * dU)
         return float(val)
 
     def cost_gradient(self, z: np.ndarray) -> np.ndarray:
@@ -635,6 +735,10 @@ class _ProgramBase:
         np.add.at(grad, self.cidx, np.einsum("kij,kj->ki", self.Qs[:H], Z) + self.bs[:H])
         zt = z[self.Xi[H]]
         grad[self.Xi[H]] += self.Qs[H, :NX, :NX] @ zt + self.bs[H, :NX]
+        if self.rate_costs:
+            g = 2.0 * self.rate_w * np.diff(z[self.Ui], axis=0)
+            grad[self.Ui[1:]] += g
+            grad[self.Ui[:-1]] -= g
         return grad
 
     # ---- constraint functions on the full variable vector ------------------------
@@ -668,16 +772,31 @@ class _ProgramBase:
         vs = np.maximum(np.maximum(m.stage_lb - g, g - m.stage_ub), 0.0)
         vp = np.maximum(m.obs_rho[None] - m.payload_clearance(X[1:, P_IDX], jac=False), 0.0) if m.n_obs \
             else np.zeros(0)
-        worst = max(np.abs(self.trans_A @ z - self.trans_b).max(initial=0.0), np.abs(X[0] - self.x0).max(),
-                    d.max(initial=0.0), vs.max(initial=0.0), vp.max(initial=0.0))
+        lin = np.abs(self.trans_A @ z - self.trans_b)
+        x0v = np.abs(X[0] - self.x0)
+        worst = max(lin.max(initial=0.0), x0v.max(), d.max(initial=0.0), vs.max(initial=0.0), vp.max(initial=0.0))
         if l1:
-            return float(worst), float(d.sum() + vs.sum() + vp.sum())
+            # Every constraint the QP step satisfies to first order is in the merit, the linear
+            # ones included: leaving the translational dynamics out made a step that repairs
+            # them look like an ascent direction, and the line search stalled.
+            return float(worst), float(d.sum() + vs.sum() + vp.sum() + lin.sum() + x0v.sum())
         return float(worst)
 
     def set_x0(self, x0: np.ndarray) -> None:
         self.x0 = x0
         y0 = x0 / self.scale[self.Xi[0]]
         self.x0_con.evaluator().set_bounds(y0, y0)
+
+    def set_committed(self, u_fixed: np.ndarray | None) -> None:
+        """Fix ``U_0 .. U_(d-1)`` to ``u_fixed`` (d, nu), or free them (None)."""
+        if self.fix_con is None:
+            return
+        sc = self.scale[self.fix_idx]
+        if u_fixed is None:
+            self.fix_con.evaluator().set_bounds(self.free_lb / sc, self.free_ub / sc)
+        else:
+            y = np.asarray(u_fixed, dtype=float)[: self.d][:, self.fix_mask].ravel() / sc
+            self.fix_con.evaluator().set_bounds(y, y)
 
 
 class _NlpProgram(_ProgramBase):
@@ -1029,11 +1148,21 @@ class PayloadNmpc:
         self.n_lambda = self.model.n_lambda
         self.n_inputs = self.model.nu
         self.wrench_bounds = wrench_bounds
+        #: Input delay (s) of the lower layer (``NmpcParams.input_delay``), and the whole
+        #: stages of it that a caller can commit (``u_committed``).
+        self.input_delay = float(self.params.input_delay)
+        self.committed_stages = int(math.floor(self.input_delay / self.dt + 1e-9))
+        #: Input channels (nu, bool) the lower layer realises with that delay: the horizontal
+        #: force, the yaw moment and λ (cable tilt); F_z, M_x, M_y (tension magnitudes) are
+        #: realised at once.
+        self.delayed_channels = np.ones(self.n_inputs, dtype=bool)
+        self.delayed_channels[[2, 3, 4]] = False
         self.extra_options = dict(solver_options or {})
         self.reference = make_reference(scenario.reference)
         self._programs: dict[int, _ProgramBase] = {}
         self.build_time_s: dict[int, float] = {}
         self.last_plan: Plan | None = None
+        self._warm_plan: Plan | None = None  # the last successful plan (warm starts)
 
     # ---- programs ---------------------------------------------------------------
 
@@ -1056,10 +1185,17 @@ class PayloadNmpc:
         wx = 2.0 * np.concatenate([np.full(3, p.q_position), np.full(4, p.q_attitude), np.full(3, p.q_velocity),
                                    np.full(3, p.q_angular_velocity)])
         wu = 2.0 * np.concatenate([np.full(3, p.r_force), np.full(3, p.r_moment), np.full(self.n_lambda, p.r_lambda)])
+        wu = wu + 4.0 * self.rate_weights()  # an interior stage's share of the rate terms
         WX = np.tile(wx, (horizon + 1, 1))
         WX[-1] *= max(p.terminal_scale, 1e-6)
         d = np.concatenate([WX.ravel(), np.tile(wu, horizon)])
         return 1.0 / np.sqrt(np.maximum(d, 1e-2))
+
+    def rate_weights(self) -> np.ndarray:
+        """Diagonal weights (nu,) of the input-rate term ``|U_k - U_(k-1)|²``."""
+        p = self.params
+        return np.concatenate([np.full(3, p.r_force_rate), np.full(3, p.r_moment_rate),
+                               np.full(self.n_lambda, p.r_lambda_rate)]).astype(float)
 
     def build(self, horizons=None) -> None:
         """Build the programs of ``horizons`` now (default ``horizon_min ... max_horizon``), so
@@ -1134,13 +1270,18 @@ class PayloadNmpc:
         return Xref, Uref
 
     def warm_start(self, t: float, x0: np.ndarray, horizon: int, Xref: np.ndarray, Uref: np.ndarray):
-        """Initial guess ``(X (H+1, 13), U (H, nu), cold)``: the shifted last plan, else (``cold``)
-        the reference wrench rolled out from ``x0``."""
+        """Initial guess ``(X (H+1, 13), U (H, nu), cold)``: the last *successful* plan shifted
+        to ``t``, else (``cold``) the reference wrench rolled out from ``x0``.
+
+        A failed plan is never a warm start: the iterate of a real-time iteration that did
+        not reach feasibility can be far from any solution, and starting the next solve
+        there made failures cascade in the closed loop.
+        """
         H = horizon
         nu = self.n_inputs
         X = np.empty((H + 1, NX))
         U = np.empty((H, nu))
-        plan = self.last_plan
+        plan = self._warm_plan
         dt = self.dt
         usable = plan is not None and -1e-9 <= t - plan.t0 < plan.horizon * dt - 1e-9
         if not usable:
@@ -1169,7 +1310,29 @@ class PayloadNmpc:
         X[0] = x0
         return X, U, False
 
-    def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False) -> Plan:
+    def _roll_translation(self, X: np.ndarray, U: np.ndarray) -> None:
+        """Make the warm start satisfy the (linear, exact) translational dynamics from ``X[0]``
+        under ``U``, in place, so that every point on a step from it does too."""
+        h = self.dt
+        a = U[:, :3] / self.model.mass - np.array([0.0, 0.0, self.model.g])
+        v = X[0, V_IDX] + h * np.cumsum(a, axis=0)
+        X[1:, V_IDX] = v
+        vk = np.vstack([X[0, V_IDX], v[:-1]])
+        X[1:, P_IDX] = X[0, P_IDX] + np.cumsum(h * vk + 0.5 * h * h * a, axis=0)
+
+    def applied_input(self, t: float, Uref: np.ndarray | None = None) -> np.ndarray:
+        """The input (nu,) assumed applied just before ``t`` when ``solve`` gets no ``u_prev``:
+        the last returned plan's input at ``t - dt/2`` when that plan started before ``t``,
+        else the reference wrench at ``t`` with ``λ = 0``."""
+        plan = self.last_plan
+        if plan is not None and plan.t0 < t - 1e-9:
+            return np.asarray(plan.input_at(t - 0.5 * self.dt), dtype=float)
+        if Uref is None:
+            Uref = self.references(t, 1)[1]
+        return np.concatenate([Uref[0], np.zeros(self.n_lambda)])
+
+    def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False,
+              u_prev=None, u_committed=None) -> Plan:
         """Solve the OCP from state ``x0`` at time ``t``.
 
         Args:
@@ -1179,6 +1342,13 @@ class PayloadNmpc:
             converge: SQP only: iterate QPs until the step is below
                 ``sqp_tolerance`` (up to ``max_iterations``) instead of
                 ``sqp_iterations`` QPs.
+            u_prev: the input ``[F, M, λ]`` (nu, or 6 with ``λ = 0``) applied just
+                before ``t``, the reference of the rate term of ``U_0``; default
+                :meth:`applied_input`.
+            u_committed: inputs (at least ``d``, nu or 6 columns) already sent to
+                the lower layer, which it realises over the first ``d =
+                min(committed_stages, horizon - 1)`` stages: ``U_0 .. U_(d-1)`` are fixed
+                to them. Default None: those stages are free (the plain OCP).
 
         Returns:
             A :class:`Plan`; ``success`` is False (and ``status`` says why)
@@ -1190,33 +1360,63 @@ class PayloadNmpc:
             raise ValueError(f"horizon {horizon}: must be in 1..{self.max_horizon}")
         x0 = np.asarray(x0, dtype=float).copy()
         Xref, Uref = self.references(t, H)
+        if u_prev is None:
+            u_prev = self.applied_input(t, Uref)
+        u_prev = np.asarray(u_prev, dtype=float).ravel()
+        if u_prev.size == 6:
+            u_prev = np.concatenate([u_prev, np.zeros(self.n_lambda)])
+        if u_prev.size != self.n_inputs or not np.all(np.isfinite(u_prev)):
+            raise ValueError(f"u_prev: {u_prev.size} finite values needed, {self.n_inputs} expected")
         if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
             X = np.repeat(Xref[:1], H + 1, axis=0)
             U = np.zeros((H, self.n_inputs))
-            return self._plan(t, X, U, H, float("nan"), False, "invalid initial state", 0, t_start, float("nan"))
+            return self._plan(t, X, U, H, float("nan"), False, "invalid initial state", 0, t_start, float("nan"),
+                              u_prev)
         x0[Q_IDX] = quat_normalize(x0[Q_IDX])
         Xg, Ug, cold = self.warm_start(t, x0, H, Xref, Uref)
+        prog = self.program(H)
+        committed = None
+        if u_committed is not None and prog.d > 0:
+            committed = np.atleast_2d(np.asarray(u_committed, dtype=float))
+            if committed.shape[1] == 6:
+                committed = np.concatenate([committed, np.zeros((committed.shape[0], self.n_lambda))], axis=1)
+            if committed.shape[0] < prog.d or committed.shape[1] != self.n_inputs or not np.all(np.isfinite(committed)):
+                raise ValueError(f"u_committed: shape {committed.shape}, ({prog.d}, {self.n_inputs}) finite expected")
+            committed = committed[: prog.d]
+            Ug[: prog.d, self.delayed_channels] = committed[:, self.delayed_channels]
+        self._roll_translation(Xg, Ug)
         try:
-            prog = self.program(H)
             prog.set_x0(x0)
-            prog.update_costs(self, Xref, Uref)
+            prog.set_committed(committed)
+            prog.update_costs(self, Xref, Uref, u_prev)
             z0 = np.concatenate([Xg.ravel(), Ug.ravel()])
+            tol = self.feasibility_tolerance
             if self.solver == "osqp":
                 p = self.params
                 if converge or cold:  # a cold start has nothing to iterate in real time from
                     z, ok, status, n_it, viol = prog.solve(z0, 1, p.max_iterations, True, self.sqp_tolerance,
                                                            self.feasibility_tolerance)
                 else:
+                    tol = self.rti_tolerance
                     z, ok, status, n_it, viol = prog.solve(z0, p.sqp_iterations,
                                                            p.sqp_iterations + self.sqp_extra_qps, False,
                                                            self.sqp_tolerance, self.rti_tolerance)
+                    if not ok or viol is None or not np.isfinite(viol) or viol > tol:
+                        # The full-step iterations did not reach a feasible point (x0 far from
+                        # the warm start, active bounds): the globalised SQP (merit line
+                        # search, constraint curvature) from the better of the two points.
+                        v0 = prog.violation(z0)
+                        start = z if (ok and viol is not None and np.isfinite(viol) and viol < v0) else z0
+                        z, ok, status2, n2, viol = prog.solve(start, 1, self.sqp_fallback_qps, True,
+                                                              self.sqp_fallback_step, self.rti_tolerance)
+                        status = f"{status}; globalised: {status2}"
+                        n_it += n2
             else:
                 z, ok, status, n_it, viol = prog.solve(z0, self.params.max_iterations)
             if not np.all(np.isfinite(z)):
                 z, ok, status, viol = z0, False, status + "; non-finite solution, warm start returned", None
             if viol is None:
                 viol = prog.violation(z)
-            tol = self.feasibility_tolerance if (self.solver != "osqp" or converge or cold) else self.rti_tolerance
             if ok and viol > tol:
                 ok = False
                 status += f"; constraint violation {viol:.2e} > {tol:.0e}"
@@ -1228,7 +1428,7 @@ class PayloadNmpc:
         nx = (H + 1) * NX
         X = z[:nx].reshape(H + 1, NX)
         U = z[nx:].reshape(H, self.n_inputs)
-        return self._plan(t, X, U, H, cost, ok, status, n_it, t_start, viol)
+        return self._plan(t, X, U, H, cost, ok, status, n_it, t_start, viol, u_prev)
 
     #: Largest constraint violation of a successful NLP / converged SQP solution.
     feasibility_tolerance = 1e-4
@@ -1238,15 +1438,23 @@ class PayloadNmpc:
     sqp_tolerance = 1e-6
     #: Real-time iteration: extra QPs allowed when the violation exceeds ``rti_tolerance``.
     sqp_extra_qps = 4
+    #: Real-time iteration that stays infeasible: QP budget and step tolerance of the
+    #: globalised SQP it falls back to.
+    sqp_fallback_qps = 30
+    sqp_fallback_step = 1e-4
 
-    def _plan(self, t, X, U, H, cost, ok, status, n_it, t_start, viol) -> Plan:
+    def _plan(self, t, X, U, H, cost, ok, status, n_it, t_start, viol, u_prev=None) -> Plan:
         plan = Plan(t0=float(t), dt=self.dt, states=X.copy(), inputs=U.copy(), horizon=H, cost=cost,
                     success=bool(ok), status=status, iterations=int(n_it),
-                    solve_time_s=time.perf_counter() - t_start, solver=self.solver, max_violation=viol)
+                    solve_time_s=time.perf_counter() - t_start, solver=self.solver, max_violation=viol,
+                    u_prev=None if u_prev is None else np.array(u_prev, dtype=float))
         if np.all(np.isfinite(plan.states)) and np.all(np.isfinite(plan.inputs)):
             self.last_plan = plan
+            if plan.success:
+                self._warm_plan = plan
         return plan
 
     def reset(self) -> None:
         """Forget the last plan (the next solve starts from the reference)."""
         self.last_plan = None
+        self._warm_plan = None

@@ -149,6 +149,14 @@ class NmpcParams:
     r_force: float = 0.05
     r_moment: float = 5.0
     r_lambda: float = 0.05
+    # Input-rate weights on |U_k - U_(k-1)|^2 (U_(-1): the input applied before the solve);
+    # see nmpc.py, "Input rate".
+    r_force_rate: float = 0.0
+    r_moment_rate: float = 0.0
+    r_lambda_rate: float = 0.0
+    # Input delay (s) of the cable/quadrotor layer that the NMPC and ET-NMPC compensate
+    # (nmpc.py, "Input delay"); 0 = none.
+    input_delay: float = 0.0
     terminal_scale: float = 5.0
     max_iterations: int = 200
     sqp_iterations: int = 1
@@ -374,6 +382,10 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "r_force": ("float", ">=0"),
         "r_moment": ("float", ">=0"),
         "r_lambda": ("float", ">=0"),
+        "r_force_rate": ("float", ">=0"),
+        "r_moment_rate": ("float", ">=0"),
+        "r_lambda_rate": ("float", ">=0"),
+        "input_delay": ("float", ">=0"),
         "terminal_scale": ("float", ">=0"),
         "max_iterations": ("int", ">0"),
         "sqp_iterations": ("int", ">0"),
