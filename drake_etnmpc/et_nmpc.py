@@ -194,6 +194,7 @@ class EventTriggeredNmpc(LeafSystem):
         - wrench
         - lambda
         - predicted_state
+        - plan
 
     Ports:
         payload_state (13): measured payload state ``[p (m), q wxyz,
@@ -203,6 +204,9 @@ class EventTriggeredNmpc(LeafSystem):
             payload.
         lambda (3N−6): the plan's null-space coefficients at the context time.
         predicted_state (13): the plan's predicted payload state ξ*(t|k_j).
+        plan (abstract): the current plan as broadcast (``None`` before the
+            first successful solve), from state only; what a communication
+            channel carries to the team (``faults.PlanChannel``, issue #7).
 
     Before the first successful solve the outputs are the hover wrench
     ``[m_L g e3, 0]``, λ = 0 and the reference state at the context time.
@@ -298,6 +302,9 @@ class EventTriggeredNmpc(LeafSystem):
             "lambda", self._n_lambda, self.CalcLambda, prerequisites_of_calc=prereqs)
         self._predicted_state_port = self.DeclareVectorOutputPort(
             "predicted_state", STATE_SIZE, self.CalcPredictedState, prerequisites_of_calc=prereqs)
+        self._plan_port = self.DeclareAbstractOutputPort(
+            "plan", lambda: AbstractValue.Make(None), self.CalcPlan,
+            prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
 
     # ------------------------------------------------------------------ accessors
@@ -313,6 +320,9 @@ class EventTriggeredNmpc(LeafSystem):
 
     def get_predicted_state_output_port(self):
         return self._predicted_state_port
+
+    def get_plan_output_port(self):
+        return self._plan_port
 
     @property
     def mode(self) -> str:
@@ -385,6 +395,9 @@ class EventTriggeredNmpc(LeafSystem):
             output.SetFromVector(self._reference.state(t))
         else:
             output.SetFromVector(np.asarray(plan.state_at(t)))
+
+    def CalcPlan(self, context, output):
+        output.set_value(self._run_state(context).plan)
 
     # ------------------------------------------------------------------ update
 

@@ -114,13 +114,14 @@ def test_ports(name):
     scen = load_scenario(name)
     n = scen.n_quads
     sys = EventTriggeredNmpc(scen, nmpc=FakeNmpc(scen))
-    assert sys.num_input_ports() == 1 and sys.num_output_ports() == 3
+    assert sys.num_input_ports() == 1 and sys.num_output_ports() == 4
     assert sys.GetInputPort("payload_state").size() == 13
     assert sys.GetOutputPort("wrench").size() == 6
     assert sys.GetOutputPort("lambda").size() == 3 * n - 6
     assert sys.GetOutputPort("predicted_state").size() == 13
     assert not sys.HasAnyDirectFeedthrough()
     ctx = sys.CreateDefaultContext()
+    assert sys.GetOutputPort("plan").Eval(ctx) is None  # abstract; None before the first solve
     assert ctx.num_abstract_states() == 1 and ctx.num_continuous_states() == 0
     assert sys.period == pytest.approx(scen.nmpc.dt if scen.trigger.period == 0 else scen.trigger.period)
 
