@@ -11,11 +11,12 @@ that pull the cables apart without moving the payload).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import sqrt
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
-from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from .rotations import hat
 from .scenario import NmpcParams, SystemParams
@@ -26,6 +27,7 @@ __all__ = [
     "cable_forces_body",
     "cable_forces_world",
     "TensionAllocator",
+    "CableCommandHold",
     "CABLE_COMMAND_SIZE",
     "MU_SLICE",
     "XI_DES_SLICE",
@@ -90,23 +92,6 @@ XI_DES_SLICE = slice(3, 6)
 OMEGA_DES_SLICE = slice(6, 9)
 OMEGA_DOT_DES_SLICE = slice(9, 12)
 ACCEL_SLICE = slice(12, 15)
-
-def _hat(w: np.ndarray) -> np.ndarray:
-    """``hat`` of one 3-vector (one numpy call instead of seven)."""
-    a, b, c = w.tolist()
-    return np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
-
-
-def _rotation(q: np.ndarray) -> np.ndarray:
-    """:func:`~drake_etnmpc.rotations.quat_to_rot` of one quaternion, in plain floats."""
-    w, x, y, z = q.tolist()
-    k = 2.0 / (w * w + x * x + y * y + z * z)
-    return np.array([
-        [1.0 - k * (y * y + z * z), k * (x * y - w * z), k * (x * z + w * y)],
-        [k * (x * y + w * z), 1.0 - k * (x * x + z * z), k * (y * z - w * x)],
-        [k * (x * z - w * y), k * (y * z + w * x), 1.0 - k * (x * x + y * y)],
-    ])
-
 
 # Below this desired cable-force magnitude (N) the desired direction is undefined; the
 # allocator then reports the actual cable direction with zero rates.
@@ -219,13 +204,11 @@ class TensionAllocator(LeafSystem):
         self._tmin = float(nmpc.tension_min)
         self._tmax = float(nmpc.tension_max)
         self.stats = {"qp_solves": 0, "qp_infeasible": 0}
-        # Preallocated work buffers of the hot path (see _calc_allocation).
-        self._Z = np.zeros((6, 3))
-        self._B = np.zeros((9, 6))
-        self._B[3:6, 0:3] = np.eye(3)
-        self._B[6:9, 3:6] = np.eye(3)
-        self._J1 = np.array([1, 2, 0, 4, 5, 3])
-        self._J2 = np.array([2, 0, 1, 5, 3, 4])
+        # Plain-float copies for the hot path (see _calc_allocation).
+        self._JLt = tuple(tuple(row) for row in self._JL.tolist())
+        self._JL_invt = tuple(tuple(row) for row in self._JL_inv.tolist())
+        self._rt = [tuple(row) for row in self._r.tolist()]
+        self._inv_mL = 1.0 / self._mL
         self._setup_qp()
 
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
@@ -310,67 +293,164 @@ class TensionAllocator(LeafSystem):
     # ------------------------------------------------------------------ calc
 
     def _calc_allocation(self, context, abstract_value) -> None:
-        # Hot path (every controller update). On these machines each small numpy call
-        # costs ≈ 1 µs, so the count of calls is what matters: the linear maps are
-        # batched into a few matrix products on preallocated buffers, row cross
-        # products are formed in the payload frame (rotations preserve them) and all
-        # world-frame results are rotated by one product.
+        # Hot path (every cable-command sample). On these machines each small numpy call
+        # costs ≈ 1 µs and each scalar float operation ≈ 20 ns, so the linear map of the
+        # wrench and its derivatives is one matrix product (P⁺ [f_b ḟ_b f̈_b; M 0 0]) and
+        # everything per cable is plain-float code: ≈ 35 µs for N = 4 against ≈ 70 µs
+        # for the batched-numpy form.
         n = self._n
-        u = self._wrench.Eval(context)
-        x = self._payload.Eval(context)
-        R = _rotation(x[3:7])
-        F, M = u[:3], u[3:]
-        W = x[10:13]
-        H = _hat(W)
-        Wd = self._JL_inv @ (M - H @ (self._JL @ W))  # payload angular acceleration
-        Hd = _hat(Wd)
-        K = Hd + H @ H  # a body-fixed vector c has d²(R c)/dt² = R K c
-        # Columns [f_b, ḟ_b, f̈_b] stacked over [M, 0, 0]: f_b = R_Lᵀ F, ḟ_b = −Ω × f_b, ...
-        Z = self._Z
-        fb = F @ R
-        fb_d = H @ fb
-        Z[:3, 0] = fb
-        Z[3:, 0] = M
-        Z[:3, 1] = -fb_d
-        Z[:3, 2] = H @ fb_d - Hd @ fb
-        mz = self._mats.P_pinv @ Z  # (3N, 3): columns m, ṁ, m̈ (body frame)
+        F0, F1, F2, M0, M1, M2 = self._wrench.Eval(context).tolist()
+        x = self._payload.Eval(context).tolist()
+        w, qx, qy, qz = x[3:7]
+        k = 2.0 / (w * w + qx * qx + qy * qy + qz * qz)
+        R00, R01, R02 = 1.0 - k * (qy * qy + qz * qz), k * (qx * qy - w * qz), k * (qx * qz + w * qy)
+        R10, R11, R12 = k * (qx * qy + w * qz), 1.0 - k * (qx * qx + qz * qz), k * (qy * qz - w * qx)
+        R20, R21, R22 = k * (qx * qz - w * qy), k * (qy * qz + w * qx), 1.0 - k * (qx * qx + qy * qy)
+        W0, W1, W2 = x[10:13]
+        # Payload angular acceleration under the commanded moment: J⁻¹ (M − Ω × J Ω).
+        (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = self._JLt
+        (I00, I01, I02), (I10, I11, I12), (I20, I21, I22) = self._JL_invt
+        h0, h1, h2 = J00 * W0 + J01 * W1 + J02 * W2, J10 * W0 + J11 * W1 + J12 * W2, J20 * W0 + J21 * W1 + J22 * W2
+        g0, g1, g2 = M0 - (W1 * h2 - W2 * h1), M1 - (W2 * h0 - W0 * h2), M2 - (W0 * h1 - W1 * h0)
+        A0, A1, A2 = I00 * g0 + I01 * g1 + I02 * g2, I10 * g0 + I11 * g1 + I12 * g2, I20 * g0 + I21 * g1 + I22 * g2
+        # f_b = R_Lᵀ F, ḟ_b = −Ω × f_b, f̈_b = Ω × (Ω × f_b) − Ω̇ × f_b.
+        f0, f1, f2 = R00 * F0 + R10 * F1 + R20 * F2, R01 * F0 + R11 * F1 + R21 * F2, R02 * F0 + R12 * F1 + R22 * F2
+        c0, c1, c2 = W1 * f2 - W2 * f1, W2 * f0 - W0 * f2, W0 * f1 - W1 * f0  # Ω × f_b
+        Z = np.array([
+            [f0, -c0, (W1 * c2 - W2 * c1) - (A1 * f2 - A2 * f1)],
+            [f1, -c1, (W2 * c0 - W0 * c2) - (A2 * f0 - A0 * f2)],
+            [f2, -c2, (W0 * c1 - W1 * c0) - (A0 * f1 - A1 * f0)],
+            [M0, 0.0, 0.0], [M1, 0.0, 0.0], [M2, 0.0, 0.0],
+        ])
+        mz = self._mats.P_pinv @ Z  # (3N, 3): columns m, ṁ, m̈ (body frame), rows cable-major
         if self._lambda.HasValue(context):
             mz[:, 0] += self._null @ self._lambda.Eval(context)
+            mzl = mz.tolist()
         else:
-            m0 = mz[:, 0].reshape(n, 3)
-            t0 = np.sqrt(np.einsum("ij,ij->i", m0, m0))
-            if t0.min() < self._tmin or t0.max() > self._tmax:
-                mz[:, 0] += self._null @ self._solve_default_lambda(m0, t0, R[2])
-        # [m | ṁ | m̈] (N, 9) times [[Hᵀ, Kᵀ], [I, 2Hᵀ], [0, I]] gives [R_Lᵀ μ̇ | R_Lᵀ μ̈].
-        B = self._B
-        B[0:3, 0:3] = H.T
-        B[0:3, 3:6] = K.T
-        B[3:6, 3:6] = 2.0 * H.T
-        mcols = mz.reshape(n, 3, 3).transpose(0, 2, 1).reshape(n, 9)
-        m = mcols[:, 0:3]
-        bb = mcols @ B  # (N, 6)
-        # ω_des = μ × μ̇ / |μ|²,  ω̇_des = μ × μ̈ / |μ|² − 2 (μ·μ̇)/|μ|² ω_des.
-        mm = np.concatenate([m, m], axis=1)
-        cr = mm[:, self._J1] * bb[:, self._J2] - mm[:, self._J2] * bb[:, self._J1]  # (N, 6)
-        s2 = np.einsum("ij,ij->i", m, m)
-        ok = s2 > _MU_EPS**2
-        inv_s2 = np.where(ok, 1.0 / np.where(ok, s2, 1.0), 0.0)[:, None]
-        cr *= inv_s2
-        cr[:, 3:] -= (2.0 * np.einsum("ij,ij->i", m, bb[:, :3])[:, None] * inv_s2) * cr[:, :3]
-        world = np.concatenate([m, cr[:, :3], cr[:, 3:]]) @ R.T  # μ_des, ω_des, ω̇_des
-        mu = world[:n]
-        # Actual cable directions from the states, and the projection onto them.
-        d = (x[:3] + self._r @ R.T) - np.array([self._quads[i].Eval(context)[:3] for i in range(n)])
-        xi = d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-        out = abstract_value.get_mutable_value()
-        out[:, MU_SLICE] = xi * np.einsum("ij,ij->i", xi, mu)[:, None]
-        out[:, XI_DES_SLICE] = np.where(ok[:, None], mu * -np.sqrt(inv_s2), xi)
-        out[:, 6:12] = world[n:].reshape(2, n, 3).transpose(1, 0, 2).reshape(n, 6)
-        out[:, ACCEL_SLICE] = F / self._mL + self._r @ (R @ K).T
-        out[:, CABLE_COMMAND_SIZE:] = mu
+            mzl = mz.tolist()
+            t0 = [sqrt(mzl[3 * i][0] ** 2 + mzl[3 * i + 1][0] ** 2 + mzl[3 * i + 2][0] ** 2) for i in range(n)]
+            if min(t0) < self._tmin or max(t0) > self._tmax:
+                m0 = mz[:, 0].reshape(n, 3)
+                mz[:, 0] += self._null @ self._solve_default_lambda(m0, np.array(t0), np.array([R20, R21, R22]))
+                mzl = mz.tolist()
+        pL0, pL1, pL2 = x[0:3]
+        iL = self._inv_mL
+        a0, a1, a2 = F0 * iL, F1 * iL, F2 * iL
+        q = [port.Eval(context).tolist() for port in self._quads]
+        rows = []
+        for i in range(n):
+            (m0, d0, e0), (m1, d1, e1), (m2, d2, e2) = mzl[3 * i:3 * i + 3]
+            # Body-frame rates: R_Lᵀ μ̇ = Ω × m + ṁ, R_Lᵀ μ̈ = Ω̇ × m + Ω × (Ω × m) + 2 Ω × ṁ + m̈.
+            u0, u1, u2 = W1 * m2 - W2 * m1, W2 * m0 - W0 * m2, W0 * m1 - W1 * m0  # Ω × m
+            p0, p1, p2 = u0 + d0, u1 + d1, u2 + d2
+            s0 = (A1 * m2 - A2 * m1) + (W1 * u2 - W2 * u1) + 2.0 * (W1 * d2 - W2 * d1) + e0
+            s1 = (A2 * m0 - A0 * m2) + (W2 * u0 - W0 * u2) + 2.0 * (W2 * d0 - W0 * d2) + e1
+            s2_ = (A0 * m1 - A1 * m0) + (W0 * u1 - W1 * u0) + 2.0 * (W0 * d1 - W1 * d0) + e2
+            mm = m0 * m0 + m1 * m1 + m2 * m2
+            # World-frame desired force μ_des = R_L m.
+            y0 = R00 * m0 + R01 * m1 + R02 * m2
+            y1 = R10 * m0 + R11 * m1 + R12 * m2
+            y2 = R20 * m0 + R21 * m1 + R22 * m2
+            # Actual cable direction ξ = (a − x_i)/|a − x_i|, a = x_L + R_L r_i; projection ξ ξᵀ μ_des.
+            rx, ry, rz = self._rt[i]
+            qi = q[i]
+            v0 = pL0 + R00 * rx + R01 * ry + R02 * rz - qi[0]
+            v1 = pL1 + R10 * rx + R11 * ry + R12 * rz - qi[1]
+            v2 = pL2 + R20 * rx + R21 * ry + R22 * rz - qi[2]
+            il = 1.0 / sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+            v0, v1, v2 = v0 * il, v1 * il, v2 * il
+            pr = v0 * y0 + v1 * y1 + v2 * y2
+            if mm > _MU_EPS**2:
+                inv = 1.0 / mm
+                # ω_des = m × R_Lᵀ μ̇ / |m|², ω̇_des = m × R_Lᵀ μ̈ / |m|² − 2 (m·R_Lᵀ μ̇)/|m|² ω_des (body).
+                o0, o1, o2 = (m1 * p2 - m2 * p1) * inv, (m2 * p0 - m0 * p2) * inv, (m0 * p1 - m1 * p0) * inv
+                kk = 2.0 * (m0 * p0 + m1 * p1 + m2 * p2) * inv
+                od0 = (m1 * s2_ - m2 * s1) * inv - kk * o0
+                od1 = (m2 * s0 - m0 * s2_) * inv - kk * o1
+                od2 = (m0 * s1 - m1 * s0) * inv - kk * o2
+                nm = -sqrt(inv)
+                xd0, xd1, xd2 = y0 * nm, y1 * nm, y2 * nm
+            else:
+                o0 = o1 = o2 = od0 = od1 = od2 = 0.0
+                xd0, xd1, xd2 = v0, v1, v2
+            # Attachment acceleration feed-forward: F/m_L + R_L (Ω̇ × r + Ω × (Ω × r)).
+            b0, b1, b2 = W1 * rz - W2 * ry, W2 * rx - W0 * rz, W0 * ry - W1 * rx
+            k0 = (A1 * rz - A2 * ry) + (W1 * b2 - W2 * b1)
+            k1 = (A2 * rx - A0 * rz) + (W2 * b0 - W0 * b2)
+            k2 = (A0 * ry - A1 * rx) + (W0 * b1 - W1 * b0)
+            rows.append([
+                v0 * pr, v1 * pr, v2 * pr, xd0, xd1, xd2,
+                R00 * o0 + R01 * o1 + R02 * o2, R10 * o0 + R11 * o1 + R12 * o2, R20 * o0 + R21 * o1 + R22 * o2,
+                R00 * od0 + R01 * od1 + R02 * od2, R10 * od0 + R11 * od1 + R12 * od2,
+                R20 * od0 + R21 * od1 + R22 * od2,
+                a0 + R00 * k0 + R01 * k1 + R02 * k2, a1 + R10 * k0 + R11 * k1 + R12 * k2,
+                a2 + R20 * k0 + R21 * k1 + R22 * k2,
+                y0, y1, y2,
+            ])
+        abstract_value.get_mutable_value()[:] = rows
 
     def CalcCableCommand(self, context, output, i: int) -> None:
         output.SetFromVector(self._cache.Eval(context)[i, :CABLE_COMMAND_SIZE])
 
     def CalcCableForcesDesired(self, context, output) -> None:
         output.SetFromVector(self._cache.Eval(context)[:, CABLE_COMMAND_SIZE:].ravel())
+
+
+# --------------------------------------------------------------------------- CableCommandHold
+
+
+class CableCommandHold(LeafSystem):
+    """Zero-order hold of the N cable commands: the allocator's sample rate.
+
+    Latches every ``cable_{i}_command`` input at a periodic event (period ``period``,
+    offset 0) and at initialization, and outputs the latched values from discrete
+    state. Placed between the :class:`TensionAllocator` and the quadrotor controllers,
+    it makes the allocator and the payload controller upstream of it run at the hold's
+    rate only, while the quadrotor controllers run at their own (faster) rate on the
+    held command; they re-project ``μ_i`` onto the current cable direction and compute
+    the cable's own direction and rate from the states at every update.
+
+    The latch is an *unrestricted* update: Drake's Simulator applies unrestricted
+    updates before it computes the discrete updates of the same instant, so a
+    quadrotor update at a hold instant already reads the new sample (the command's
+    age at the quadrotor updates is 0, 1, 2, 3 quadrotor periods for a 4:1 ratio,
+    not 1 … 4 as with a discrete-update latch). The initialization event makes the
+    first samples consistent (no zero command at t = 0); it runs in
+    ``Simulator.Initialize()`` (``AdvanceTo`` calls it too).
+
+    .. pydrake_system::
+
+        name: CableCommandHold
+        input_ports:
+        - cable_0_command
+        - ...
+        - cable_{N-1}_command
+        output_ports:
+        - cable_0_command
+        - ...
+        - cable_{N-1}_command
+
+    Ports:
+        cable_{i}_command (15, in and out): the layout of :class:`TensionAllocator`.
+
+    Args:
+        n_quads: N.
+        period: sample period (s); 1/64 s in the diagram (exact in binary, a multiple of
+            the 1/256 s quadrotor period).
+    """
+
+    def __init__(self, n_quads: int, period: float):
+        super().__init__()
+        if not period > 0.0:
+            raise ValueError(f"period = {period}: must be positive")
+        self.period = float(period)
+        self._in = [self.DeclareVectorInputPort(f"cable_{i}_command", CABLE_COMMAND_SIZE) for i in range(n_quads)]
+        self._groups = [self.DeclareDiscreteState(BasicVector(np.zeros(CABLE_COMMAND_SIZE))) for _ in range(n_quads)]
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._latch)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._latch)
+        self._out = [self.DeclareStateOutputPort(f"cable_{i}_command", g) for i, g in enumerate(self._groups)]
+
+    def _latch(self, context, state) -> None:
+        discrete = state.get_mutable_discrete_state()
+        for port, group in zip(self._in, self._groups):
+            discrete.get_mutable_vector(group).SetFromVector(port.Eval(context))

@@ -115,6 +115,7 @@ class QuadrotorCableController(LeafSystem):
         self._Jt = tuple(np.diag(self._J).tolist())
         self._kRt = tuple(self._kR.tolist())
         self._kWt = tuple(self._kW.tolist())
+        self._ml = self._m * self._l
         self.period = 1.0 / float(controller.rate_hz)
         self.hover_command = np.array([self._m * self._g + system.hover_tensions()[index], 0.0, 0.0, 0.0])
 
@@ -139,8 +140,8 @@ class QuadrotorCableController(LeafSystem):
                 payload_state: np.ndarray) -> tuple[np.ndarray, dict]:
         """One evaluation of the control law.
 
-        Written with plain Python floats on 3-tuples: for one quadrotor that is about
-        five times faster than small numpy calls (≈ 1 µs each on these machines).
+        Written with plain Python floats (see :meth:`_law`): for one quadrotor that is
+        about ten times faster than small numpy calls (≈ 1 µs each on these machines).
 
         Args:
             cable_command: (15) the cable command (see the class docstring).
@@ -164,100 +165,84 @@ class QuadrotorCableController(LeafSystem):
 
     def _law(self, c: list, qs: list, ps: list) -> tuple:
         """The law of :meth:`control` on plain lists; returns ``(command list, e_xi, e_omega,
-        e_R, e_Omega, u, xi, omega, rows of R_desᵀ)``."""
-        m, l = self._m, self._l
-        mu_in, xi_d, om_d, om_d_dot, acc = c[0:3], c[3:6], c[6:9], c[9:12], c[12:15]
-        xq, vq, W = qs[0:3], qs[7:10], qs[10:13]
-        R = _rot(qs[3:7])
-        RL = _rot(ps[3:7])
-        a = _add(ps[0:3], _mul(RL, self._r))
-        a_dot = _add(ps[7:10], _mul(RL, _cross(ps[10:13], self._r)))
-        d = _sub(a, xq)
-        inv = 1.0 / sqrt(_dot(d, d))
-        xi = _scale(d, inv)
-        om = _scale(_cross(xi, _sub(a_dot, vq)), inv)
+        e_R, e_Omega, u, xi, omega, rows of R_desᵀ)``.
+
+        Fully unrolled scalar code (every helper call costs ≈ 0.1 µs): ≈ 8 µs. The
+        double cross products use ``ξ̂² v = ξ (ξ·v) − v`` for the unit ``ξ``.
+        """
+        m, ml = self._m, self._ml
+        mx, my, mz, dx_, dy_, dz_, wdx, wdy, wdz, adx, ady, adz, cx, cy, cz = c
+        W0, W1, W2 = qs[10], qs[11], qs[12]
+        # Quadrotor attitude R (rows R0, R1, R2) and payload attitude R_L.
+        w, x, y, z = qs[3], qs[4], qs[5], qs[6]
+        k = 2.0 / (w * w + x * x + y * y + z * z)
+        R00, R01, R02 = 1.0 - k * (y * y + z * z), k * (x * y - w * z), k * (x * z + w * y)
+        R10, R11, R12 = k * (x * y + w * z), 1.0 - k * (x * x + z * z), k * (y * z - w * x)
+        R20, R21, R22 = k * (x * z - w * y), k * (y * z + w * x), 1.0 - k * (x * x + y * y)
+        w, x, y, z = ps[3], ps[4], ps[5], ps[6]
+        k = 2.0 / (w * w + x * x + y * y + z * z)
+        L00, L01, L02 = 1.0 - k * (y * y + z * z), k * (x * y - w * z), k * (x * z + w * y)
+        L10, L11, L12 = k * (x * y + w * z), 1.0 - k * (x * x + z * z), k * (y * z - w * x)
+        L20, L21, L22 = k * (x * z - w * y), k * (y * z + w * x), 1.0 - k * (x * x + y * y)
+        rx, ry, rz = self._r
+        # Attachment point a = x_L + R_L r and its velocity v_L + R_L (Ω_L × r); d = a − x_i.
+        px, py, pz = ps[10], ps[11], ps[12]
+        sx, sy, sz = py * rz - pz * ry, pz * rx - px * rz, px * ry - py * rx
+        dx = ps[0] + L00 * rx + L01 * ry + L02 * rz - qs[0]
+        dy = ps[1] + L10 * rx + L11 * ry + L12 * rz - qs[1]
+        dz = ps[2] + L20 * rx + L21 * ry + L22 * rz - qs[2]
+        vx = ps[7] + L00 * sx + L01 * sy + L02 * sz - qs[7]
+        vy = ps[8] + L10 * sx + L11 * sy + L12 * sz - qs[8]
+        vz = ps[9] + L20 * sx + L21 * sy + L22 * sz - qs[9]
+        inv = 1.0 / sqrt(dx * dx + dy * dy + dz * dz)
+        xx, xy, xz = dx * inv, dy * inv, dz * inv  # ξ
+        ox, oy, oz = (xy * vz - xz * vy) * inv, (xz * vx - xx * vz) * inv, (xx * vy - xy * vx) * inv  # ω
         # Parallel part: realise μ_i and cancel the centripetal and attachment accelerations.
-        k_par = _dot(xi, mu_in) + m * l * _dot(om, om) + m * _dot(xi, acc)
+        xa = xx * cx + xy * cy + xz * cz
+        k_par = xx * mx + xy * my + xz * mz + ml * (ox * ox + oy * oy + oz * oz) + m * xa
         # Perpendicular part: S² tracking of ξ_des.
-        e_xi = _cross(xi_d, xi)
-        xi_d_dot = _cross(om_d, xi_d)
-        e_om = _add(om, _cross(xi, _cross(xi, om_d)))
-        w_d = _dot(xi, om_d)
-        t_dd = _cross(xi, _cross(xi, om_d_dot))
+        ex, ey, ez = dy_ * xz - dz_ * xy, dz_ * xx - dx_ * xz, dx_ * xy - dy_ * xx  # e_ξ = ξ_des × ξ
+        w_d = xx * wdx + xy * wdy + xz * wdz
+        eox, eoy, eoz = ox + xx * w_d - wdx, oy + xy * w_d - wdy, oz + xz * w_d - wdz  # ω + ξ̂² ω_des
+        tdd = xx * adx + xy * ady + xz * adz  # ξ̂² ω̇_des = ξ tdd − ω̇_des
         kx, kw = self._k_xi, self._k_om
-        inner = (-kx * e_xi[0] - kw * e_om[0] - w_d * xi_d_dot[0] - t_dd[0],
-                 -kx * e_xi[1] - kw * e_om[1] - w_d * xi_d_dot[1] - t_dd[1],
-                 -kx * e_xi[2] - kw * e_om[2] - w_d * xi_d_dot[2] - t_dd[2])
-        ml_inner = _cross(xi, inner)
-        xxa = _cross(xi, _cross(xi, acc))
-        ml = m * l
-        u = (k_par * xi[0] + ml * ml_inner[0] - m * xxa[0],
-             k_par * xi[1] + ml * ml_inner[1] - m * xxa[1],
-             k_par * xi[2] + ml * ml_inner[2] - m * xxa[2])
-        f = u[0] * R[0][2] + u[1] * R[1][2] + u[2] * R[2][2]
+        # ξ̇_des = ω_des × ξ_des
+        ix = -kx * ex - kw * eox - w_d * (wdy * dz_ - wdz * dy_) - (xx * tdd - adx)
+        iy = -kx * ey - kw * eoy - w_d * (wdz * dx_ - wdx * dz_) - (xy * tdd - ady)
+        iz = -kx * ez - kw * eoz - w_d * (wdx * dy_ - wdy * dx_) - (xz * tdd - adz)
+        # u = k_par ξ + m l ξ × inner − m ξ̂² a_c
+        ux = k_par * xx + ml * (xy * iz - xz * iy) - m * (xx * xa - cx)
+        uy = k_par * xy + ml * (xz * ix - xx * iz) - m * (xy * xa - cy)
+        uz = k_par * xz + ml * (xx * iy - xy * ix) - m * (xz * xa - cz)
+        f = ux * R02 + uy * R12 + uz * R22
         # Desired attitude: b3 along u, heading from yaw 0.
-        nu = sqrt(_dot(u, u))
-        b3 = _scale(u, 1.0 / nu) if nu > 1e-9 else (R[0][2], R[1][2], R[2][2])
-        b2 = (0.0, b3[2], -b3[1])  # b3 × e1
-        nb2 = sqrt(_dot(b2, b2))
-        if nb2 < 1e-6:  # b3 along e1 (a sideways thrust): take the heading from e2 instead
-            b1 = (b3[2], 0.0, -b3[0])  # e2 × b3
-            b1 = _scale(b1, 1.0 / sqrt(_dot(b1, b1)))
-            b2 = _cross(b3, b1)
+        nu = sqrt(ux * ux + uy * uy + uz * uz)
+        if nu > 1e-9:
+            b3x, b3y, b3z = ux / nu, uy / nu, uz / nu
         else:
-            b2 = _scale(b2, 1.0 / nb2)
-            b1 = _cross(b2, b3)
+            b3x, b3y, b3z = R02, R12, R22
+        nb2 = sqrt(b3z * b3z + b3y * b3y)  # |b3 × e1|
+        if nb2 < 1e-6:  # b3 along e1 (a sideways thrust): take the heading from e2 instead
+            nb1 = sqrt(b3z * b3z + b3x * b3x)
+            b1x, b1y, b1z = b3z / nb1, 0.0, -b3x / nb1  # e2 × b3, normalised
+            b2x, b2y, b2z = b3y * b1z - b3z * b1y, b3z * b1x - b3x * b1z, b3x * b1y - b3y * b1x
+        else:
+            b2x, b2y, b2z = 0.0, b3z / nb2, -b3y / nb2
+            b1x, b1y, b1z = b2y * b3z - b2z * b3y, b2z * b3x - b2x * b3z, b2x * b3y - b2y * b3x
         # e_R = ½ (R_desᵀ R − Rᵀ R_des)^∨ with R_des = [b1 b2 b3] (columns); only the
         # off-diagonal entries of E = R_desᵀ R are needed (E[i][j] = b_i · column j of R).
-        Rd = (b1, b2, b3)  # rows of R_desᵀ
-        R0, R1, R2 = R
-        E01 = b1[0] * R0[1] + b1[1] * R1[1] + b1[2] * R2[1]
-        E02 = b1[0] * R0[2] + b1[1] * R1[2] + b1[2] * R2[2]
-        E10 = b2[0] * R0[0] + b2[1] * R1[0] + b2[2] * R2[0]
-        E12 = b2[0] * R0[2] + b2[1] * R1[2] + b2[2] * R2[2]
-        E20 = b3[0] * R0[0] + b3[1] * R1[0] + b3[2] * R2[0]
-        E21 = b3[0] * R0[1] + b3[1] * R1[1] + b3[2] * R2[1]
+        E01 = b1x * R01 + b1y * R11 + b1z * R21
+        E02 = b1x * R02 + b1y * R12 + b1z * R22
+        E10 = b2x * R00 + b2y * R10 + b2z * R20
+        E12 = b2x * R02 + b2y * R12 + b2z * R22
+        E20 = b3x * R00 + b3y * R10 + b3z * R20
+        E21 = b3x * R01 + b3y * R11 + b3z * R21
         e_R = (0.5 * (E21 - E12), 0.5 * (E02 - E20), 0.5 * (E10 - E01))
-        J = self._Jt
-        JW = (J[0] * W[0], J[1] * W[1], J[2] * W[2])
-        WxJW = _cross(W, JW)
-        kR, kW = self._kRt, self._kWt
-        # Ω_des = Ω̇_des = 0 (see the module docstring), so e_Ω = Ω.
-        cmd = [f, -kR[0] * e_R[0] - kW[0] * W[0] + WxJW[0], -kR[1] * e_R[1] - kW[1] * W[1] + WxJW[1],
-               -kR[2] * e_R[2] - kW[2] * W[2] + WxJW[2]]
-        return cmd, e_xi, e_om, e_R, W, u, xi, om, Rd
-
-
-def _rot(q) -> tuple:
-    """Rows of the rotation matrix of quaternion ``q`` (any norm), plain floats."""
-    w, x, y, z = q
-    k = 2.0 / (w * w + x * x + y * y + z * z)
-    return (
-        (1.0 - k * (y * y + z * z), k * (x * y - w * z), k * (x * z + w * y)),
-        (k * (x * y + w * z), 1.0 - k * (x * x + z * z), k * (y * z - w * x)),
-        (k * (x * z - w * y), k * (y * z + w * x), 1.0 - k * (x * x + y * y)),
-    )
-
-
-def _mul(R, v) -> tuple:
-    return (_dot(R[0], v), _dot(R[1], v), _dot(R[2], v))
-
-
-def _dot(a, b) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a, b) -> tuple:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _add(a, b) -> tuple:
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-
-def _sub(a, b) -> tuple:
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
-
-
-def _scale(a, k: float) -> tuple:
-    return (a[0] * k, a[1] * k, a[2] * k)
+        J0, J1, J2 = self._Jt
+        kR0, kR1, kR2 = self._kRt
+        kW0, kW1, kW2 = self._kWt
+        # Ω_des = Ω̇_des = 0 (see the module docstring), so e_Ω = Ω; plus Ω × J Ω.
+        cmd = [f, -kR0 * e_R[0] - kW0 * W0 + (J2 - J1) * W1 * W2, -kR1 * e_R[1] - kW1 * W1 + (J0 - J2) * W2 * W0,
+               -kR2 * e_R[2] - kW2 * W2 + (J1 - J0) * W0 * W1]
+        return (cmd, (ex, ey, ez), (eox, eoy, eoz), e_R, (W0, W1, W2), (ux, uy, uz), (xx, xy, xz), (ox, oy, oz),
+                ((b1x, b1y, b1z), (b2x, b2y, b2z), (b3x, b3y, b3z)))

@@ -9,11 +9,21 @@
 ``build_diagram(scenario, controller=...)`` returns the built, named ``Diagram``
 with these named subsystems: ``plant``, ``reference``, ``disturbance``, the payload
 controller (``payload_controller`` for the geometric baseline, ``nmpc`` for the
-event-triggered and periodic NMPC), ``allocator``, ``quad_{i}_controller`` and
-one ``log_<signal>`` logger per logged signal. It exports the input
+event-triggered and periodic NMPC), ``allocator``, ``cable_command_hold``,
+``quad_{i}_controller`` and one ``log_<signal>`` logger per logged signal. It exports the input
 ``payload_disturbance`` (6, world force + body moment, zero when unconnected;
 added to the scenario's own ``[disturbance]``) and the outputs
 ``payload_state``, ``payload_reference`` and ``cable_tensions``.
+
+Rates: the quadrotor controllers update at ``controller.rate_hz`` (256 Hz); the
+``cable_command_hold`` (:class:`~drake_etnmpc.allocation.CableCommandHold`) samples
+the allocator's cable commands at ``allocation_rate_hz`` (64 Hz), so the allocator
+and the payload controller are evaluated 64 times a second instead of 256 (the
+payload loop's bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s). Measured on the
+15 s geometric paper-circle run (``drake_etnmpc/loop_bench.py``): position RMSE
+after 2 s 5.75 mm against 4.97 mm without the hold (the start transient, 2–5 s,
+decays a little slower), 2.91 mm against 2.83 mm from 5 s on; cable length error,
+tensions and thrusts unchanged.
 """
 from __future__ import annotations
 
@@ -80,6 +90,11 @@ class DisturbanceSource(LeafSystem):
     ``external`` (6, zero when unconnected) and ``payload_disturbance`` (6) are
     ``[Fx, Fy, Fz]`` in the world frame (N) and ``[Mx, My, Mz]`` in the payload
     frame (N m). The scenario's wrench is applied for ``t_start <= t < t_end``.
+
+    The plant reads this output at every derivative evaluation. When the scenario's
+    wrench does not change in time (zero, or on from ``t <= 0`` to ``t_end = inf``) the
+    output depends on ``external`` only, and says so, so Drake's cache serves the
+    repeated reads without calling back into Python.
     """
 
     def __init__(self, scenario: Scenario):
@@ -87,12 +102,18 @@ class DisturbanceSource(LeafSystem):
         d = scenario.disturbance
         self._w = np.concatenate([np.asarray(d.force, float), np.asarray(d.moment, float)])
         self._t0, self._t1 = d.t_start, d.t_end
+        self._zero = np.zeros(6)
         self._external = self.DeclareVectorInputPort("external", 6)
-        self.DeclareVectorOutputPort("payload_disturbance", 6, self.CalcPayloadDisturbance)
+        constant = not np.any(self._w) or (self._t0 <= 0.0 and self._t1 == math.inf)
+        if constant:
+            self._t0, self._t1 = -math.inf, math.inf
+        prerequisites = {self._external.ticket()} if constant else {self.all_sources_ticket()}
+        self.DeclareVectorOutputPort("payload_disturbance", 6, self.CalcPayloadDisturbance,
+                                     prerequisites_of_calc=prerequisites)
 
     def CalcPayloadDisturbance(self, context, output: BasicVector):
         t = context.get_time()
-        w = self._w if self._t0 <= t < self._t1 else np.zeros(6)
+        w = self._w if self._t0 <= t < self._t1 else self._zero
         if self._external.HasValue(context):
             w = w + self._external.Eval(context)
         output.SetFromVector(w)
@@ -105,6 +126,7 @@ def build_diagram(
     solver: str | None = None,
     log_period: float = 1.0 / 64.0,
     nmpc=None,
+    allocation_rate_hz: float | None = 64.0,
 ) -> Diagram:
     """Build the closed-loop diagram for ``scenario``.
 
@@ -117,11 +139,16 @@ def build_diagram(
             scenario's ``[nmpc] solver``.
         log_period: sample period of the loggers (s).
         nmpc: an already built ``PayloadNmpc`` to reuse (its programs are cached).
+        allocation_rate_hz: sample rate (Hz) of the cable commands: a
+            ``cable_command_hold`` between the allocator and the quadrotor
+            controllers, so the allocator and the payload controller are evaluated
+            at this rate only. ``None``: no hold, the allocator is evaluated at
+            every quadrotor-controller update (``controller.rate_hz``).
 
     Returns:
         The built ``Diagram``, named ``"<scenario>-<controller>"``.
     """
-    from .allocation import TensionAllocator
+    from .allocation import CableCommandHold, TensionAllocator
     from .cable_controller import QuadrotorCableController
     from .plant import CableSuspendedPayloadPlant
 
@@ -156,6 +183,14 @@ def build_diagram(
         # The plan carries λ; the geometric baseline leaves it to the allocator's default.
         builder.Connect(payload_ctrl.GetOutputPort("lambda"), allocator.GetInputPort("lambda"))
 
+    # The allocator (and the payload controller upstream of it) at allocation_rate_hz:
+    # the quadrotor controllers read the held cable commands.
+    commands = allocator
+    if allocation_rate_hz is not None:
+        commands = builder.AddNamedSystem("cable_command_hold", CableCommandHold(n, 1.0 / allocation_rate_hz))
+        for i in range(n):
+            builder.Connect(allocator.GetOutputPort(f"cable_{i}_command"), commands.GetInputPort(f"cable_{i}_command"))
+
     quad_ctrls = []
     for i in range(n):
         qc = builder.AddNamedSystem(f"quad_{i}_controller", QuadrotorCableController(sys, scenario.controller, i))
@@ -164,7 +199,7 @@ def build_diagram(
         builder.Connect(quad_state, allocator.GetInputPort(f"quad_{i}_state"))
         builder.Connect(quad_state, qc.GetInputPort("quad_state"))
         builder.Connect(payload_state, qc.GetInputPort("payload_state"))
-        builder.Connect(allocator.GetOutputPort(f"cable_{i}_command"), qc.GetInputPort("cable_command"))
+        builder.Connect(commands.GetOutputPort(f"cable_{i}_command"), qc.GetInputPort("cable_command"))
         builder.Connect(qc.GetOutputPort("command"), plant.GetInputPort(f"quad_{i}_command"))
 
     builder.ExportInput(disturbance.GetInputPort("external"), "payload_disturbance")
