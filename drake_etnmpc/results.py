@@ -14,12 +14,21 @@ Metric definitions (all on the logged samples, period ``log_period``):
 * ``min_obstacle_clearance_m``: smallest distance from the payload CoM or a
   quadrotor to an obstacle's surface (cylinders: horizontal distance), minus
   nothing else — the margin is not subtracted; ``null`` without obstacles.
+  ``obstacle_collision``: that clearance is negative (``null`` without obstacles).
 * ``slack_events``: count of taut→slack transitions of any cable in the log.
 * ``thrust_saturation_fraction``: share of (sample, quadrotor) pairs whose
   commanded thrust lay outside ``[thrust_min, thrust_max]`` before the plant
   clipped it.
 * ``max_cable_length_error_m``: the largest ``|d_i| − l_i`` over the samples
   (a stretched cable), and ``|(|d_i| − l_i)|`` wherever the cable carries tension.
+  Cable geometry is the plant's true one (``scenario.plant_system()``).
+* ``thrust_saturation_fraction``: the upper limit is the *effective* one, so a
+  ``[thrust_loss]`` quadrotor counts against ``fraction · thrust_max`` in its window.
+* ``messages_lost`` (0 without ``[comm]``), and with ``[comm]``
+  ``messages_delivered`` / ``messages_in_flight`` (see :mod:`drake_etnmpc.faults`).
+* ``faults``: ``{"active": [...]}`` and, when a fault is active, its outcome
+  (see :func:`fault_metrics`).
+* ``finite``: every logged payload and quadrotor state is finite (no NaN/inf).
 """
 from __future__ import annotations
 
@@ -33,7 +42,7 @@ import numpy as np
 from .rotations import quat_error_vector, quat_to_rot
 from .scenario import Scenario
 
-__all__ = ["SimulationResult", "compute_summary", "SUMMARY_KEYS"]
+__all__ = ["SimulationResult", "compute_summary", "fault_metrics", "SUMMARY_KEYS"]
 
 SUMMARY_KEYS = (
     "scenario", "controller", "solver", "n_quads", "duration_s", "wall_time_s", "realtime_factor",
@@ -44,6 +53,10 @@ SUMMARY_KEYS = (
 )
 SETTLE_TIME_S = 2.0
 SLACK_TOL_N = 1e-9
+#: After a gust ends, errors this long (s) still count as the gust's.
+GUST_RECOVERY_S = 2.0
+#: ``final_error_m`` averages the error over the last this many seconds.
+FINAL_WINDOW_S = 1.0
 
 
 def _stats_ms(times_s) -> dict:
@@ -63,7 +76,7 @@ def _finite_or_none(v):
 def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: str | None,
                     wall_time_s: float, extra: dict | None = None) -> dict:
     """The summary.json dict from the trajectory arrays (see the module docstring)."""
-    sys = scenario.system
+    sys = scenario.plant_system()  # the true team (cable geometry)
     t = traj["t"]
     x = traj["payload_state"]
     ref = traj["payload_reference"]
@@ -112,9 +125,13 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
         len_err, slack_events = None, 0
 
     raw = traj.get("quad_command_raw")
+    sat_mask = None
     if raw is not None and raw.size:
+        from .faults import thrust_limits
+
         f = raw[..., 0]
-        sat = float(np.mean((f > sys.thrust_max + 1e-9) | (f < sys.thrust_min - 1e-9)))
+        sat_mask = (f > thrust_limits(sys, scenario.thrust_loss, t) + 1e-9) | (f < sys.thrust_min - 1e-9)
+        sat = float(np.mean(sat_mask))
     else:
         sat = None
 
@@ -137,18 +154,113 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
         "nmpc_failures": 0,
         "solve_time_ms": _stats_ms(solve_times),
         "messages_sent": 0,
+        "messages_lost": 0,
         "min_inter_robot_distance_m": float(dist.min()) if dist.size else None,
         "min_obstacle_clearance_m": clearance,
+        "obstacle_collision": (clearance < 0.0) if clearance is not None else None,
         "min_cable_tension_n": float(ten.min()) if T else None,
         "max_cable_tension_n": float(ten.max()) if T else None,
         "slack_events": slack_events,
         "thrust_saturation_fraction": sat,
         "max_cable_length_error_m": len_err,
         "finite": bool(np.all(np.isfinite(x)) and np.all(np.isfinite(quads))),
+        "faults": fault_metrics(scenario, traj, err, sat_mask, controller=controller),
     }
     if extra:
         summary.update(extra)
     return summary
+
+
+def _window_stats(t, err, t0: float, t1: float = math.inf) -> tuple:
+    m = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+    if not m.any():
+        return None, None
+    e = err[m]
+    return float(e.max()), float(np.sqrt(np.mean(e**2)))
+
+
+def fault_metrics(scenario: Scenario, traj: dict, err: np.ndarray, sat_mask: np.ndarray | None, *,
+                  controller: str | None = None) -> dict:
+    """The ``faults`` entry of the summary.
+
+    ``active``: the active fault sections. With any active: ``onset_s`` (the
+    earliest fault start; 0 for noise, comm and mismatch, which act all run),
+    ``payload_position_max_error_after_onset_m`` and ``..._rmse_after_onset_m``,
+    ``final_error_m`` (mean position error over the last second) and per fault:
+
+    * ``wind``: ``peak_force_n``, ``t_start``, ``t_end``, ``max_error_m`` over the
+      gust and ``GUST_RECOVERY_S`` after it, ``peak_force_logged_n``;
+    * ``mass_change``: ``time``, ``mass_factor``, ``payload_mass_after_kg``,
+      ``max_error_after_m``, ``rmse_after_m``;
+    * ``thrust_loss``: ``quad``, ``limit_n``, ``t_start``, ``t_end``,
+      ``saturation_fraction`` (the faulty quadrotor inside its window),
+      ``max_error_after_m``;
+    * ``noise``: the standard deviations and the realised RMS position /
+      velocity measurement errors (from the logged measurement);
+    * ``comm``: ``loss_probability``, ``delay_s``, ``applies`` (False for the
+      geometric baseline, which sends no plans; the counts are top-level);
+    * ``solver_faults``: ``failure_probability``, ``t_start``, ``t_end``, ``time_limit_s``;
+    * ``mismatch``: ``payload_mass_factor``, ``max_attachment_offset_m``.
+    """
+    active = scenario.active_faults()
+    out: dict = {"active": active}
+    if not active:
+        return out
+    t = traj["t"]
+    if not t.size:
+        return out
+    starts = {"wind": scenario.wind.t_start, "mass_change": scenario.mass_change.time,
+              "thrust_loss": scenario.thrust_loss.t_start, "solver_faults": scenario.solver_faults.t_start}
+    onset = float(min(starts.get(k, 0.0) for k in active))
+    out["onset_s"] = onset
+    mx, rms = _window_stats(t, err, onset)
+    out["payload_position_max_error_after_onset_m"] = mx
+    out["payload_position_rmse_after_onset_m"] = rms
+    out["final_error_m"] = float(np.mean(err[t >= t[-1] - FINAL_WINDOW_S]))
+    if "wind" in active:
+        w = scenario.wind
+        mx, _ = _window_stats(t, err, w.t_start, w.t_end + GUST_RECOVERY_S)
+        dist = traj.get("payload_disturbance")
+        peak = float(np.linalg.norm(dist[:, :3], axis=1).max()) if dist is not None and dist.size else None
+        out["wind"] = {"peak_force_n": w.amplitude, "direction": list(w.direction), "shape": w.shape,
+                       "t_start": w.t_start, "t_end": w.t_end, "max_error_m": mx, "peak_force_logged_n": peak}
+    if "mass_change" in active:
+        mc = scenario.mass_change
+        mx, rms = _window_stats(t, err, mc.time)
+        out["mass_change"] = {"time": mc.time, "mass_factor": mc.mass_factor, "inertia_factor": mc.inertia_factor,
+                              "payload_mass_after_kg": scenario.plant_system().payload_mass * mc.mass_factor,
+                              "max_error_after_m": mx, "rmse_after_m": rms}
+    if "thrust_loss" in active:
+        tl = scenario.thrust_loss
+        inside = (t >= tl.t_start - 1e-9) & (t < tl.t_end - 1e-9)
+        frac = float(np.mean(sat_mask[inside, tl.quad])) if sat_mask is not None and inside.any() else None
+        mx, _ = _window_stats(t, err, tl.t_start)
+        out["thrust_loss"] = {"quad": tl.quad, "limit_n": tl.fraction * scenario.system.thrust_max,
+                              "t_start": tl.t_start, "t_end": tl.t_end, "saturation_fraction": frac,
+                              "max_error_after_m": mx}
+    if "noise" in active:
+        nz = scenario.noise
+        d = {"position_std_m": nz.position_std, "attitude_std_rad": nz.attitude_std,
+             "velocity_std_mps": nz.velocity_std, "angular_velocity_std_radps": nz.angular_velocity_std}
+        meas = traj.get("payload_state_measured")
+        if meas is not None and meas.size:
+            x = traj["payload_state"]
+            d["position_error_rms_m"] = float(np.sqrt(np.mean(np.sum((meas[:, :3] - x[:, :3]) ** 2, axis=1))))
+            d["velocity_error_rms_mps"] = float(np.sqrt(np.mean(np.sum((meas[:, 7:10] - x[:, 7:10]) ** 2, axis=1))))
+        out["noise"] = d
+    if "comm" in active:
+        out["comm"] = {"loss_probability": scenario.comm.loss_probability, "delay_s": scenario.comm.delay,
+                       "applies": controller != "geometric"}
+    if "solver_faults" in active:
+        f = scenario.solver_faults
+        out["solver_faults"] = {"failure_probability": f.failure_probability, "t_start": f.t_start,
+                                "t_end": f.t_end, "time_limit_s": f.time_limit}
+    if "mismatch" in active:
+        m = scenario.mismatch
+        off = np.asarray(m.attachment_offsets, dtype=float).reshape(-1, 3)
+        out["mismatch"] = {"payload_mass_factor": m.payload_mass_factor,
+                           "max_attachment_offset_m": float(np.linalg.norm(off, axis=1).max()) if off.size else 0.0}
+    return out
 
 
 @dataclass

@@ -26,6 +26,22 @@ Sections and keys (units SI)::
     [disturbance] force = [Fx, Fy, Fz] (world), moment = [Mx, My, Mz] (body),
                   t_start, t_end
 
+Faults and uncertainty (issue #7; every default means "no fault", see
+:mod:`drake_etnmpc.faults` for the systems that realise them)::
+
+    seed = 0                                  # drives noise, message loss, injected failures
+    [wind]          amplitude (N, peak), direction = [x, y, z] (world), t_start,
+                    duration, shape = "1-cos" | "step"
+    [mass_change]   time, mass_factor, inertia_factor (default = mass_factor);
+                    the plant's payload changes in flight, the controllers' model does not
+    [thrust_loss]   quad, fraction (of thrust_max), t_start, t_end
+    [noise]         position_std (m), attitude_std (rad), velocity_std (m/s),
+                    angular_velocity_std (rad/s), rate_hz (0: controller rate)
+    [comm]          loss_probability, delay (s): plan messages NMPC -> team
+    [solver_faults] failure_probability, t_start, t_end, time_limit (s, 0: none)
+    [mismatch]      payload_mass_factor, attachment_offsets = [[dx, dy, dz], ...]:
+                    the plant's true payload differs from the controllers' model
+
 The cable count N is the number of attachment points (3 to 16). When only
 ``attachments`` is given every cable gets the default length; when both are
 given their lengths must match.
@@ -51,6 +67,14 @@ __all__ = [
     "Obstacle",
     "SimulationParams",
     "DisturbanceParams",
+    "WindParams",
+    "MassChangeParams",
+    "ThrustLossParams",
+    "NoiseParams",
+    "CommParams",
+    "SolverFaultParams",
+    "MismatchParams",
+    "FAULT_SECTIONS",
     "Scenario",
     "load_scenario",
     "scenario_from_dict",
@@ -244,6 +268,155 @@ class DisturbanceParams:
         return bool(np.any(np.asarray(self.force)) or np.any(np.asarray(self.moment)))
 
 
+# ----------------------------------------------------------------- faults (issue #7)
+# Each section's defaults mean "no fault"; ``active`` says whether it changes anything.
+
+
+@dataclass(frozen=True, eq=False)
+class WindParams:
+    """A gust on the payload: world force ``amplitude · s(t) · direction`` (N).
+
+    ``s(t)`` is ``½ (1 − cos(2π (t − t_start)/duration))`` (``shape = "1-cos"``,
+    the discrete gust of the airworthiness standards: smooth, peak ``amplitude``
+    at mid-gust) or 1 (``"step"``) for ``t_start ≤ t < t_start + duration``, 0
+    otherwise. ``direction`` is normalised when loaded.
+    """
+
+    amplitude: float = 0.0
+    direction: tuple = (1.0, 0.0, 0.0)
+    t_start: float = 0.0
+    duration: float = 1.0
+    shape: str = "1-cos"
+
+    @property
+    def active(self) -> bool:
+        return self.amplitude > 0.0
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.duration
+
+    def force(self, t: float) -> np.ndarray:
+        """The gust force (3,) at time ``t`` (s)."""
+        s = self.profile(t)
+        return (self.amplitude * s) * np.asarray(self.direction, dtype=float)
+
+    def profile(self, t):
+        """``s(t)`` in [0, 1] (scalar or array ``t``)."""
+        t = np.asarray(t, dtype=float)
+        inside = (t >= self.t_start) & (t < self.t_end)
+        if self.shape == "step":
+            s = np.where(inside, 1.0, 0.0)
+        else:
+            s = np.where(inside, 0.5 * (1.0 - np.cos(2.0 * np.pi * (t - self.t_start) / self.duration)), 0.0)
+        return float(s) if s.ndim == 0 else s
+
+
+@dataclass(frozen=True, eq=False)
+class MassChangeParams:
+    """The plant's payload mass and inertia change at ``time`` (s) by these factors.
+
+    The controllers are not told. The added mass moves with the payload
+    (velocities are continuous, no impulse), e.g. a load taken on or shed at
+    the payload's own speed.
+    """
+
+    time: float = 0.0
+    mass_factor: float = 1.0
+    inertia_factor: float = 1.0  # when not given in the file: mass_factor (same shape)
+
+    @property
+    def active(self) -> bool:
+        return self.mass_factor != 1.0 or self.inertia_factor != 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class ThrustLossParams:
+    """Quadrotor ``quad``'s thrust limit drops to ``fraction · thrust_max`` for ``t_start ≤ t < t_end``."""
+
+    quad: int = 0
+    fraction: float = 1.0
+    t_start: float = 0.0
+    t_end: float = math.inf
+
+    @property
+    def active(self) -> bool:
+        return self.fraction < 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseParams:
+    """Gaussian noise on the payload state fed to the payload controller (seeded by ``seed``).
+
+    Position, velocity and angular velocity: additive, standard deviations per
+    axis; attitude: a random body-frame rotation vector with ``attitude_std``
+    (rad) per axis. A new sample every ``1/rate_hz`` s (0: the quadrotor
+    controllers' rate), held in between. The allocator and the cable
+    controllers keep the true states (their measurements are local).
+    """
+
+    position_std: float = 0.0
+    attitude_std: float = 0.0
+    velocity_std: float = 0.0
+    angular_velocity_std: float = 0.0
+    rate_hz: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return any(v > 0.0 for v in (self.position_std, self.attitude_std, self.velocity_std,
+                                     self.angular_velocity_std))
+
+
+@dataclass(frozen=True, eq=False)
+class CommParams:
+    """Plan messages from the NMPC to the team: each lost with ``loss_probability``, the rest
+    arrive ``delay`` s late; the team applies the last plan it received."""
+
+    loss_probability: float = 0.0
+    delay: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.loss_probability > 0.0 or self.delay > 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class SolverFaultParams:
+    """Injected NMPC solve failures: each solve in ``[t_start, t_end)`` fails with
+    ``failure_probability``; with ``time_limit > 0`` a solve slower than that (s,
+    wall clock, so the outcome depends on the machine) is rejected too."""
+
+    failure_probability: float = 0.0
+    t_start: float = 0.0
+    t_end: float = math.inf
+    time_limit: float = 0.0
+
+    @property
+    def active(self) -> bool:
+        return self.failure_probability > 0.0 or self.time_limit > 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class MismatchParams:
+    """The plant's true payload against the controllers' model.
+
+    ``payload_mass_factor`` scales the true payload mass and inertia;
+    ``attachment_offsets`` (N points, m, payload frame) move the true
+    attachment points. Empty offsets: none.
+    """
+
+    payload_mass_factor: float = 1.0
+    attachment_offsets: tuple = ()
+
+    @property
+    def active(self) -> bool:
+        return self.payload_mass_factor != 1.0 or bool(np.any(np.asarray(self.attachment_offsets, dtype=float)))
+
+
+#: Scenario attribute -> TOML section of the fault/uncertainty sections.
+FAULT_SECTIONS = ("wind", "mass_change", "thrust_loss", "noise", "comm", "solver_faults", "mismatch")
+
+
 @dataclass(frozen=True, eq=False)
 class Scenario:
     name: str
@@ -255,6 +428,14 @@ class Scenario:
     obstacles: tuple = ()
     simulation: SimulationParams = field(default_factory=SimulationParams)
     disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    wind: WindParams = field(default_factory=WindParams)
+    mass_change: MassChangeParams = field(default_factory=MassChangeParams)
+    thrust_loss: ThrustLossParams = field(default_factory=ThrustLossParams)
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    comm: CommParams = field(default_factory=CommParams)
+    solver_faults: SolverFaultParams = field(default_factory=SolverFaultParams)
+    mismatch: MismatchParams = field(default_factory=MismatchParams)
+    seed: int = 0
     description: str = ""
     raw: dict = field(default_factory=dict, repr=False)  # the validated TOML tree
 
@@ -265,6 +446,27 @@ class Scenario:
     def replace(self, **sections) -> "Scenario":
         """A copy with whole sections replaced (``scenario.replace(nmpc=...)``)."""
         return dataclasses.replace(self, **sections)
+
+    def plant_system(self) -> SystemParams:
+        """The physical team the plant simulates: ``system`` with ``[mismatch]`` applied.
+
+        Equal to ``system`` without a mismatch. The controllers always use
+        ``system`` (their model); ``[mass_change]`` acts later, inside the plant.
+        """
+        m = self.mismatch
+        if not m.active:
+            return self.system
+        s = self.system
+        att = s.attachments
+        if len(m.attachment_offsets):
+            att = att + np.asarray(m.attachment_offsets, dtype=float)
+        k = float(m.payload_mass_factor)
+        return dataclasses.replace(s, payload_mass=k * s.payload_mass, payload_inertia=k * s.payload_inertia,
+                                   attachments=att)
+
+    def active_faults(self) -> list[str]:
+        """Names of the fault/uncertainty sections that change the run (``FAULT_SECTIONS`` order)."""
+        return [k for k in FAULT_SECTIONS if getattr(self, k).active]
 
     def initial_state(self) -> np.ndarray:
         """Plant state: payload at rest at the reference start, cables vertical and taut.
@@ -277,7 +479,7 @@ class Scenario:
 
         ref = make_reference(self.reference)
         s = ref.evaluate(0.0)
-        sys = self.system
+        sys = self.plant_system()  # the true attachment points: cables start exactly taut
         xL = s.position
         qL = s.quaternion
         RL = quat_to_rot(qL)
@@ -297,6 +499,8 @@ class Scenario:
         d: dict[str, Any] = {"name": self.name}
         if self.description:
             d["description"] = self.description
+        if self.seed:
+            d["seed"] = self.seed
         d["payload"] = {
             "mass": s.payload_mass,
             "inertia": np.diag(s.payload_inertia).tolist(),
@@ -311,6 +515,10 @@ class Scenario:
         d["cables"] = {"attachments": s.attachments.tolist(), "lengths": s.cable_lengths.tolist()}
         for key in ("reference", "nmpc", "trigger", "controller", "simulation", "disturbance"):
             d[key] = {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
+        for key in self.active_faults():  # fault sections only when they do something
+            d[key] = {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
+            if key == "mismatch" and not len(self.mismatch.attachment_offsets):
+                del d[key]["attachment_offsets"]
         if s.gravity != GRAVITY:
             d["physics"] = {"gravity": s.gravity}
         if self.obstacles:
@@ -419,6 +627,35 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "t_start": ("float", ">=0"),
         "t_end": ("time", ">=0"),
     },
+    "wind": {
+        "amplitude": ("float", ">=0"),
+        "direction": ("vec3", None),
+        "t_start": ("float", ">=0"),
+        "duration": ("float", ">0"),
+        "shape": ("str", ("1-cos", "step")),
+    },
+    "mass_change": {"time": ("float", ">=0"), "mass_factor": ("float", ">0"), "inertia_factor": ("float", ">0")},
+    "thrust_loss": {
+        "quad": ("int", ">=0"),
+        "fraction": ("float", "(0,1]"),
+        "t_start": ("float", ">=0"),
+        "t_end": ("time", ">=0"),
+    },
+    "noise": {
+        "position_std": ("float", ">=0"),
+        "attitude_std": ("float", ">=0"),
+        "velocity_std": ("float", ">=0"),
+        "angular_velocity_std": ("float", ">=0"),
+        "rate_hz": ("float", ">=0"),
+    },
+    "comm": {"loss_probability": ("float", "[0,1]"), "delay": ("float", ">=0")},
+    "solver_faults": {
+        "failure_probability": ("float", "[0,1]"),
+        "t_start": ("float", ">=0"),
+        "t_end": ("time", ">=0"),
+        "time_limit": ("float", ">=0"),
+    },
+    "mismatch": {"payload_mass_factor": ("float", ">0"), "attachment_offsets": ("points", None)},
     "obstacles": {
         "kind": ("str", ("sphere", "cylinder")),
         "center": ("vec3", None),
@@ -426,7 +663,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "margin": ("float", ">=0"),
     },
 }
-_TOP_KEYS = {"name": "str", "description": "str"}
+_TOP_KEYS = {"name": "str", "description": "str", "seed": "int"}
 
 
 def _fmt(v) -> str:
@@ -451,6 +688,10 @@ def _check_constraint(where: str, v, constraint) -> None:
         raise ScenarioError(f"{where} = {_fmt(v)}: must be > 0")
     if constraint == ">=0" and np.any(vals < 0):
         raise ScenarioError(f"{where} = {_fmt(v)}: must be >= 0")
+    if constraint == "[0,1]" and np.any((vals < 0) | (vals > 1)):
+        raise ScenarioError(f"{where} = {_fmt(v)}: must be between 0 and 1")
+    if constraint == "(0,1]" and np.any((vals <= 0) | (vals > 1)):
+        raise ScenarioError(f"{where} = {_fmt(v)}: must be > 0 and <= 1")
 
 
 def _check_value(where: str, v, kind: str, constraint):
@@ -481,7 +722,7 @@ def _check_value(where: str, v, kind: str, constraint):
         return out
     else:  # pragma: no cover - schema typo
         raise AssertionError(kind)
-    if constraint in (">0", ">=0"):
+    if constraint in (">0", ">=0", "[0,1]", "(0,1]"):
         _check_constraint(where, out, constraint)
     return out
 
@@ -493,7 +734,8 @@ def _validate_tree(tree: dict, origin: str) -> dict:
     clean: dict[str, Any] = {}
     for key, value in tree.items():
         if key in _TOP_KEYS:
-            clean[key] = _check_value(key, value, "str", None)
+            kind = _TOP_KEYS[key]
+            clean[key] = _check_value(key, value, kind, ">=0" if kind == "int" else None)
             continue
         if key not in _SCHEMA:
             known = ", ".join(sorted(list(_SCHEMA) + list(_TOP_KEYS)))
@@ -621,6 +863,7 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         raise ScenarioError(f"[disturbance] t_end = {dist.t_end}: must not be before t_start = {dist.t_start}")
     obstacles = tuple(Obstacle(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in o.items()})
                       for o in full.get("obstacles", []))
+    faults = _fault_sections(full, system, section)
     return Scenario(
         name=full.get("name", "custom"),
         description=full.get("description", ""),
@@ -632,8 +875,56 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         obstacles=obstacles,
         simulation=section(SimulationParams, "simulation"),
         disturbance=dist,
+        seed=full.get("seed", 0),
         raw=clean,
+        **faults,
     )
+
+
+def _fault_sections(full: dict, system: SystemParams, section) -> dict:
+    """The fault/uncertainty dataclasses of a merged tree, with the checks that need N or the team."""
+    n = system.n_quads
+    wind = section(WindParams, "wind")
+    direction = np.asarray(wind.direction, dtype=float)
+    norm = float(np.linalg.norm(direction))
+    if norm == 0.0:
+        raise ScenarioError(f"[wind] direction = {list(wind.direction)}: must not be the zero vector")
+    wind = dataclasses.replace(wind, direction=tuple((direction / norm).tolist()))
+
+    mc_vals = dict(full.get("mass_change", {}))
+    if "mass_factor" in mc_vals and "inertia_factor" not in mc_vals:
+        mc_vals["inertia_factor"] = mc_vals["mass_factor"]
+    mass_change = MassChangeParams(**mc_vals)
+
+    loss = section(ThrustLossParams, "thrust_loss")
+    if loss.quad >= n:
+        raise ScenarioError(f"[thrust_loss] quad = {loss.quad}: the team has quadrotors 0 to {n - 1}")
+    if loss.t_end < loss.t_start:
+        raise ScenarioError(f"[thrust_loss] t_end = {loss.t_end}: must not be before t_start = {loss.t_start}")
+
+    solver_faults = section(SolverFaultParams, "solver_faults")
+    if solver_faults.t_end < solver_faults.t_start:
+        raise ScenarioError(f"[solver_faults] t_end = {solver_faults.t_end}: must not be before "
+                            f"t_start = {solver_faults.t_start}")
+
+    mm_vals = dict(full.get("mismatch", {}))
+    offsets = mm_vals.get("attachment_offsets", [])
+    if offsets and len(offsets) != n:
+        raise ScenarioError(f"[mismatch] attachment_offsets: {len(offsets)} points for {n} attachment points")
+    mm_vals["attachment_offsets"] = tuple(tuple(p) for p in offsets)
+    mismatch = MismatchParams(**mm_vals)
+
+    # The true payload (mismatch, then the mass change) must still be liftable at all.
+    k = mismatch.payload_mass_factor * max(mass_change.mass_factor, 1.0)
+    g = system.gravity if system.gravity > 0 else GRAVITY
+    weight = (k * system.payload_mass + n * system.quad_mass) * g
+    if n * system.thrust_max < weight:
+        key = "[mass_change] mass_factor" if mass_change.mass_factor > 1.0 else "[mismatch] payload_mass_factor"
+        val = mass_change.mass_factor if mass_change.mass_factor > 1.0 else mismatch.payload_mass_factor
+        raise ScenarioError(f"{key} = {val}: a {k * system.payload_mass:.3f} kg payload is more than "
+                            f"{n} quadrotors can lift ({n * system.thrust_max:.2f} N < {weight:.2f} N)")
+    return dict(wind=wind, mass_change=mass_change, thrust_loss=loss, noise=section(NoiseParams, "noise"),
+                comm=section(CommParams, "comm"), solver_faults=solver_faults, mismatch=mismatch)
 
 
 def _check_triangle(where: str, J: np.ndarray) -> None:

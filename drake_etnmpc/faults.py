@@ -1,0 +1,513 @@
+"""Fault and uncertainty systems (issue #7): what the scenario's fault sections do to the loop.
+
+Every fault is a scenario section (see :mod:`drake_etnmpc.scenario`) whose defaults
+mean "no fault"; :func:`~drake_etnmpc.diagram.build_diagram` inserts the systems
+below only for the active ones, so a fault-free diagram is unchanged. All
+randomness is a pure function of the scenario's ``seed`` and of time (or of the
+solve/message time), never of how often an output is evaluated, so the same
+scenario and seed give the same run.
+
+========================  ====================================================================
+section                   realised by
+========================  ====================================================================
+``[wind]``                :class:`WindGust` between ``disturbance`` and the plant's
+                          ``payload_disturbance`` input (adds the gust force)
+``[mass_change]``         the plant's scheduled payload parameters
+                          (``CableSuspendedPayloadPlant(..., mass_change=...)``)
+``[mismatch]``            the plant is built from ``scenario.plant_system()``, the
+                          controllers from ``scenario.system``
+``[thrust_loss]``         :class:`ThrustLimiter` between ``quad_{i}_controller`` and the plant
+``[noise]``               :class:`PayloadStateNoise` between the plant's ``payload_state``
+                          and the payload controller only; the allocator and the cable
+                          controllers keep the true states (their measurements are local
+                          to each quadrotor and its cable)
+``[comm]``                :class:`PlanChannel` between the NMPC's ``plan`` output and the
+                          allocator (in place of the NMPC's ``wrench`` and ``lambda``)
+``[solver_faults]``       :class:`FaultInjectingNmpc` around the ``PayloadNmpc``
+========================  ====================================================================
+
+Random streams: ``numpy.random.default_rng([seed, STREAM, k])`` with a fixed
+stream number per fault and ``k`` the sample / message / solve index.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from .rotations import quat_multiply
+from .scenario import (
+    CommParams,
+    NoiseParams,
+    Scenario,
+    SolverFaultParams,
+    SystemParams,
+    ThrustLossParams,
+    WindParams,
+)
+
+__all__ = [
+    "WindGust",
+    "ThrustLimiter",
+    "PayloadStateNoise",
+    "PlanChannel",
+    "ChannelState",
+    "FaultInjectingNmpc",
+    "thrust_limits",
+    "message_lost",
+    "add_wind",
+    "add_thrust_limiter",
+    "add_measurement_noise",
+    "add_plan_channel",
+    "nmpc_for",
+]
+
+STREAM_NOISE = 1
+STREAM_COMM = 2
+STREAM_SOLVER = 3
+#: Noise samples drawn per random block (one generator call per block).
+NOISE_BLOCK = 1024
+_TIME_TOL = 1e-9
+
+
+def _uniform(seed: int, stream: int, k: int) -> float:
+    """A U(0, 1) number that depends only on ``(seed, stream, k)``."""
+    return float(np.random.default_rng([int(seed), stream, int(k)]).random())
+
+
+# --------------------------------------------------------------------------- wind
+
+
+class WindGust(LeafSystem):
+    """Adds the ``[wind]`` gust force to a payload disturbance wrench.
+
+    .. pydrake_system::
+
+        name: WindGust
+        input_ports:
+        - disturbance_in
+        output_ports:
+        - payload_disturbance
+
+    Ports:
+        disturbance_in (6): ``[F world (N), M body (N m)]`` upstream (zero when unconnected).
+        payload_disturbance (6): the same plus ``[F_gust(t), 0]``, F_gust of
+            :meth:`~drake_etnmpc.scenario.WindParams.force`.
+    """
+
+    def __init__(self, wind: WindParams):
+        super().__init__()
+        self._wind = wind
+        self._in = self.DeclareVectorInputPort("disturbance_in", 6)
+        self.DeclareVectorOutputPort("payload_disturbance", 6, self.CalcPayloadDisturbance)
+
+    def CalcPayloadDisturbance(self, context, output: BasicVector):
+        w = np.zeros(6)
+        if self._in.HasValue(context):
+            w += self._in.Eval(context)
+        w[:3] += self._wind.force(context.get_time())
+        output.SetFromVector(w)
+
+
+# --------------------------------------------------------------------------- thrust loss
+
+
+def thrust_limits(system: SystemParams, loss: ThrustLossParams, t) -> np.ndarray:
+    """Upper thrust limits (T, N) in N at the times ``t`` (T,): ``thrust_max``, and
+    ``fraction · thrust_max`` for the faulty quadrotor inside its window."""
+    t = np.atleast_1d(np.asarray(t, dtype=float))
+    lim = np.full((t.shape[0], system.n_quads), float(system.thrust_max))
+    if loss.active:
+        inside = (t >= loss.t_start - _TIME_TOL) & (t < loss.t_end - _TIME_TOL)
+        lim[inside, loss.quad] = loss.fraction * system.thrust_max
+    return lim
+
+
+class ThrustLimiter(LeafSystem):
+    """Clips one quadrotor's thrust command to ``fraction · thrust_max`` in the fault window.
+
+    .. pydrake_system::
+
+        name: ThrustLimiter
+        input_ports:
+        - command_in
+        output_ports:
+        - command
+
+    Ports:
+        command_in (4): ``[f (N), Mx, My, Mz (N m)]`` from the quadrotor's controller.
+        command (4): the same with ``f ≤ fraction · thrust_max`` for
+            ``t_start ≤ t < t_end`` (moments unchanged; the plant still applies
+            ``[thrust_min, thrust_max]``).
+
+    Direct feedthrough; the controller's output is its discrete state, so there is no loop.
+    """
+
+    def __init__(self, system: SystemParams, loss: ThrustLossParams):
+        super().__init__()
+        self._limit = float(loss.fraction * system.thrust_max)
+        self._t0, self._t1 = float(loss.t_start), float(loss.t_end)
+        self._in = self.DeclareVectorInputPort("command_in", 4)
+        self.DeclareVectorOutputPort("command", 4, self.CalcCommand)
+
+    def CalcCommand(self, context, output: BasicVector):
+        u = np.array(self._in.Eval(context), dtype=float)
+        t = context.get_time()
+        if self._t0 - _TIME_TOL <= t < self._t1 - _TIME_TOL and u[0] > self._limit:
+            u[0] = self._limit
+        output.SetFromVector(u)
+
+
+# --------------------------------------------------------------------------- measurement noise
+
+
+class PayloadStateNoise(LeafSystem):
+    """The payload state with seeded Gaussian measurement noise (``[noise]``).
+
+    .. pydrake_system::
+
+        name: PayloadStateNoise
+        input_ports:
+        - payload_state
+        output_ports:
+        - measured_payload_state
+
+    Ports:
+        payload_state (13): the true ``[p, q, v, Ω]``.
+        measured_payload_state (13): ``p + n_p``, ``q ⊗ exp(n_θ/2)`` (body-frame
+            rotation vector ``n_θ``), ``v + n_v``, ``Ω + n_Ω``; unit quaternion.
+
+    Sample ``k = floor(t · rate)`` is used on ``[k/rate, (k+1)/rate)``; it is
+    drawn from ``default_rng([seed, 1, k // 1024])`` (a block of 1024 samples),
+    so the output is a pure function of the input, the time and the seed.
+    Stateless with direct feedthrough.
+    """
+
+    def __init__(self, noise: NoiseParams, *, seed: int, rate_hz: float):
+        super().__init__()
+        self._seed = int(seed)
+        self._rate = float(noise.rate_hz) if noise.rate_hz > 0 else float(rate_hz)
+        self._std = np.concatenate([np.full(3, noise.position_std), np.full(3, noise.attitude_std),
+                                    np.full(3, noise.velocity_std), np.full(3, noise.angular_velocity_std)])
+        self._blocks: dict[int, np.ndarray] = {}
+        self._in = self.DeclareVectorInputPort("payload_state", 13)
+        self.DeclareVectorOutputPort("measured_payload_state", 13, self.CalcMeasuredPayloadState)
+
+    @property
+    def rate_hz(self) -> float:
+        return self._rate
+
+    def sample(self, k: int) -> np.ndarray:
+        """Noise sample ``k`` (12,): ``[n_p, n_θ, n_v, n_Ω]``."""
+        b, j = divmod(int(k), NOISE_BLOCK)
+        block = self._blocks.get(b)
+        if block is None:
+            if len(self._blocks) > 4:
+                self._blocks.clear()
+            block = np.random.default_rng([self._seed, STREAM_NOISE, b]).standard_normal((NOISE_BLOCK, 12))
+            self._blocks[b] = block
+        return block[j] * self._std
+
+    def measure(self, t: float, x: np.ndarray) -> np.ndarray:
+        """The measurement of true state ``x`` (13,) at time ``t``."""
+        n = self.sample(int(math.floor(t * self._rate + 1e-6)))
+        y = np.array(x, dtype=float)
+        y[0:3] += n[0:3]
+        th = n[3:6]
+        a = float(np.sqrt(th @ th))
+        if a > 0.0:
+            dq = np.concatenate([[math.cos(0.5 * a)], math.sin(0.5 * a) / a * th])
+            q = quat_multiply(y[3:7], dq)
+            y[3:7] = q / np.sqrt(q @ q)
+        y[7:10] += n[6:9]
+        y[10:13] += n[9:12]
+        return y
+
+    def CalcMeasuredPayloadState(self, context, output: BasicVector):
+        output.SetFromVector(self.measure(context.get_time(), self._in.Eval(context)))
+
+
+# --------------------------------------------------------------------------- solver faults
+
+
+class FaultInjectingNmpc:
+    """A ``PayloadNmpc`` whose solves fail on purpose (``[solver_faults]``).
+
+    Has the interface :class:`~drake_etnmpc.et_nmpc.EventTriggeredNmpc` uses
+    (``solve``, ``dt``, ``n_lambda``, ``max_horizon``; everything else is
+    forwarded). A solve at time ``t`` inside ``[t_start, t_end)`` is marked
+    failed (``success = False``, status ``"injected failure: ..."``) when
+    ``U(seed, 3, round(t / dt)) < failure_probability``, and, with
+    ``time_limit > 0``, when its ``solve_time_s`` exceeds the limit (status
+    ``"time limit ..."``; wall-clock dependent). The event-triggered loop then
+    keeps its previous plan and counts the failure, exactly as for a real one.
+
+    Approximation: the wrapped solver still ran and keeps the rejected
+    solution as its warm start (its ``_warm_plan``); a real failure would not.
+    """
+
+    def __init__(self, nmpc, faults: SolverFaultParams, *, seed: int):
+        self._nmpc = nmpc
+        self._faults = faults
+        self._seed = int(seed)
+        self.injected = 0
+
+    def __getattr__(self, name):
+        return getattr(self._nmpc, name)
+
+    def solve(self, t, x0, horizon=None, **kwargs):
+        plan = self._nmpc.solve(t, x0, horizon=horizon, **kwargs)
+        f = self._faults
+        if not plan.success:
+            return plan
+        k = int(round(float(t) / float(self._nmpc.dt)))
+        if (f.t_start - _TIME_TOL <= t < f.t_end - _TIME_TOL and f.failure_probability > 0.0
+                and _uniform(self._seed, STREAM_SOLVER, k) < f.failure_probability):
+            self.injected += 1
+            return dataclasses.replace(plan, success=False, status=f"injected failure: {plan.status}")
+        if f.time_limit > 0.0 and plan.solve_time_s > f.time_limit:
+            self.injected += 1
+            return dataclasses.replace(
+                plan, success=False, status=f"time limit {f.time_limit:g} s exceeded ({plan.solve_time_s:.3g} s)")
+        return plan
+
+
+# --------------------------------------------------------------------------- communication
+
+
+def message_lost(comm: CommParams, seed: int, t_sent: float, period: float) -> bool:
+    """Whether the plan sent at ``t_sent`` is lost: ``U(seed, 2, round(t_sent/period)) < p``."""
+    if comm.loss_probability <= 0.0:
+        return False
+    if comm.loss_probability >= 1.0:
+        return True
+    return _uniform(seed, STREAM_COMM, int(round(t_sent / period))) < comm.loss_probability
+
+
+@dataclass(frozen=True)
+class ChannelState:
+    """Abstract state of :class:`PlanChannel` (immutable; copies share it).
+
+    Attributes:
+        held: the newest delivered plan (``None`` before the first).
+        pending: plans sent and not lost, not yet delivered, oldest first.
+        last_key: send step of the newest plan seen on the input (``None``: none).
+        seen, lost: messages seen on the input so far, and how many of them were lost.
+    """
+
+    held: object = None
+    pending: tuple = ()
+    last_key: int | None = None
+    seen: int = 0
+    lost: int = 0
+
+    def __deepcopy__(self, memo):
+        return self
+
+    def __copy__(self):
+        return self
+
+
+class PlanChannel(LeafSystem):
+    """The radio link NMPC → team: seeded message loss and a fixed delay (``[comm]``).
+
+    .. pydrake_system::
+
+        name: PlanChannel
+        input_ports:
+        - plan
+        output_ports:
+        - wrench
+        - lambda
+
+    Ports:
+        plan (abstract): the NMPC's current plan (``EventTriggeredNmpc`` output ``plan``;
+            ``None`` before its first).
+        wrench (6), lambda (3N−6): ``plan.input_at(t)`` of the newest plan the
+            team has *received* by time ``t``; before the first one, the hover
+            wrench ``[m_L g e3, 0]`` and λ = 0 (what the NMPC outputs before its
+            first plan).
+
+    A plan sent at ``t_s`` (the time of its solve, ``plan.t0``) is lost when
+    :func:`message_lost` says so, and otherwise received at ``t_s + delay``; the
+    team keeps the last plan it received and applies it at the current time
+    (``input_at`` clamps to the plan's last stage once it runs out).
+
+    State: one abstract :class:`ChannelState`, updated by a periodic
+    unrestricted update at the NMPC's period (offset 0) that records the plan
+    on the input. That update runs at the same instants as the NMPC's own, so
+    it sees the plan made at the previous instant; the outputs therefore also
+    look at the plan on the input directly (a fresh plan with zero delay is
+    applied at once, as with a direct connection). With ``loss_probability =
+    0`` and ``delay = 0`` the outputs equal the NMPC's ``wrench`` and ``lambda``.
+    """
+
+    def __init__(self, scenario: Scenario, *, period: float, n_lambda: int):
+        super().__init__()
+        self._comm = scenario.comm
+        self._seed = int(scenario.seed)
+        self._period = float(period)
+        self._delay = float(scenario.comm.delay)
+        self._n_lambda = int(n_lambda)
+        self._hover = np.zeros(6 + self._n_lambda)
+        self._hover[2] = scenario.system.payload_mass * scenario.system.gravity
+        self._lost_memo: dict[int, bool] = {}
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(ChannelState()))
+        self._plan_in = self.DeclareAbstractInputPort("plan", AbstractValue.Make(None))
+        prereqs = {self.time_ticket(), self.all_state_ticket(), self.all_input_ports_ticket()}
+        self.DeclareVectorOutputPort("wrench", 6, self.CalcWrench, prerequisites_of_calc=prereqs)
+        self.DeclareVectorOutputPort("lambda", self._n_lambda, self.CalcLambda, prerequisites_of_calc=prereqs)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+
+    # ---- helpers
+
+    def _key(self, plan) -> int:
+        return int(round(float(plan.t0) / self._period))
+
+    def lost(self, t_sent: float) -> bool:
+        """Whether the plan sent at ``t_sent`` (s) is lost (memoised :func:`message_lost`)."""
+        k = int(round(t_sent / self._period))
+        v = self._lost_memo.get(k)
+        if v is None:
+            v = message_lost(self._comm, self._seed, t_sent, self._period)
+            self._lost_memo[k] = v
+        return v
+
+    def _input_plan(self, context):
+        return self._plan_in.Eval(context) if self._plan_in.HasValue(context) else None
+
+    def _arrived(self, plan, t: float) -> bool:
+        return float(plan.t0) + self._delay <= t + _TIME_TOL
+
+    def received_plan(self, context):
+        """The plan the team applies at the context's time (``None`` before the first arrives)."""
+        s = context.get_abstract_state(self._state_index).get_value()
+        t = context.get_time()
+        best = s.held
+        for p in s.pending:
+            if self._arrived(p, t) and (best is None or p.t0 > best.t0):
+                best = p
+        p = self._input_plan(context)
+        if (p is not None and (s.last_key is None or self._key(p) > s.last_key) and not self.lost(float(p.t0))
+                and self._arrived(p, t) and (best is None or p.t0 > best.t0)):
+            best = p
+        return best
+
+    def _output(self, context) -> np.ndarray:
+        plan = self.received_plan(context)
+        if plan is None:
+            return self._hover
+        return np.asarray(plan.input_at(context.get_time()), dtype=float)
+
+    def CalcWrench(self, context, output: BasicVector):
+        output.SetFromVector(self._output(context)[:6])
+
+    def CalcLambda(self, context, output: BasicVector):
+        output.SetFromVector(self._output(context)[6:])
+
+    def _update(self, context, state):
+        s = context.get_abstract_state(self._state_index).get_value()
+        t = context.get_time()
+        pending = list(s.pending)
+        seen, lost, last_key = s.seen, s.lost, s.last_key
+        p = self._input_plan(context)
+        if p is not None and (last_key is None or self._key(p) > last_key):
+            last_key = self._key(p)
+            seen += 1
+            if self.lost(float(p.t0)):
+                lost += 1
+            else:
+                pending.append(p)
+        held = s.held
+        keep = []
+        for q in pending:
+            if self._arrived(q, t):
+                if held is None or q.t0 > held.t0:
+                    held = q
+            else:
+                keep.append(q)
+        state.get_mutable_abstract_state(self._state_index).set_value(
+            ChannelState(held=held, pending=tuple(keep), last_key=last_key, seen=seen, lost=lost))
+
+    def message_fates(self, sent_times, t_end: float) -> dict:
+        """Counts for the plans sent at ``sent_times`` (s) in a run that ended at ``t_end``.
+
+        Returns:
+            ``{"messages_lost", "messages_delivered", "messages_in_flight"}``: lost,
+            received by ``t_end``, and sent but still travelling at ``t_end``.
+        """
+        lost = delivered = flying = 0
+        for ts in sent_times:
+            if self.lost(float(ts)):
+                lost += 1
+            elif float(ts) + self._delay <= t_end + _TIME_TOL:
+                delivered += 1
+            else:
+                flying += 1
+        return {"messages_lost": lost, "messages_delivered": delivered, "messages_in_flight": flying}
+
+
+# --------------------------------------------------------------------------- wiring helpers
+
+
+def add_wind(builder, scenario: Scenario, disturbance_port):
+    """Insert a :class:`WindGust` named ``wind`` after ``disturbance_port`` when ``[wind]`` is
+    active; returns the port that feeds the plant's ``payload_disturbance``."""
+    if not scenario.wind.active:
+        return disturbance_port
+    wind = builder.AddNamedSystem("wind", WindGust(scenario.wind))
+    builder.Connect(disturbance_port, wind.GetInputPort("disturbance_in"))
+    return wind.GetOutputPort("payload_disturbance")
+
+
+def add_thrust_limiter(builder, scenario: Scenario, i: int, command_port):
+    """Insert a :class:`ThrustLimiter` named ``quad_{i}_thrust_limiter`` for the faulty quadrotor;
+    returns the port that feeds the plant's ``quad_{i}_command``."""
+    loss = scenario.thrust_loss
+    if not loss.active or loss.quad != i:
+        return command_port
+    lim = builder.AddNamedSystem(f"quad_{i}_thrust_limiter", ThrustLimiter(scenario.system, loss))
+    builder.Connect(command_port, lim.GetInputPort("command_in"))
+    return lim.GetOutputPort("command")
+
+
+def add_measurement_noise(builder, scenario: Scenario, payload_state_port):
+    """Insert a :class:`PayloadStateNoise` named ``payload_measurement`` when ``[noise]`` is
+    active; returns the port the payload controller reads."""
+    if not scenario.noise.active:
+        return payload_state_port
+    sysm = builder.AddNamedSystem(
+        "payload_measurement",
+        PayloadStateNoise(scenario.noise, seed=scenario.seed, rate_hz=scenario.controller.rate_hz))
+    builder.Connect(payload_state_port, sysm.GetInputPort("payload_state"))
+    return sysm.GetOutputPort("measured_payload_state")
+
+
+def nmpc_for(scenario: Scenario, *, solver: str | None, nmpc=None):
+    """The ``nmpc`` object for the scenario's faults: ``nmpc`` (built when None and
+    needed) wrapped in :class:`FaultInjectingNmpc` when ``[solver_faults]`` is
+    active, else ``nmpc`` unchanged."""
+    if scenario.solver_faults.active:
+        if nmpc is None:
+            from .nmpc import PayloadNmpc
+
+            nmpc = PayloadNmpc(scenario, solver=solver)
+        nmpc = FaultInjectingNmpc(nmpc, scenario.solver_faults, seed=scenario.seed)
+    return nmpc
+
+
+def add_plan_channel(builder, scenario: Scenario, payload_controller, controller: str):
+    """Insert a :class:`PlanChannel` named ``plan_channel`` after the NMPC when ``[comm]`` is
+    active and the controller is an NMPC (the geometric baseline sends no plans: ``[comm]``
+    does not apply to it); returns the ``(wrench, lambda)`` ports the allocator reads."""
+    nmpc_system = payload_controller
+    if not scenario.comm.active or controller == "geometric":
+        return nmpc_system.GetOutputPort("wrench"), nmpc_system.GetOutputPort("lambda")
+    ch = builder.AddNamedSystem(
+        "plan_channel", PlanChannel(scenario, period=nmpc_system.period, n_lambda=nmpc_system.n_lambda))
+    builder.Connect(nmpc_system.GetOutputPort("plan"), ch.GetInputPort("plan"))
+    return ch.GetOutputPort("wrench"), ch.GetOutputPort("lambda")
