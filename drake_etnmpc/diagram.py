@@ -24,6 +24,13 @@ payload loop's bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s). Measured o
 after 2 s 5.75 mm against 4.97 mm without the hold (the start transient, 2–5 s,
 decays a little slower), 2.91 mm against 2.83 mm from 5 s on; cable length error,
 tensions and thrusts unchanged.
+
+Active fault sections of the scenario add systems (see :mod:`drake_etnmpc.faults`):
+``wind`` (after ``disturbance``), ``payload_measurement`` (noise, between the
+plant's ``payload_state`` and the payload controller only), ``plan_channel``
+(between ``nmpc`` and ``allocator``), ``quad_{i}_thrust_limiter`` (between
+``quad_{i}_controller`` and the plant); the plant simulates
+``scenario.plant_system()`` and its ``[mass_change]``.
 """
 from __future__ import annotations
 
@@ -149,6 +156,7 @@ def build_diagram(
         The built ``Diagram``, named ``"<scenario>-<controller>"``.
     """
     from .allocation import CableCommandHold, TensionAllocator
+    from . import faults
     from .cable_controller import QuadrotorCableController
     from .plant import CableSuspendedPayloadPlant
 
@@ -157,10 +165,12 @@ def build_diagram(
     sys = scenario.system
     n = sys.n_quads
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", CableSuspendedPayloadPlant(sys))
+    plant = builder.AddNamedSystem(
+        "plant", CableSuspendedPayloadPlant(scenario.plant_system(), mass_change=scenario.mass_change))
     reference = builder.AddNamedSystem("reference", ReferenceSource(scenario))
     disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario))
-    builder.Connect(disturbance.get_output_port(), plant.GetInputPort("payload_disturbance"))
+    disturbance_port = faults.add_wind(builder, scenario, disturbance.get_output_port())
+    builder.Connect(disturbance_port, plant.GetInputPort("payload_disturbance"))
 
     if controller == "geometric":
         from .payload_controller import GeometricPayloadController
@@ -169,6 +179,8 @@ def build_diagram(
     else:
         from .et_nmpc import EventTriggeredNmpc
 
+        nmpc = faults.nmpc_for(scenario, solver=solver, nmpc=nmpc)
+
         mode = "event" if controller == "etnmpc" else "periodic"
         payload_ctrl = builder.AddNamedSystem(
             "nmpc", EventTriggeredNmpc(scenario, mode=mode, solver=solver, nmpc=nmpc)
@@ -176,12 +188,14 @@ def build_diagram(
     allocator = builder.AddNamedSystem("allocator", TensionAllocator(sys, scenario.nmpc))
 
     payload_state = plant.GetOutputPort("payload_state")
-    builder.Connect(payload_state, payload_ctrl.GetInputPort("payload_state"))
+    measured_state = faults.add_measurement_noise(builder, scenario, payload_state)
+    builder.Connect(measured_state, payload_ctrl.GetInputPort("payload_state"))
     builder.Connect(payload_state, allocator.GetInputPort("payload_state"))
-    builder.Connect(payload_ctrl.GetOutputPort("wrench"), allocator.GetInputPort("wrench"))
+    wrench_port, lambda_port = faults.add_plan_channel(builder, scenario, payload_ctrl, controller)
+    builder.Connect(wrench_port, allocator.GetInputPort("wrench"))
     if controller in NMPC_CONTROLLERS:
         # The plan carries λ; the geometric baseline leaves it to the allocator's default.
-        builder.Connect(payload_ctrl.GetOutputPort("lambda"), allocator.GetInputPort("lambda"))
+        builder.Connect(lambda_port, allocator.GetInputPort("lambda"))
 
     # The allocator (and the payload controller upstream of it) at allocation_rate_hz:
     # the quadrotor controllers read the held cable commands.
@@ -200,7 +214,8 @@ def build_diagram(
         builder.Connect(quad_state, qc.GetInputPort("quad_state"))
         builder.Connect(payload_state, qc.GetInputPort("payload_state"))
         builder.Connect(commands.GetOutputPort(f"cable_{i}_command"), qc.GetInputPort("cable_command"))
-        builder.Connect(qc.GetOutputPort("command"), plant.GetInputPort(f"quad_{i}_command"))
+        command = faults.add_thrust_limiter(builder, scenario, i, qc.GetOutputPort("command"))
+        builder.Connect(command, plant.GetInputPort(f"quad_{i}_command"))
 
     builder.ExportInput(disturbance.GetInputPort("external"), "payload_disturbance")
     builder.ExportOutput(payload_state, "payload_state")
@@ -215,8 +230,10 @@ def build_diagram(
     log(reference.GetOutputPort("payload_reference"), "payload_reference")
     log(plant.GetOutputPort("cable_tensions"), "cable_tensions")
     log(plant.GetOutputPort("applied_commands"), "applied_commands")
-    log(disturbance.get_output_port(), "payload_disturbance")
-    log(payload_ctrl.GetOutputPort("wrench"), "wrench")
+    log(disturbance_port, "payload_disturbance")
+    log(wrench_port, "wrench")  # what the allocator receives
+    if measured_state is not payload_state:
+        log(measured_state, "payload_state_measured")
     for i in range(n):
         log(plant.GetOutputPort(f"quad_{i}_state"), f"quad_{i}_state")
         log(quad_ctrls[i].GetOutputPort("command"), f"quad_{i}_command")
