@@ -1,14 +1,19 @@
 """The ``drake-etnmpc`` command line.
 
 Every user error (a bad flag, a bad scenario file, an unavailable solver, an
-``--out`` that is a file) ends with one line on stderr and exit status 2, never
-a traceback. A run stopped with Ctrl-C still writes what it computed (exit 130).
+``--out`` that is a file, a bad ``--param``) ends with one line on stderr and
+exit status 2, never a traceback. A run stopped with Ctrl-C still writes what it
+computed (exit 130). Anything unexpected is one line ``drake-etnmpc: internal
+error: ...`` and exit status 1; ``simulate`` still writes the partial results
+first (``summary.json`` with ``completed = false``), and so does a simulation
+that Drake stops (an integrator failure), also with exit status 1.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from .scenario import ScenarioError
@@ -37,6 +42,19 @@ def _positive_float(name):
             raise argparse.ArgumentTypeError(f"{name} {text!r}: not a number") from None
         if not (v > 0 and v < float("inf")):
             raise argparse.ArgumentTypeError(f"{name} {text!r}: must be a positive number")
+        return v
+
+    return parse
+
+
+def _nonnegative_int(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: not a whole number") from None
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: must be 0 or more")
         return v
 
     return parse
@@ -89,8 +107,29 @@ def _make_parser() -> argparse.ArgumentParser:
     b.add_argument("--plant", action="store_true", help="benchmark the plant's simulation speed instead")
     b.add_argument("--quiet", action="store_true")
 
+    w = sub.add_parser("sweep", help="a grid of seeded runs on dask.distributed (see drake_etnmpc/sweep.py)")
+    w.add_argument("--suite", help="a built-in sweep: " + ", ".join(_suite_names()))
+    w.add_argument("--scenario", help="base scenario, built-in name or .toml (default paper-circle)")
+    w.add_argument("--param", action="append", default=[], metavar="PATH=VALUES",
+                   help="repeatable: section.key, seed, controller, n_quads, mass_jitter, attachment_jitter, "
+                        "gust_jitter, force_jitter = a,b,c or start:stop[:step]")
+    w.add_argument("--controller", choices=CONTROLLERS, help="default geometric (or the suite's)")
+    w.add_argument("--solver", choices=SOLVERS, help="NMPC solver of every run")
+    w.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds per run")
+    w.add_argument("--scheduler", help="address of a running dask scheduler (default: a LocalCluster)")
+    w.add_argument("--workers", type=_nonnegative_int("--workers"), default=2,
+                   help="LocalCluster worker processes, 1 thread each (0: run here, without Dask)")
+    w.add_argument("--out", default="out/sweep", help="output directory")
+    w.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
     sub.add_parser("scenarios", help="list the built-in scenarios")
     return p
+
+
+def _suite_names():
+    from .sweep import SUITES
+
+    return tuple(SUITES)
 
 
 def _check_out_dir(path: str) -> Path:
@@ -115,12 +154,23 @@ def _check_solver(solver: str | None, scenario) -> None:
 
 def _print_summary(summary: dict, out: Path) -> None:
     keys = ("payload_position_rmse_m", "payload_position_max_error_m", "nmpc_solves", "nmpc_failures",
-            "realtime_factor", "min_cable_tension_n", "max_cable_length_error_m")
+            "realtime_factor", "min_cable_tension_n", "max_cable_length_error_m", "slack_events",
+            "thrust_saturation_fraction")
+    faults = summary.get("faults", {}).get("active", [])
+    if "comm" in faults:
+        keys += ("messages_sent", "messages_lost")
+    if summary.get("min_obstacle_clearance_m") is not None:
+        keys += ("min_obstacle_clearance_m", "obstacle_collision")
     parts = []
     for k in keys:
         v = summary.get(k)
         parts.append(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}")
     print(f"{summary['scenario']} {summary['controller']}: " + " ".join(parts))
+    if faults:
+        f = summary["faults"]
+        v = f.get("payload_position_max_error_after_onset_m")
+        print(f"faults: {', '.join(faults)} from t = {f.get('onset_s')} s; max position error after onset "
+              + (f"{v:.4g} m" if isinstance(v, float) else str(v)))
     print(f"wrote {out}/summary.json, trajectory.npz and figures")
 
 
@@ -132,11 +182,20 @@ def cmd_simulate(args) -> int:
     if args.controller != "geometric":
         _check_solver(args.solver, scenario)
     result = simulate(scenario, args.controller, args.duration, progress=not args.quiet)
-    result.save(out)
+    try:
+        result.save(out)
+    except KeyboardInterrupt:  # a second Ctrl-C while saving: keep at least the summary
+        result.save(out, figures=False)
+        raise
     _print_summary(result.summary, out)
-    if result.summary.get("stopped_because") == "interrupted":
+    why = result.summary.get("stopped_because")
+    if why == "interrupted":
         print("interrupted: wrote what was computed", file=sys.stderr)
         return 130
+    if why:
+        t = result.summary.get("duration_s")
+        print(f"drake-etnmpc: {why} (stopped at t = {t:.3f} s; partial results in {out})", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -187,6 +246,94 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import SUITES, SchedulerError, make_run_specs, parse_param, run_sweep, write_sweep
+
+    suite = {}
+    if args.suite is not None:
+        if args.suite not in SUITES:
+            raise UsageError(f"--suite {args.suite}: no such suite (built-in: {', '.join(SUITES)})")
+        suite = SUITES[args.suite]
+    params = list(suite.get("params", []))
+    given = set()
+    for text in args.param:  # a --param replaces the suite's value of its path (in place)
+        path, values = parse_param(text)
+        if path in given:
+            raise UsageError(f"--param {path}: given twice")
+        given.add(path)
+        paths = [p for p, _ in params]
+        if path in paths:
+            params[paths.index(path)] = (path, values)
+        else:
+            params.append((path, values))
+    scenario = args.scenario or suite.get("scenario", "paper-circle")
+    controller = args.controller or suite.get("controller", "geometric")
+    duration = args.duration or suite.get("duration")
+    if args.workers == 0 and args.scheduler:
+        raise UsageError("--workers 0 runs without Dask; it cannot be combined with --scheduler")
+    out = _check_out_dir(args.out)
+    specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver)
+    controllers = {s["params"].get("controller", s["controller"]) for s in specs}
+    if controllers & {"etnmpc", "periodic-nmpc"}:
+        from .simulation import prepare_scenario
+
+        _check_solver(args.solver, prepare_scenario(scenario))
+    if args.scheduler:
+        where = args.scheduler
+    else:
+        where = f"LocalCluster({args.workers} processes x 1 thread)" if args.workers else "sequential, in process"
+    dur = specs[0]["duration"] if specs else duration
+    meta = {"title": f"sweep of {scenario} ({args.suite or 'custom'})", "suite": args.suite, "scenario": scenario,
+            "controller": controller, "duration_s": dur, "params": {p: v for p, v in params},
+            "runs_planned": len(specs), "scheduler": where,
+            "command": _sweep_command(scenario, controller, dur, params, args.solver)}
+    wall0 = time.perf_counter()
+    try:
+        rows, finished = run_sweep(specs, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+    except SchedulerError as e:
+        raise UsageError(str(e)) from None
+    meta.update(completed=finished, wall_time_s=time.perf_counter() - wall0)
+    report = write_sweep(rows, out, meta=meta)
+    print(f"{report['runs']}/{report['runs_planned']} runs, {report['crashes']} crashed, {report['nans']} with NaN; "
+          f"position RMSE median {_fmt(report['median_rmse_m'])} m, worst {_fmt(report['worst_rmse_m'])} m; "
+          f"max error worst {_fmt(report['worst_max_error_m'])} m")
+    by_index = {r["index"]: r for r in rows}
+    pcols = [p for p, v in params if len(v) > 1]
+    print("worst cases (by position RMSE):")
+    for i in report["worst"][:5]:
+        r = by_index[i]
+        ps = " ".join(f"{p}={r.get('param:' + p)}" for p in pcols)
+        extra = f" error={r['error']}" if r["crashed"] else ""
+        print(f"  #{i} {ps} rmse={_fmt(r['payload_position_rmse_m'])} max={_fmt(r['payload_position_max_error_m'])}"
+              f" mass_factor={_fmt(r['payload_mass_factor'])} gust={_fmt(r['gust_amplitude_n'])}{extra}")
+    print(f"wrote {out}/sweep.csv, sweep.json, worst_cases.csv and sweep.png")
+    if not finished:
+        print("interrupted: wrote the runs that finished", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _sweep_command(scenario, controller, duration, params, solver) -> str:
+    """The ``drake-etnmpc sweep`` command line that repeats these runs (stored in sweep.json)."""
+    def values(v):
+        if len(v) > 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v) and \
+                v == list(range(v[0], v[-1] + 1)):
+            return f"{v[0]}:{v[-1] + 1}"
+        return ",".join(json.dumps(x) if isinstance(x, list) else str(x) for x in v)
+
+    parts = ["drake-etnmpc sweep", f"--scenario {scenario}", f"--controller {controller}"]
+    if solver:
+        parts.append(f"--solver {solver}")
+    if duration is not None:
+        parts.append(f"--duration {duration:g}")
+    parts += [f"--param {p}={values(v)}" for p, v in params]
+    return " ".join(parts)
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
 def cmd_scenarios(args) -> int:
     from .scenario import builtin_scenarios
 
@@ -196,7 +343,7 @@ def cmd_scenarios(args) -> int:
 
 
 COMMANDS = {"simulate": cmd_simulate, "compare": cmd_compare, "diagram": cmd_diagram, "bench": cmd_bench,
-            "scenarios": cmd_scenarios}
+            "sweep": cmd_sweep, "scenarios": cmd_scenarios}
 
 
 def main(argv=None) -> int:
@@ -216,6 +363,10 @@ def main(argv=None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as e:  # noqa: BLE001 - never a traceback: one line, exit 1
+        lines = str(e).strip().splitlines()
+        print(f"drake-etnmpc: internal error: {type(e).__name__}: {lines[0] if lines else ''}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover
