@@ -493,3 +493,19 @@ def test_lossless_channel_in_the_loop_equals_the_direct_connection():
     assert chan.summary["messages_lost"] == 0 and chan.summary["messages_sent"] == plain.summary["messages_sent"]
     for k in ("payload_state", "wrench", "quad_command"):
         assert np.array_equal(chan.trajectory[k], plain.trajectory[k]), k
+
+
+@pytest.mark.parametrize("name", ["comm-delay", "solver-faults"])
+def test_nmpc_fault_builtins_run_to_the_end(name):
+    scen = load_scenario(name)
+    res = simulate(scen, "etnmpc", 1.5, solver="snopt")
+    s = res.summary
+    _check_common(s)
+    assert s["faults"]["active"] == scen.active_faults()
+    if name == "comm-delay":
+        sent = [r["t"] for r in res.solves if r["success"]]
+        assert s["messages_delivered"] == sum(1 for t in sent if t + 0.2 <= s["duration_s"] + 1e-9)
+        assert s["messages_in_flight"] == len(sent) - s["messages_delivered"] and s["messages_lost"] == 0
+    else:
+        assert s["injected_solver_failures"] == s["nmpc_failures"] - sum(
+            1 for r in res.solves if not r["success"] and not r["status"].startswith("injected"))
