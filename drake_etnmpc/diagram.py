@@ -9,17 +9,19 @@
 ``build_diagram(scenario, controller=...)`` returns the built, named ``Diagram``
 with these named subsystems: ``plant``, ``reference``, ``disturbance``, the payload
 controller (``payload_controller`` for the geometric baseline, ``nmpc`` for the
-event-triggered and periodic NMPC), ``allocator``, ``cable_command_hold``,
-``quad_{i}_controller`` and one ``log_<signal>`` logger per logged signal. It exports the input
+event-triggered and periodic NMPC), ``allocator``, ``cable_command_hold`` (geometric
+controller), ``quad_{i}_controller`` and one ``log_<signal>`` logger per logged signal. It exports the input
 ``payload_disturbance`` (6, world force + body moment, zero when unconnected;
 added to the scenario's own ``[disturbance]``) and the outputs
 ``payload_state``, ``payload_reference`` and ``cable_tensions``.
 
-Rates: the quadrotor controllers update at ``controller.rate_hz`` (256 Hz); the
-``cable_command_hold`` (:class:`~drake_etnmpc.allocation.CableCommandHold`) samples
-the allocator's cable commands at ``allocation_rate_hz`` (64 Hz), so the allocator
-and the payload controller are evaluated 64 times a second instead of 256 (the
-payload loop's bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s). Measured on the
+Rates: the quadrotor controllers update at ``controller.rate_hz`` (256 Hz). With
+the geometric payload controller a ``cable_command_hold``
+(:class:`~drake_etnmpc.allocation.CableCommandHold`) samples the allocator's cable
+commands at ``allocation_rate_hz`` (64 Hz), so the allocator and the payload
+controller are evaluated 64 times a second instead of 256 (the payload loop's
+bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s); the NMPC diagrams have no
+hold unless asked for (see ``build_diagram``). Measured on the
 15 s geometric paper-circle run (``drake_etnmpc/loop_bench.py``): position RMSE
 after 2 s 5.75 mm against 4.97 mm without the hold (the start transient, 2–5 s,
 decays a little slower), 2.91 mm against 2.83 mm from 5 s on; cable length error,
@@ -53,6 +55,9 @@ __all__ = [
 ]
 
 CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
+#: Sample rate (Hz) of the cable commands under the geometric payload controller
+#: (``build_diagram(..., allocation_rate_hz="auto")``); see the module docstring.
+GEOMETRIC_ALLOCATION_RATE_HZ = 64.0
 NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
 
 
@@ -133,7 +138,7 @@ def build_diagram(
     solver: str | None = None,
     log_period: float = 1.0 / 64.0,
     nmpc=None,
-    allocation_rate_hz: float | None = 64.0,
+    allocation_rate_hz: float | None | str = "auto",
 ) -> Diagram:
     """Build the closed-loop diagram for ``scenario``.
 
@@ -151,7 +156,11 @@ def build_diagram(
             controllers, so the allocator and the payload controller are evaluated
             at this rate only. ``None``: no hold, the allocator is evaluated at
             every quadrotor-controller update (``controller.rate_hz``).
-
+            ``"auto"`` (default): :data:`GEOMETRIC_ALLOCATION_RATE_HZ` for the
+            geometric controller, ``None`` for the NMPC controllers (their plan is
+            already a zero-order hold at ``nmpc.dt`` whose stage boundaries are
+            not on the hold's grid, and their solves, not the allocator, set their
+            speed).
     Returns:
         The built ``Diagram``, named ``"<scenario>-<controller>"``.
     """
@@ -199,6 +208,8 @@ def build_diagram(
 
     # The allocator (and the payload controller upstream of it) at allocation_rate_hz:
     # the quadrotor controllers read the held cable commands.
+    if allocation_rate_hz == "auto":
+        allocation_rate_hz = GEOMETRIC_ALLOCATION_RATE_HZ if controller == "geometric" else None
     commands = allocator
     if allocation_rate_hz is not None:
         commands = builder.AddNamedSystem("cable_command_hold", CableCommandHold(n, 1.0 / allocation_rate_hz))

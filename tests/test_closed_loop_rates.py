@@ -77,6 +77,9 @@ def test_diagram_wires_the_hold():
     assert d.GetSubsystemByName("cable_command_hold").period == 1.0 / 64.0
     d2 = build_diagram(sc, "geometric", allocation_rate_hz=None)
     assert not d2.HasSubsystemNamed("cable_command_hold")
+    # NMPC plans are held at nmpc.dt already: no hold unless asked for.
+    assert not build_diagram(sc, "etnmpc").HasSubsystemNamed("cable_command_hold")
+    assert build_diagram(sc, "etnmpc", allocation_rate_hz=128.0).GetSubsystemByName("cable_command_hold").period == 1.0 / 128.0
 
 
 @pytest.mark.parametrize("kind", ["circle", "rectangle", "hover"])
