@@ -216,7 +216,13 @@ def test_ctrl_c_during_simulate_writes_partial_results(tmp_path):
     th = threading.Thread(target=read, daemon=True)
     th.start()
     t0 = time.time()
-    while b"/600.0 s" not in err or time.time() - t0 < 1.0:  # the progress bar shows: simulating
+    import re
+
+    def simulated():  # the progress bar shows "<n>/600.0 s"
+        found = re.findall(rb"([0-9.]+)/600\.0 s", bytes(err))
+        return float(found[-1]) if found else 0.0
+
+    while simulated() < 1.0:  # interrupt once at least 1 s is simulated, however slow the machine
         assert p.poll() is None, err.decode()
         assert time.time() - t0 < 120, err.decode()
         time.sleep(0.2)
