@@ -88,6 +88,8 @@ def _make_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", choices=CONTROLLERS, default="etnmpc")
     s.add_argument("--trigger", choices=TRIGGERS, help="trigger condition preset (etnmpc)")
     s.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds")
+    s.add_argument("--no-replay", dest="replay", action="store_false",
+                   help="do not write the 3-D Meshcat replay (replay.html)")
 
     c = sub.add_parser("compare", help="periodic NMPC, the three trigger conditions and the geometric baseline")
     common(c, "out/compare")
@@ -171,7 +173,7 @@ def _print_summary(summary: dict, out: Path) -> None:
         v = f.get("payload_position_max_error_after_onset_m")
         print(f"faults: {', '.join(faults)} from t = {f.get('onset_s')} s; max position error after onset "
               + (f"{v:.4g} m" if isinstance(v, float) else str(v)))
-    print(f"wrote {out}/summary.json, trajectory.npz and figures")
+    print(f"wrote {out}/summary.json, trajectory.npz, figures and replay.html")
 
 
 def cmd_simulate(args) -> int:
@@ -184,6 +186,10 @@ def cmd_simulate(args) -> int:
     result = simulate(scenario, args.controller, args.duration, progress=not args.quiet)
     try:
         result.save(out)
+        if args.replay:
+            from .replay import save_replay_html
+
+            save_replay_html(result, out / "replay.html")
     except KeyboardInterrupt:  # a second Ctrl-C while saving: keep at least the summary
         result.save(out, figures=False)
         raise

@@ -46,7 +46,15 @@ def save_replay_html(result, path, *, fps: float = 25.0, meshcat=None) -> Path:
     tr = result.trajectory
     t = tr["t"]
     if meshcat is None:
-        meshcat = Meshcat()
+        import logging
+
+        drake_log = logging.getLogger("drake")
+        previous = drake_log.level
+        drake_log.setLevel(logging.WARNING)  # no "Meshcat listening ..." line on stderr
+        try:
+            meshcat = Meshcat()
+        finally:
+            drake_log.setLevel(previous)
     meshcat.Delete()
     meshcat.SetObject("payload", Box(*sys.payload_box), Rgba(0.85, 0.55, 0.2, 1.0))
     n = sys.n_quads

@@ -52,6 +52,7 @@ def test_cli_simulate_writes_out(tmp_path):
                         "--duration", "0.5", "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert (out / "summary.json").is_file() and (out / "trajectory.npz").is_file()
+    assert (out / "replay.html").stat().st_size > 100_000  # the 3-D Meshcat replay
     assert "payload_position_rmse_m" in p.stdout
     # progress is shown on stderr unless --quiet
     assert "sim-s" in p.stderr or "%" in p.stderr
