@@ -1433,7 +1433,7 @@ class PayloadNmpc:
     #: Largest constraint violation of a successful NLP / converged SQP solution.
     feasibility_tolerance = 1e-4
     #: Largest nonlinear-constraint violation accepted after the real-time iterations.
-    rti_tolerance = 1e-3
+    rti_tolerance = 1e-4
     #: SQP convergence: largest step (max-norm) of the last QP.
     sqp_tolerance = 1e-6
     #: Real-time iteration: extra QPs allowed when the violation exceeds ``rti_tolerance``.

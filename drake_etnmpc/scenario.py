@@ -160,27 +160,44 @@ class ReferenceParams:
 class NmpcParams:
     dt: float = 0.1
     horizon: int = 20
-    horizon_min: int = 5
+    # Smallest horizon of the ET-NMPC's shrink rule. It sets the least solve count: with the
+    # input delay below, a plan of N stages is used up after floor((N dt - input_delay) / h)
+    # steps, 6 steps (0.6 s) for N = 9, i.e. 25 forced solves in 15 s at the least.
+    horizon_min: int = 9
     solver: str = "snopt"
     tension_min: float = 0.1
     tension_max: float = 1.6
     separation_min: float = 0.35
     separation_max: float = 1.6
+    # Weights. The payload loop must stay below the cable-direction loop of the quadrotors
+    # (ω_n = 6 rad/s, group delay ≈ k_omega / k_xi = 0.28 s): per unit payload mass the
+    # translational part acts like an LQR with kp = sqrt(q_position / (r_force mL²)) ≈ 12 s⁻²
+    # and kd ≈ sqrt(2 kp + q_velocity / (r_force mL²)) ≈ 6 s⁻¹ (ω_n ≈ 3.5 rad/s). The old
+    # r_force = 0.05 (ω_n ≈ 16 rad/s, 1.6 N asked sideways from rest) diverged on the cable
+    # plant; r_force = 25 / q_velocity 22 gave
+    # 0.28 mm RMS (after 2 s, periodic, 15 s circle) with the input delay compensated;
+    # r_force = 10 (q_velocity 10) already saturated thrust on 1 % of the samples. Attitude:
+    # q_attitude weighs (θ/2)², so kp = sqrt(q_attitude / 4 / (r_moment J²)) ≈ 10 s⁻² for
+    # r_moment = 1000 (ω_n ≈ 3.2 rad/s; the old 5 gave ω_n ≈ 12 rad/s).
     q_position: float = 200.0
     q_attitude: float = 50.0
-    q_velocity: float = 10.0
+    q_velocity: float = 22.0
     q_angular_velocity: float = 1.0
-    r_force: float = 0.05
-    r_moment: float = 5.0
+    r_force: float = 25.0
+    r_moment: float = 1000.0
     r_lambda: float = 0.05
     # Input-rate weights on |U_k - U_(k-1)|^2 (U_(-1): the input applied before the solve);
-    # see nmpc.py, "Input rate".
+    # see nmpc.py, "Input rate". Off: with the input delay compensated they only slowed the
+    # convergence (periodic RMSE 0.6 -> 0.8 / 1.5 mm at r_force_rate 20 / 100).
     r_force_rate: float = 0.0
     r_moment_rate: float = 0.0
     r_lambda_rate: float = 0.0
     # Input delay (s) of the cable/quadrotor layer that the NMPC and ET-NMPC compensate
-    # (nmpc.py, "Input delay"); 0 = none.
-    input_delay: float = 0.0
+    # (nmpc.py, "Input delay"); 0 = none. The linearised cable loop predicts k_omega/k_xi =
+    # 0.28 s; in closed loop on the circle the steady tracking error was smallest at 0.23 s
+    # (periodic, 15 s: 0.27 / 0.10 / 0.34 mm for 0.22 / 0.23 / 0.25 s; 0.2 s left a 0.56 mm
+    # tangential lag; 0 diverges). Tied to the default [controller] gains.
+    input_delay: float = 0.23
     terminal_scale: float = 5.0
     max_iterations: int = 200
     sqp_iterations: int = 1
@@ -188,10 +205,15 @@ class NmpcParams:
 
 
 TRIGGER_PRESETS = {
-    # alpha (relative), beta (absolute), sigma (minimum steps between solves).
-    "loose": {"alpha": 0.02, "beta": 0.08, "sigma": 5},
-    "medium": {"alpha": 0.01, "beta": 0.05, "sigma": 3},
-    "tight": {"alpha": 0.005, "beta": 0.02, "sigma": 2},
+    # alpha (relative), beta (absolute), sigma (minimum steps between solves); the norm is the
+    # weighted tangent norm of trigger.py with TriggerParams.weights. Tuned on paper-circle,
+    # 15 s, OSQP (the paper reports 25, 33, 49 solves): loose 26, medium 30, tight 49 solves
+    # against 150 for the periodic NMPC. In steady state a plan's prediction is off by about
+    # 0.001-0.002 after 0.5 s (mostly attitude rate), so beta between 0.001 and 0.005 decides
+    # whether the trigger, not the forced solve, sets the pace.
+    "loose": {"alpha": 0.005, "beta": 0.005, "sigma": 4},
+    "medium": {"alpha": 0.002, "beta": 0.002, "sigma": 2},
+    "tight": {"alpha": 0.0, "beta": 0.0012, "sigma": 1},
 }
 
 
@@ -201,6 +223,9 @@ class TriggerParams:
     alpha: float = TRIGGER_PRESETS["medium"]["alpha"]
     beta: float = TRIGGER_PRESETS["medium"]["beta"]
     sigma: int = TRIGGER_PRESETS["medium"]["sigma"]
+    # Terminal region radius of the shrink rule (same weighted norm): steady-state plans stay
+    # within 0.001-0.002 of the reference, transients far outside; 0.005-0.02 gave the same
+    # solves on the circle.
     epsilon: float = 0.02
     weights: tuple = (1.0, 0.5, 0.5, 0.1)  # position, attitude, velocity, angular velocity
     period: float = 0.0  # h; 0 means h = nmpc.dt

@@ -84,7 +84,11 @@ class FakeNmpc:
 
 @pytest.fixture(scope="module")
 def hover():
-    return load_scenario("hover")
+    """The hover scenario with the trigger and horizon bounds these mechanism tests were
+    written for (α = 0.01, β = 0.05, σ = 3, N_min = 5), independent of the tuned defaults."""
+    s = load_scenario("hover")
+    return s.replace(nmpc=dataclasses.replace(s.nmpc, horizon_min=5),
+                     trigger=dataclasses.replace(s.trigger, alpha=0.01, beta=0.05, sigma=3))
 
 
 def ref_state(scenario, t=0.0):
@@ -361,3 +365,100 @@ def test_simultaneous_discrete_update_sees_new_plan(hover):
     # Solves at 0 (plan 0), 2.0 (plan 1), 2.5 (plan 2): the sample at a solve time sees the new plan.
     assert sampler.seen == [(0.0, (0, 0)), (0.5, (0, 5)), (1.0, (0, 10)), (1.5, (0, 15)),
                             (2.0, (1, 0)), (2.5, (2, 0))]
+
+
+# --------------------------------------------------------------------------- input delay (lead, committed stages)
+
+
+class DelayFakeNmpc(FakeNmpc):
+    """A FakeNmpc with an input delay: stage i of call c has value ``100 c + i`` on every channel
+    except F_z (the hover force), and ``solve`` records ``u_prev`` and ``u_committed``."""
+
+    def __init__(self, scenario, *, input_delay, **kw):
+        super().__init__(scenario, tag=False, **kw)
+        self.input_delay = input_delay
+        self.committed_stages = int(math.floor(input_delay / self.dt + 1e-9))
+        self.delayed_channels = np.ones(6 + self.n_lambda, dtype=bool)
+        self.delayed_channels[[2, 3, 4]] = False
+        self.kwargs = []
+
+    def solve(self, t, x0, horizon=None, u_prev=None, u_committed=None):
+        self.kwargs.append({"u_prev": u_prev, "u_committed": u_committed})
+        plan = super().solve(t, x0, horizon)
+        c = len(self.calls) - 1
+        tags = 100.0 * c + np.arange(plan.horizon)
+        plan.inputs[:, [0, 1, 3, 4, 5]] = tags[:, None]
+        plan.inputs[:, 6:] = tags[:, None]
+        return plan
+
+
+def test_lead_plan_sends_delayed_channels_early(hover):
+    fake = DelayFakeNmpc(hover, input_delay=0.25)
+    sys = EventTriggeredNmpc(hover, nmpc=fake)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
+    sim.AdvanceTo(0.01)
+    plan = sys.get_plan(ctx)
+    probe = ctx.Clone()
+    for t in [0.0, 0.04, 0.06, 0.11, 0.3, 1.2]:
+        probe.SetTime(t)
+        w = sys.GetOutputPort("wrench").Eval(probe)
+        lam = sys.GetOutputPort("lambda").Eval(probe)
+        now, ahead = min(int(math.floor(t / 0.1 + 1e-9)), 19), min(int(math.floor((t + 0.25) / 0.1 + 1e-9)), 19)
+        assert (w[0], w[1], w[5], lam[0]) == (ahead, ahead, ahead, ahead), t  # F_x, F_y, M_z, λ: led by L
+        assert (w[3], w[4]) == (now, now), t  # M_x, M_y: the stage at t
+        assert w[2] == pytest.approx(hover.system.payload_mass * hover.system.gravity)
+        # What the system outputs is what the broadcast plan says (a channel applying it agrees).
+        np.testing.assert_array_equal(np.concatenate([w, lam]), plan.input_at(t))
+        np.testing.assert_array_equal(plan.stage_input_at(t)[[0, 3]], [now, now])
+
+
+def test_solves_get_the_inputs_already_sent(hover):
+    """Periodic mode, L = 0.25 s (two whole stages committed, the third only in part)."""
+    fake = DelayFakeNmpc(hover, input_delay=0.25)
+    sys = EventTriggeredNmpc(hover, mode="periodic", nmpc=fake)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
+    sim.AdvanceTo(0.25)  # solves at 0, 0.1, 0.2
+    hover_w = hover.system.payload_mass * hover.system.gravity
+    k0, k1, k2 = fake.kwargs
+    # Before the first plan the hover wrench (λ = 0) was sent.
+    for c in k0["u_committed"]:
+        np.testing.assert_allclose(c, [0, 0, hover_w] + [0.0] * 9)
+    np.testing.assert_allclose(k0["u_prev"], [0, 0, hover_w] + [0.0] * 9)
+    # At t = 0.1: stage [0.1, 0.2) gets what was sent over [-0.15, -0.05): hover; stage
+    # [0.2, 0.3) half hover (sent before t = 0) and half plan 0's stage 2 (sent over [0, 0.05)).
+    c = k1["u_committed"]
+    assert c.shape == (2, 12)
+    np.testing.assert_allclose(c[0, [0, 1, 5, 6]], 0.0)
+    np.testing.assert_allclose(c[1, [0, 1, 5, 6]], 0.5 * 2.0)
+    # Channels without delay are received when sent: u_prev over [0, 0.1) is plan 0's stage 0.
+    np.testing.assert_allclose(k1["u_prev"][[3, 4]], 0.0)
+    # At t = 0.2: stage [0.2, 0.3) was sent over [-0.05, 0.05) (half hover, half plan 0 stage 2),
+    # stage [0.3, 0.4) over [0.05, 0.15): plan 0 at stage 3 for [0.05, 0.1), plan 1 (call 1,
+    # solved at 0.1) at its stage 2 for [0.1, 0.15).
+    c = k2["u_committed"]
+    np.testing.assert_allclose(c[0, [0, 1, 5, 6]], 1.0)
+    np.testing.assert_allclose(c[1, [0, 1, 5, 6]], 0.5 * 3.0 + 0.5 * 102.0)
+    np.testing.assert_allclose(k2["u_prev"][[3, 4]], 100.0)  # plan 1's stage 0 over [0.1, 0.2)
+
+
+def test_plan_is_used_up_a_delay_before_its_end(hover):
+    """A payload on the plan: forced solves every floor((N dt - L) / h) steps, not every N."""
+    hover = hover.replace(nmpc=dataclasses.replace(hover.nmpc, horizon_min=6))  # no shrinking
+    fake = DelayFakeNmpc(hover, input_delay=0.2, max_horizon=6)
+    sys = EventTriggeredNmpc(hover, nmpc=fake)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
+    sim.AdvanceTo(1.05)
+    assert solves(sys, ctx) == [(0, "first", 6), (4, "forced", 6), (8, "forced", 6)]
+    # Without a delay the same fake plan lasts its whole horizon.
+    sys0 = EventTriggeredNmpc(hover, nmpc=FakeNmpc(hover, max_horizon=6))
+    sim0 = Simulator(sys0)
+    ctx0 = sim0.get_mutable_context()
+    sys0.get_payload_state_input_port().FixValue(ctx0, ref_state(hover))
+    sim0.AdvanceTo(1.05)
+    assert solves(sys0, ctx0) == [(0, "first", 6), (6, "forced", 6)]

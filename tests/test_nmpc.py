@@ -271,10 +271,14 @@ def stated_cost(scenario, plan, ref):
                 + p.q_angular_velocity * np.sum((X[k, 10:13] - r.omega[k]) ** 2))
 
     total = p.terminal_scale * state_cost(plan.horizon)
+    w_rate = np.r_[np.full(3, p.r_force_rate), np.full(3, p.r_moment_rate), np.full(plan.inputs.shape[1] - 6,
+                                                                                   p.r_lambda_rate)]
     for k in range(plan.horizon):
         u = plan.inputs[k]
+        u_before = plan.u_prev if k == 0 else plan.inputs[k - 1]
         total += state_cost(k) + p.r_force * np.sum((u[:3] - F_ref[k]) ** 2) \
-            + p.r_moment * np.sum((u[3:6] - M_ref[k]) ** 2) + p.r_lambda * np.sum(u[6:] ** 2)
+            + p.r_moment * np.sum((u[3:6] - M_ref[k]) ** 2) + p.r_lambda * np.sum(u[6:] ** 2) \
+            + np.sum(w_rate * (u - u_before) ** 2)
     return float(total)
 
 
@@ -283,6 +287,69 @@ def test_plan_cost_is_the_stated_objective(circle):
     plan = nmpc.solve(0.3, _offset_state(circle, 0.3), converge=True)
     assert plan.success, plan.status
     assert plan.cost == pytest.approx(stated_cost(circle, plan, nmpc.reference), rel=1e-9)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_plan_cost_with_input_rate_is_the_stated_objective(solver):
+    """The rate term |U_k - U_(k-1)|², U_(-1) = u_prev (the input applied before the solve)."""
+    scenario = scenario_from_dict({"nmpc": {"r_force_rate": 3.0, "r_moment_rate": 400.0, "r_lambda_rate": 1.0}})
+    nmpc = PayloadNmpc(scenario, solver=solver, horizon=8)
+    u_prev = np.r_[0.3, -0.2, 2.0, 0.01, -0.02, 0.005, np.linspace(-0.1, 0.1, nmpc.n_lambda)]
+    plan = nmpc.solve(0.3, _offset_state(scenario, 0.3), converge=True, u_prev=u_prev)
+    assert plan.success, plan.status
+    np.testing.assert_array_equal(plan.u_prev, u_prev)
+    assert plan.cost == pytest.approx(stated_cost(scenario, plan, nmpc.reference), rel=1e-9)
+    # The rate term pulls U_0 towards u_prev: without it the first force is further away.
+    free = PayloadNmpc(load_scenario("paper-circle"), solver=solver, horizon=8).solve(
+        0.3, _offset_state(scenario, 0.3), converge=True)
+    assert np.linalg.norm(plan.inputs[0, :3] - u_prev[:3]) < np.linalg.norm(free.inputs[0, :3] - u_prev[:3])
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_committed_stages_are_fixed_and_predicted(circle, solver):
+    """u_committed fixes the delayed channels of the first floor(L/dt) stages; the plan's states follow
+    from x0 under them (an independent RK4), the other channels stay free."""
+    nmpc = PayloadNmpc(circle, solver=solver, horizon=10)
+    d = nmpc.committed_stages
+    assert d == int(circle.nmpc.input_delay // circle.nmpc.dt) >= 1
+    mask = nmpc.delayed_channels
+    assert list(np.flatnonzero(~mask)) == [2, 3, 4]  # F_z, M_x, M_y are realised at once
+    x0 = _offset_state(circle)
+    mg = circle.system.payload_mass * circle.system.gravity
+    committed = np.zeros((d, nmpc.n_inputs))
+    committed[:, 0] = 0.05 * (1 + np.arange(d))  # already sent sideways
+    committed[:, 2] = 123.0  # not a delayed channel: must be ignored
+    committed[:, 5] = 1e-3
+    committed[:, 6:] = 0.02
+    plan = nmpc.solve(0.0, x0, converge=True, u_committed=committed)
+    assert plan.success, plan.status
+    np.testing.assert_allclose(plan.inputs[:d][:, mask], committed[:, mask], atol=1e-5)
+    assert np.all(np.abs(plan.inputs[:d, 2] - mg) < 0.5 * mg)  # F_z free, far from 123 N
+    v = plan_violations(circle, plan, x0)
+    assert v["initial_state"] < 1e-9 and v["dynamics"] < 1e-6 and v["tension"] < 1e-4, v
+    # Different committed inputs give a different prediction of the first stages.
+    other = PayloadNmpc(circle, solver=solver, horizon=10).solve(0.0, x0, converge=True)
+    assert np.abs(other.states[d, 7:9] - plan.states[d, 7:9]).max() > 1e-3
+
+
+def test_globalised_sqp_does_not_stall_on_a_forced_cold_start():
+    """Regression (closed-loop capture, ET-NMPC forced solve at 5.5 s, previous plan used up):
+    a cold start whose committed inputs disagree with the reference rolled out. With the linear
+    constraints outside the ℓ1 merit the line search stalled at α ≈ 6e-5 for 200 QPs (2.6 s) and
+    the solve failed; it converges in a couple of QPs."""
+    scenario = scenario_from_dict({"nmpc": {"r_force": 25.0, "q_velocity": 10.0, "r_moment": 1000.0,
+                                            "input_delay": 0.2}})
+    nmpc = PayloadNmpc(scenario, solver="osqp")
+    x0 = np.array([-0.670508, 0.742609, 0.4999636, 0.9999985, 7.1311e-4, -1.57495e-3, -2.8767e-5,
+                   -0.310060, -0.280551, -4.6457e-5, 1.44518e-3, 1.5470e-4, -1.2062e-5])
+    committed = np.zeros((2, 12))
+    committed[:, 0], committed[:, 1], committed[:, 5] = 0.0251847, -0.0313616, -8.509e-7
+    committed[:, 6:] = [-1.51985e-5, 1.84684e-5, -2.53748e-5, 1.04982e-5, -1.5565e-6, 4.0292e-6]
+    plan = nmpc.solve(5.5, x0, 6, u_committed=committed)
+    assert plan.success, plan.status
+    assert plan.iterations <= 10, plan.status
+    v = plan_violations(scenario, plan, x0)
+    assert v["dynamics"] < 1e-6 and v["tension"] < 1e-4, v
 
 
 def test_solvers_reach_the_same_optimal_cost():
