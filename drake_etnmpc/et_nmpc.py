@@ -491,7 +491,9 @@ class EventTriggeredNmpc(LeafSystem):
         return self._run_state(self._own_context(context))
 
     def get_plan(self, context):
-        """The current plan in ``context`` (``None`` before the first successful solve)."""
+        """The current plan in ``context`` (``None`` before the first successful solve), as
+        broadcast: a :class:`LeadPlan` when the NMPC has an input delay (``input_at`` is what
+        to apply at ``t``; ``stage_input_at`` the plan's own stages)."""
         return self.get_run_state(context).plan
 
     def get_statistics(self, context) -> dict:

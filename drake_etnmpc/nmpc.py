@@ -84,8 +84,12 @@ magnitudes along near-vertical cables and arrive at once. Two consequences:
   ``u_committed``. Those stages' delayed channels are fixed to them (bounds on
   the variables), so the plan's first predicted states account for what is
   already on its way; the stage that is only partly committed (``L/dt``
-  fractional) is left free. Without ``u_committed`` the stages are free and
-  the problem is DESIGN.md's.
+  fractional) is left free. The separation and obstacle constraints of the
+  committed stages (payload clearance of ``X_1 .. X_d``, quadrotor clearance
+  and separation of stages ``< d``) are dropped: those positions and cable
+  directions are already decided, and imposing them made the problem
+  infeasible next to an obstacle; tension bounds stay. Without
+  ``u_committed`` the stages are free and the problem is DESIGN.md's.
 
 Dynamics, discretised with the project's own RK4 (paper eq. 23). The
 translational part is linear with a constant force over the step, for which
@@ -660,6 +664,14 @@ class _ProgramBase:
             self.fix_con = prog.AddBoundingBoxConstraint(self.free_lb / self.scale[self.fix_idx],
                                                          self.free_ub / self.scale[self.fix_idx],
                                                          self.z[self.fix_idx])
+        # Effective bounds of the stage rows (H, n_stage) and the payload clearance (H, O); the
+        # separation and obstacle rows of committed stages are relaxed (see set_relaxed).
+        self.stage_lb_full = np.tile(model.stage_lb, (H, 1))
+        self.stage_ub_full = np.tile(model.stage_ub, (H, 1))
+        self.pay_lb_full = np.tile(model.obs_rho, (H, 1))
+        self.stage_lb_eff, self.stage_ub_eff = self.stage_lb_full.copy(), self.stage_ub_full.copy()
+        self.pay_lb_eff = self.pay_lb_full.copy()
+        self.relaxed = 0
         # Wrench bounds on the other stages.
         if nmpc.wrench_bounds is not None and d < H:
             idx = self.Ui[d:, :6].ravel()
@@ -769,8 +781,8 @@ class _ProgramBase:
         U = z[self.Ui]
         d = np.abs(self._rot_all(z, False))
         g = m.stage(X[:-1, P_IDX], X[:-1, Q_IDX], U, jac=False)
-        vs = np.maximum(np.maximum(m.stage_lb - g, g - m.stage_ub), 0.0)
-        vp = np.maximum(m.obs_rho[None] - m.payload_clearance(X[1:, P_IDX], jac=False), 0.0) if m.n_obs \
+        vs = np.maximum(np.maximum(self.stage_lb_eff - g, g - self.stage_ub_eff), 0.0)
+        vp = np.maximum(self.pay_lb_eff - m.payload_clearance(X[1:, P_IDX], jac=False), 0.0) if m.n_obs \
             else np.zeros(0)
         lin = np.abs(self.trans_A @ z - self.trans_b)
         x0v = np.abs(X[0] - self.x0)
@@ -786,6 +798,30 @@ class _ProgramBase:
         self.x0 = x0
         y0 = x0 / self.scale[self.Xi[0]]
         self.x0_con.evaluator().set_bounds(y0, y0)
+
+    def set_relaxed(self, d: int) -> None:
+        """Relax the separation and obstacle rows of stages ``0 .. d-1`` and the payload
+        clearance of ``X_1 .. X_d``, all others as built (``d = 0``: none).
+
+        With the delayed channels of the first ``d`` stages committed, the payload's horizontal
+        path up to ``X_d`` and the cable directions of those stages are already decided by
+        inputs in flight: the NMPC cannot change them, and imposing their clearances made the QP
+        infeasible next to an obstacle (every solve failed while the team passed it). The
+        tension rows stay (F_z and the roll/pitch moments are free)."""
+        d = max(0, min(int(d), self.H))
+        if d == self.relaxed:
+            return
+        n = self.model.n
+        self.stage_lb_eff[:], self.stage_ub_eff[:] = self.stage_lb_full, self.stage_ub_full
+        self.pay_lb_eff[:] = self.pay_lb_full
+        self.stage_lb_eff[:d, n:] = -np.inf
+        self.stage_ub_eff[:d, n:] = np.inf
+        self.pay_lb_eff[:d] = -np.inf
+        self.relaxed = d
+        self._apply_relaxed()
+
+    def _apply_relaxed(self) -> None:
+        """Push the effective bounds into the program (per program type)."""
 
     def set_committed(self, u_fixed: np.ndarray | None) -> None:
         """Fix ``U_0 .. U_(d-1)`` to ``u_fixed`` (d, nu), or free them (None)."""
@@ -831,6 +867,8 @@ class _NlpProgram(_ProgramBase):
         # Stage inequalities, chunks of stages: vars [p_k, q_k, U_k].
         ns, nc = m.n_stage, 7 + nu
         stage_idx = self.stage_cols()
+        self.stage_bindings = []
+        self.pay_binding = None
         for a, b in _chunks(H, nc):
             K = b - a
             var_idx = stage_idx[a:b].ravel()
@@ -846,6 +884,7 @@ class _NlpProgram(_ProgramBase):
             ub = np.tile(m.stage_ub, K)
             bnd = prog.AddConstraint(ev, lb, ub, self.z[var_idx], "cable_stage")
             bnd.evaluator().SetGradientSparsityPattern(ev.pattern)
+            self.stage_bindings.append((bnd, a, b))
         # Payload clearance on X_1..X_H.
         if m.n_obs:
             O = m.n_obs
@@ -861,11 +900,19 @@ class _NlpProgram(_ProgramBase):
             bnd = prog.AddConstraint(ev, np.tile(m.obs_rho, H), np.full(O * H, np.inf), self.z[var_idx],
                                      "payload_clearance")
             bnd.evaluator().SetGradientSparsityPattern(ev.pattern)
+            self.pay_binding = bnd
         if solver_name == "snopt":
             self.solver = SnoptSolver()
         else:
             self.solver = IpoptSolver()
         self.options = nmpc._solver_options(solver_name, self.nz)
+
+    def _apply_relaxed(self) -> None:
+        for bnd, a, b in self.stage_bindings:
+            bnd.evaluator().set_bounds(self.stage_lb_eff[a:b].ravel(), self.stage_ub_eff[a:b].ravel())
+        if self.pay_binding is not None:
+            self.pay_binding.evaluator().set_bounds(self.pay_lb_eff.ravel(),
+                                                    np.full(self.pay_lb_eff.size, np.inf))
 
     def _make_rot_fn(self, K: int):
         model = self.model
@@ -956,12 +1003,13 @@ class _SqpProgram(_ProgramBase):
         g, Jb = m.stage(X[:-1, P_IDX], X[:-1, Q_IDX], U)
         A = self.stage_pattern.matrix(Jb[self.stage_keep])
         off = A @ z - g.ravel()
-        self.stage_con.evaluator().UpdateCoefficients(A, self.stage_lb + off, self.stage_ub + off)
+        self.stage_con.evaluator().UpdateCoefficients(A, self.stage_lb_eff.ravel() + off,
+                                                      self.stage_ub_eff.ravel() + off)
         if m.n_obs:
             gp, Jp = m.payload_clearance(X[1:, P_IDX])
             A = self.pay_pattern.matrix(Jp)
             off = A @ z - gp.ravel()
-            self.pay_con.evaluator().UpdateCoefficients(A, self.pay_lb + off, np.full(off.size, np.inf))
+            self.pay_con.evaluator().UpdateCoefficients(A, self.pay_lb_eff.ravel() + off, np.full(off.size, np.inf))
 
     def set_lagrangian_hessian(self, z: np.ndarray, y_rot: np.ndarray, y_stage: np.ndarray,
                                y_pay: np.ndarray | None) -> None:
@@ -1014,6 +1062,7 @@ class _SqpProgram(_ProgramBase):
             T = Q + 0.5 * (W[k, :n, :n] + W[k, :n, :n].T)
             lam, V = np.linalg.eigh(T)
             T = (V * np.maximum(lam, 0.0)) @ V.T
+            T = 0.5 * (T + T.T)  # exactly symmetric: a solver reading one triangle sees the same PSD matrix
             Wp = T - Q
             binding.evaluator().UpdateCoefficients(T, self.cost_b[k] - Wp @ z[idx], 0.0, True)
 
@@ -1388,6 +1437,7 @@ class PayloadNmpc:
         try:
             prog.set_x0(x0)
             prog.set_committed(committed)
+            prog.set_relaxed(0 if committed is None else prog.d)
             prog.update_costs(self, Xref, Uref, u_prev)
             z0 = np.concatenate([Xg.ravel(), Ug.ravel()])
             tol = self.feasibility_tolerance

@@ -332,6 +332,39 @@ def test_committed_stages_are_fixed_and_predicted(circle, solver):
     assert np.abs(other.states[d, 7:9] - plan.states[d, 7:9]).max() > 1e-3
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_committed_stages_are_exempt_from_clearances_they_cannot_change(obstacle, solver, monkeypatch):
+    """2 mm outside the cylinder's margin, drifting in at 5 cm/s, with no sideways force in flight:
+    X_1 and X_2 are decided and violate the margin. Imposing it there made the problem infeasible
+    (checked below with the exemption switched off); the plan keeps the margin from X_3 on."""
+    o = obstacle.obstacles[0]
+    rho = o.radius + max(o.margin, obstacle.nmpc.obstacle_margin)
+
+    def setup():
+        nmpc = PayloadNmpc(obstacle, solver=solver, horizon=10)
+        x0 = nmpc.reference.state(0.0)
+        c = np.array([o.center[0], o.center[1]])
+        x0[:2] = c + [rho + 0.002, 0.0]
+        x0[7:10] = [-0.05, 0.0, 0.0]
+        committed = np.zeros((nmpc.committed_stages, nmpc.n_inputs))
+        committed[:, 2] = obstacle.system.payload_mass * obstacle.system.gravity
+        return nmpc, x0, c, committed
+
+    nmpc, x0, c, committed = setup()
+    d = nmpc.committed_stages
+    plan = nmpc.solve(0.0, x0, converge=True, u_committed=committed)
+    assert plan.success, plan.status
+    clr = np.linalg.norm(plan.states[:, :2] - c, axis=1)
+    assert np.all(clr[1:d + 1] < rho)  # decided by the inputs in flight
+    assert clr[d + 1:].min() >= rho - 1e-4
+    v = plan_violations(obstacle, plan, x0)
+    assert v["dynamics"] < 1e-6 and v["tension"] < 1e-4, v
+    # Without the exemption the same problem is infeasible.
+    nmpc, x0, c, committed = setup()
+    monkeypatch.setattr(type(nmpc.program(10)), "set_relaxed", lambda self, d: None)
+    assert not nmpc.solve(0.0, x0, converge=True, u_committed=committed).success
+
+
 def test_globalised_sqp_does_not_stall_on_a_forced_cold_start():
     """Regression (closed-loop capture, ET-NMPC forced solve at 5.5 s, previous plan used up):
     a cold start whose committed inputs disagree with the reference rolled out. With the linear
