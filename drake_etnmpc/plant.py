@@ -113,6 +113,12 @@ def split_state(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # and tested against, the helpers in rotations.py.
 
 
+try:  # np.einsum without optimize calls exactly this; skipping its Python wrapper saves ~0.3 µs a call
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - other numpy layouts
+    _einsum = np.einsum
+
+
 def _levi_civita() -> np.ndarray:
     eps = np.zeros((3, 3, 3))
     for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
@@ -519,12 +525,21 @@ class CableSuspendedPayloadPlant(LeafSystem):
         self.disturbance_port = self.DeclareVectorInputPort("payload_disturbance", 6)
 
         xc = {self.xc_ticket()}
+        # Cached per context (continuous state only): every body's state with a
+        # unit quaternion, (1 + N, 13); the state output ports read rows of it.
+        self._body_states_cache = self.DeclareCacheEntry(
+            "normalised_body_states", ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros((1 + n, RIGID_BODY_STATE_SIZE))),
+                calc=lambda context, value: value.set_value(self._normalised_bodies(context))),
+            xc)
         self.payload_state_port = self.DeclareVectorOutputPort(
-            "payload_state", RIGID_BODY_STATE_SIZE, self.CalcPayloadState, prerequisites_of_calc=xc)
+            "payload_state", RIGID_BODY_STATE_SIZE, self.CalcPayloadState,
+            prerequisites_of_calc={self._body_states_cache.ticket()})
         self.quad_state_ports = [
             self.DeclareVectorOutputPort(
                 f"quad_{i}_state", RIGID_BODY_STATE_SIZE,
-                lambda context, output, i=i: self.CalcQuadState(context, output, i), prerequisites_of_calc=xc)
+                lambda context, output, i=i: self.CalcQuadState(context, output, i),
+                prerequisites_of_calc={self._body_states_cache.ticket()})
             for i in range(n)
         ]
         self.cable_tensions_port = self.DeclareVectorOutputPort("cable_tensions", n, self.CalcCableTensions)
@@ -567,15 +582,18 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     # ------------------------------------------------------------------ outputs
 
+    def _normalised_bodies(self, context) -> np.ndarray:
+        S = context.get_continuous_state_vector().CopyToVector().reshape(-1, RIGID_BODY_STATE_SIZE)
+        q = S[:, Q_SLICE]
+        # Batched q @ q (matmul, bit-identical to the per-row dot product).
+        q /= np.sqrt(q[:, None, :] @ q[:, :, None])[:, 0]
+        return S
+
     def CalcPayloadState(self, context, output):
-        x = context.get_continuous_state_vector().CopyToVector()[:RIGID_BODY_STATE_SIZE]
-        x[Q_SLICE] /= np.sqrt(x[Q_SLICE] @ x[Q_SLICE])
-        output.SetFromVector(x)
+        output.SetFromVector(self._body_states_cache.Eval(context)[0])
 
     def CalcQuadState(self, context, output, i: int):
-        x = context.get_continuous_state_vector().CopyToVector()[quad_slice(i)]
-        x[Q_SLICE] /= np.sqrt(x[Q_SLICE] @ x[Q_SLICE])
-        output.SetFromVector(x)
+        output.SetFromVector(self._body_states_cache.Eval(context)[1 + i])
 
     def CalcCableTensions(self, context, output):
         output.SetFromVector(self._dynamics_cache.Eval(context)[1])
@@ -638,7 +656,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         mL, J_all, Jinv_all, Minv6 = self._payload_sets[phase]
         S = x.reshape(-1, RIGID_BODY_STATE_SIZE)
         quats = S[:, 3:7]
-        nq2 = np.einsum("ij,ij->i", quats, quats)
+        nq2 = _einsum("ij,ij->i", quats, quats)
         qn = quats / np.sqrt(nq2)[:, None]
         R = _rotations(qn)
         RL = R[0]
@@ -648,18 +666,18 @@ class CableSuspendedPayloadPlant(LeafSystem):
         M = np.empty_like(W)
         M[0] = wrench[3:]
         M[1:] = U[:, 1:]
-        alpha0 = np.einsum("kij,kj->ki", Jinv_all, M - _cross_rows(W, np.einsum("kij,kj->ki", J_all, W)))
+        alpha0 = _einsum("kij,kj->ki", Jinv_all, M - _cross_rows(W, _einsum("kij,kj->ki", J_all, W)))
         # hat(ω_L) and hat(α_L,free) in world coordinates.
-        H = (np.vstack((W[0], alpha0[0])) @ RL.T) @ _HAT
+        H = (np.array((W[0], alpha0[0])) @ RL.T) @ _HAT
         Oh = H[0].reshape(3, 3)
         Ah = H[1].reshape(3, 3)
         # Cable kinematics (as in cable_geometry).
         rW = self._r @ RL.T
         d = S[1:, 0:3] - S[0, 0:3] - rW
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        dist = np.sqrt(_einsum("ij,ij->i", d, d))
         n = d / dist[:, None]
         ddot = V[1:] - V[0] - rW @ Oh.T
-        sdot = np.einsum("ij,ij->i", n, ddot)
+        sdot = _einsum("ij,ij->i", n, ddot)
         err = dist - self._l
         # Free linear accelerations: payload, quadrotors, attachment points.
         f = np.minimum(np.maximum(U[:, 0], self._f_min), self._f_max)
@@ -667,9 +685,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
         aq0 = (f / self._mq)[:, None] * R[1:, :, 2] + self._g_vec
         acc_a0 = aL0 + rW @ (Ah + Oh @ Oh).T
         # Tension LCP on the taut cables: G t − b ≥ 0 with b making ë + kd ė + kp e = 0.
-        b = (np.einsum("ij,ij->i", n, aq0 - acc_a0)
-             + (np.einsum("ij,ij->i", ddot, ddot) - sdot * sdot) / dist + self._kd * sdot + self._kp * err)
-        Jc = np.concatenate((n, np.einsum("nij,nj->ni", self._hat_r, n @ RL)), axis=1)  # rows [n_i, ρ_i]
+        b = (_einsum("ij,ij->i", n, aq0 - acc_a0)
+             + (_einsum("ij,ij->i", ddot, ddot) - sdot * sdot) / dist + self._kd * sdot + self._kp * err)
+        Jc = np.concatenate((n, _einsum("nij,nj->ni", self._hat_r, n @ RL)), axis=1)  # rows [n_i, ρ_i]
         JM = Jc @ Minv6
         G = JM @ Jc.T + self._G_diag
         taut = (flags & (err >= -self.TAUT_BAND)) | (err > self.MISSED_EVENT_STRETCH)
@@ -692,7 +710,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     def _length_errors(self, x: np.ndarray) -> np.ndarray:
         RL = _rotations(x[None, Q_SLICE] / np.sqrt(x[Q_SLICE] @ x[Q_SLICE]))[0]
         d = x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)[:, 0:3] - x[0:3] - self._r @ RL.T
-        return np.sqrt(np.einsum("ij,ij->i", d, d)) - self._l
+        return np.sqrt(_einsum("ij,ij->i", d, d)) - self._l
 
     # ------------------------------------------------------------------ taut <-> slack
 
