@@ -69,23 +69,20 @@ def save_run_figures(result, out_dir) -> list[Path]:
     paths.append(out / "position_error.png")
     _save(fig, paths[-1])
 
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.plot(t, tr["cable_tension"], lw=1)
-    ax.axhline(sc.nmpc.tension_min, color="k", ls=":", lw=1, label="t_min / t_max")
-    ax.axhline(sc.nmpc.tension_max, color="k", ls=":", lw=1)
-    ax.set_xlabel("t [s]"), ax.set_ylabel("cable tension [N]"), ax.set_title(title)
-    ax.grid(alpha=0.3), ax.legend()
-    paths.append(out / "cable_tensions.png")
-    _save(fig, paths[-1])
-
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    ax.plot(t, tr["quad_command"][..., 0], lw=1)
-    ax.axhline(sc.system.thrust_min, color="r", ls="--", lw=1, label="saturation")
-    ax.axhline(sc.system.thrust_max, color="r", ls="--", lw=1)
-    ax.set_xlabel("t [s]"), ax.set_ylabel("thrust [N]"), ax.set_title(title)
-    ax.grid(alpha=0.3), ax.legend()
-    paths.append(out / "thrusts.png")
-    _save(fig, paths[-1])
+    for name, values, bounds, ylabel, label, style in (
+        ("cable_tensions.png", tr["cable_tension"], (sc.nmpc.tension_min, sc.nmpc.tension_max),
+         "cable tension [N]", "t_min / t_max", dict(color="k", ls=":")),
+        ("thrusts.png", tr["quad_command"][..., 0], (sc.system.thrust_min, sc.system.thrust_max),
+         "thrust [N]", "saturation", dict(color="r", ls="--")),
+    ):
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        ax.plot(t, values, lw=1)
+        ax.axhline(bounds[0], lw=1, label=label, **style)
+        ax.axhline(bounds[1], lw=1, **style)
+        ax.set_xlabel("t [s]"), ax.set_ylabel(ylabel), ax.set_title(title)
+        ax.grid(alpha=0.3), ax.legend()
+        paths.append(out / name)
+        _save(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
     p = quads[..., :3]

@@ -355,8 +355,12 @@ def _reference_dynamics(system, x, U, wrench, kp, kd):
     return t, a_pay, al_pay, a_quads, al_quads
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_derivatives_match_independent_implementation(system, seed):
+def _random_state_and_commands(system, seed):
+    """A seeded swinging state near the cable lengths and perturbed hover commands.
+
+    Returns the state, the commands and the generator (for further draws), so every test
+    that uses a seed sees the same state and commands.
+    """
     rng = np.random.default_rng(seed)
     n = system.n_quads
     x = hover_state(system, (0.1, -0.2, 0.5))
@@ -370,6 +374,13 @@ def test_derivatives_match_independent_implementation(system, seed):
     lengths = system.cable_lengths + rng.uniform(-5e-4, 5e-4, n)  # small errors: Baumgarte terms matter
     S[1:, 0:3] = S[0, 0:3] + system.attachments @ RL.T + dirs * lengths[:, None]
     U = hover_commands(system) + rng.normal(size=(n, 4)) * [0.6, 1e-3, 1e-3, 1e-3]
+    return x, U, rng
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_derivatives_match_independent_implementation(system, seed):
+    x, U, rng = _random_state_and_commands(system, seed)
+    S = x.reshape(-1, 13)
     wrench = rng.normal(size=6) * [0.3, 0.3, 0.3, 0.01, 0.01, 0.01]
     plant, ctx = _fixed_plant(system, U, baumgarte_omega=BAUMGARTE_OMEGA)
     plant.GetInputPort("payload_disturbance").FixValue(ctx, wrench)
@@ -391,19 +402,7 @@ def test_seeded_states_exercise_both_lcp_branches(system):
     # The derivative test above is only meaningful if some seeds have a zero tension.
     zero = []
     for seed in range(4):
-        rng = np.random.default_rng(seed)
-        n = system.n_quads
-        x = hover_state(system, (0.1, -0.2, 0.5))
-        S = x.reshape(-1, 13)
-        S[:, 3:7] = quat_from_axis_angle(rng.normal(size=(1 + n, 3)) * 0.3)
-        S[:, 7:10] = rng.normal(size=(1 + n, 3)) * 0.4
-        S[:, 10:13] = rng.normal(size=(1 + n, 3)) * 0.6
-        RL = quat_to_rot(S[0, 3:7])
-        dirs = np.array([0, 0, 1.0]) + 0.3 * rng.normal(size=(n, 3))
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        lengths = system.cable_lengths + rng.uniform(-5e-4, 5e-4, n)
-        S[1:, 0:3] = S[0, 0:3] + system.attachments @ RL.T + dirs * lengths[:, None]
-        U = hover_commands(system) + rng.normal(size=(n, 4)) * [0.6, 1e-3, 1e-3, 1e-3]
+        x, U, _ = _random_state_and_commands(system, seed)
         plant, ctx = _fixed_plant(system, U)
         ctx.SetContinuousState(x)
         zero.append(bool((plant.GetOutputPort("cable_tensions").Eval(ctx) == 0.0).any()))
