@@ -118,6 +118,9 @@ class NmpcRunState:
     messages_sent: int = 0
     floats_sent: int = 0
     history: tuple = ()
+    #: Cable-lag state ``[f_x, f_y, f'_x, f'_y]`` of the horizontal force the payload
+    #: receives, propagated from the inputs sent (None without a lag model).
+    lag_state: np.ndarray | None = None
 
     # Contexts copy abstract state by deepcopy (on every unrestricted update and
     # every Clone). This object and everything in it is never mutated (updates
@@ -278,8 +281,9 @@ class EventTriggeredNmpc(LeafSystem):
             kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
             self._pass_u_prev = kw or "u_prev" in params
             pass_committed = kw or "u_committed" in params
+            pass_lag = kw or "lag_state" in params
         except (TypeError, ValueError):
-            self._pass_u_prev = pass_committed = False
+            self._pass_u_prev = pass_committed = pass_lag = False
         # Input delay L of the lower layer: the delayed channels of the outputs lead the plan
         # by L, and each solve gets the inputs the payload receives over its first stages
         # (already sent) as committed (module docstring).
@@ -290,6 +294,10 @@ class EventTriggeredNmpc(LeafSystem):
                            else np.asarray(mask, dtype=bool).copy())
         # Plans kept to reconstruct what was sent over the last L + dt seconds.
         self._history_len = 2 + int(math.ceil((self._lead + self._dt) / self._period + 1e-9))
+        # Cable-lag model of the NMPC (F_x, F_y through a second-order lag): the lag state is
+        # propagated here, every step, from what was sent over the step, and handed to each
+        # solve (module docstring).
+        self._lag = getattr(nmpc, "cable_lag", None) if pass_lag else None
         self._hover_wrench = np.zeros(WRENCH_SIZE)
         self._hover_wrench[2] = scenario.system.payload_mass * scenario.system.gravity
 
@@ -405,6 +413,14 @@ class EventTriggeredNmpc(LeafSystem):
         t = context.get_time()
         k = int(round(t / self._period))
         s = self._run_state(context)
+        if self._lag is not None:  # the lag state at t, from the input sent over [t - h, t)
+            if s.lag_state is None:
+                lag = self._lag.steady(self._idle_input()[:2])
+            else:
+                u = self._sent_input(s.plan, t - 0.5 * self._period)
+                lag = self._lag.propagate(s.lag_state, u[:2], self._period)
+            lag.flags.writeable = False
+            s = dataclasses.replace(s, lag_state=lag)
         x_meas = np.asarray(self._payload_state_port.Eval(context), dtype=float).copy()
         has_plan = s.plan is not None
         m = k - s.plan_step if has_plan else -1
@@ -441,6 +457,8 @@ class EventTriggeredNmpc(LeafSystem):
         hist = s.history
         if self._pass_u_prev:  # what the payload received over the last step
             kwargs["u_prev"] = self._received(hist, t - self._dt, t)
+        if self._lag is not None:
+            kwargs["lag_state"] = s.lag_state
         if self._n_committed:  # what it receives over the next stages, already sent
             kwargs["u_committed"] = np.array([self._received(hist, t + i * self._dt, t + (i + 1) * self._dt)
                                               for i in range(self._n_committed)])

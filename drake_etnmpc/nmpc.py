@@ -91,6 +91,27 @@ magnitudes along near-vertical cables and arrive at once. Two consequences:
   infeasible next to an obstacle; tension bounds stay. Without
   ``u_committed`` the stages are free and the problem is DESIGN.md's.
 
+Cable lag (optional, ``NmpcParams.cable_lag_wn > 0``, exclusive with the input
+delay). Instead of a pure delay, the horizontal force the payload receives is
+modelled as a linear lag of the commanded one, ``f = ω² / ((s² + 2ζωs + ω²)
+(τs + 1)) u`` per axis (:class:`CableLag`), identified from closed-loop runs
+on the cable plant (periodic and event-triggered paper-circle runs, commanded
+against applied force from the tensions): ω = 9.8 rad/s, ζ = 0.785, τ = 0.067
+s fits to 0.05-0.3 mN RMS where the pure 0.23 s delay leaves 0.3-1.8 mN. The
+lag states are eliminated: the p, v rows of the horizontal axes carry the
+commands of every earlier stage and a right-hand side linear in the lag state
+at the solve (``lag_state``, propagated by the ET-NMPC from what it sent), so
+the problem keeps its variables and its linear translational constraints.
+The reference command for F_x, F_y is the reference force one group delay
+(``2ζ/ω + τ``) ahead, so that the input cost does not fight the lag (without
+it the ET plans settled at a 1-1.7 mm error). Nothing is sent early and the
+plan is used up at ``k_j + N_kj`` as in DESIGN.md 3.2. Measured (paper-circle,
+15 s, OSQP, after 2 s, with ``terminal_scale = 30``): periodic 0.18 mm
+(0.28 mm with the delay), loose/medium/tight 0.86/0.57/0.21 mm with 18/21/46
+solves (delay: 1.63/0.63/0.34 mm with 26/30/49); but one thrust command
+sample of the start transient (4.31 N > 4.24 N) saturates, so it is not the
+default (README, "Cable-lag model").
+
 Dynamics, discretised with the project's own RK4 (paper eq. 23). The
 translational part is linear with a constant force over the step, for which
 RK4 is exact: ``p⁺ = p + dt v + dt²/2 (F/mL - g e3)``,
@@ -279,6 +300,95 @@ def wrench_reference(system, ref) -> np.ndarray:
     Jw = ref.omega @ system.payload_inertia.T
     M = ref.alpha @ system.payload_inertia.T + cross(ref.omega, Jw)
     return np.concatenate([F, M], axis=-1)
+
+
+# --------------------------------------------------------------------------- cable lag
+
+
+class CableLag:
+    """Linear lag model of the horizontal force realised by the cable layer.
+
+    Per horizontal axis the force the payload receives, ``f``, follows the
+    commanded ``u`` (zero-order hold) through
+    ``f = ω² / ((s² + 2 ζ ω s + ω²)(τ s + 1)) u``: the cable-direction loop
+    (``NmpcParams.cable_lag_wn``, ``cable_lag_zeta``) behind a first-order
+    lag (``cable_lag_tau``; none when 0). The lag state per axis is
+    ``[f, f', g]`` (``g`` the first-order stage, omitted when ``τ = 0``) and the
+    lag state of both axes is stored state-major, ``y = [f_x, f_y, f'_x, f'_y,
+    (g_x, g_y)]``. Everything here is exact for piecewise constant ``u``
+    (matrix exponentials).
+
+    Per axis the payload's ``(p, v)`` and the lag form the linear system
+    ``s = (p, v, lag)``, ``ṗ = v``, ``v̇ = f / m``; over a step ``h``
+    ``s⁺ = Φ s + Γ u`` (:meth:`matrices`).
+    """
+
+    def __init__(self, wn: float, zeta: float, mass: float, tau: float = 0.0):
+        self.wn, self.zeta, self.mass, self.tau = float(wn), float(zeta), float(mass), float(tau)
+        self.n = n = 3 if self.tau > 0.0 else 2  # lag states per axis
+        w2 = self.wn * self.wn
+        A = np.zeros((3 + n, 3 + n))  # [p, v, f, f', (g), u]
+        A[0, 1] = 1.0
+        A[1, 2] = 1.0 / self.mass
+        A[2, 3] = 1.0
+        A[3, 2], A[3, 3] = -w2, -2.0 * self.zeta * self.wn
+        if n == 3:
+            A[3, 4] = w2
+            A[4, 4], A[4, 5] = -1.0 / self.tau, 1.0 / self.tau
+        else:
+            A[3, 4] = w2
+        self._A = A
+        self._cache: dict[float, tuple] = {}
+
+    @property
+    def size(self) -> int:
+        """Length of the lag state of both axes."""
+        return 2 * self.n
+
+    @property
+    def group_delay(self) -> float:
+        """Low-frequency group delay (s) of the lag: ``2 ζ / ω + τ``."""
+        return 2.0 * self.zeta / self.wn + self.tau
+
+    def matrices(self, h: float):
+        """``(Φ (2+n, 2+n), Γ (2+n,))`` of one step ``h`` of ``s = (p, v, lag)``."""
+        key = round(float(h), 12)
+        out = self._cache.get(key)
+        if out is None:
+            from scipy.linalg import expm
+
+            E = expm(self._A * h)
+            k = 2 + self.n
+            out = (E[:k, :k].copy(), E[:k, k].copy())
+            self._cache[key] = out
+        return out
+
+    def steady(self, u_xy) -> np.ndarray:
+        """The lag state at rest under the command ``u_xy`` (2,): ``f = g = u``, ``f' = 0``."""
+        u = np.asarray(u_xy, dtype=float)
+        Y = np.zeros((self.n, 2))
+        Y[0] = u
+        if self.n == 3:
+            Y[2] = u
+        return Y.ravel()
+
+    def propagate(self, y: np.ndarray, u_xy, h: float) -> np.ndarray:
+        """The lag state after ``h`` seconds of the constant command ``u_xy`` (2,)."""
+        Phi, Gam = self.matrices(h)
+        Y = np.asarray(y, dtype=float).reshape(self.n, 2)
+        return (Phi[2:, 2:] @ Y + np.outer(Gam[2:], np.asarray(u_xy, dtype=float))).ravel()
+
+    def roll(self, pv0: np.ndarray, y0: np.ndarray, u: np.ndarray, h: float):
+        """``(pv (K+1, 2, 2), y (K+1, 2n))``: per axis ``(p, v)`` and the lag state over
+        ``K`` steps of the commands ``u`` (K, 2) from ``pv0`` (2 axes, 2) and ``y0``."""
+        Phi, Gam = self.matrices(h)
+        K = u.shape[0]
+        S = np.empty((K + 1, 2 + self.n, 2))
+        S[0, :2] = np.asarray(pv0, dtype=float).T
+        S[0, 2:] = np.asarray(y0, dtype=float).reshape(self.n, 2)
+        for k in range(K):
+            S[k + 1] = Phi @ S[k] + np.outer(Gam, u[k])
+        return S[:, :2].transpose(0, 2, 1), S[:, 2:].reshape(K + 1, -1)
 
 
 # --------------------------------------------------------------------------- model
@@ -612,11 +722,44 @@ class _ProgramBase:
                 rows += [r, r, r]
                 cols += [self.Xi[k + 1, 7 + a], self.Xi[k, 7 + a], self.Ui[k, a]]
                 vals += [1.0, -1.0, -h / m]
-        A = sp.csc_matrix((vals, (rows, cols)), shape=(6 * H, self.nz))
         beq = np.tile(np.array([0.0, 0.0, -0.5 * h * h * g, 0.0, 0.0, -h * g]), H)
+        # Cable lag (F_x, F_y): the received force of stage k depends on the commands of
+        # stages <= k and on the lag state y_0 at the solve; with y_k eliminated, the p and v
+        # rows of the horizontal axes get the commands of every earlier stage and a
+        # right-hand side linear in y_0 (see CableLag).
+        self.trans_Y = None
+        lag = nmpc.cable_lag
+        if lag is not None:
+            Phi, Gam = lag.matrices(h)
+            Ppy, Pyy, Gp, Gy = Phi[:2, 2:], Phi[2:, 2:], Gam[:2], Gam[2:]
+            nl = lag.n
+            powers = [np.eye(nl)]
+            for _ in range(H):
+                powers.append(Pyy @ powers[-1])
+            lagged = set(self.Ui[:, :2].ravel().tolist())
+            keep = [i for i, c in enumerate(cols) if c not in lagged]
+            rows = [rows[i] for i in keep]
+            cols = [cols[i] for i in keep]
+            vals = [vals[i] for i in keep]
+            self.trans_Y = np.zeros((6 * H, lag.size))
+            for k in range(H):
+                conv = [Ppy @ powers[k - 1 - j] @ Gy for j in range(k)]  # (2,) each: p, v rows
+                D = Ppy @ powers[k]  # (2, nl): coefficients of axis a's lag state in y_0
+                for a in range(2):
+                    for row, c in ((6 * k + a, 0), (6 * k + 3 + a, 1)):
+                        rows.append(row)
+                        cols.append(self.Ui[k, a])
+                        vals.append(-Gp[c])
+                        for j in range(k):
+                            rows.append(row)
+                            cols.append(self.Ui[j, a])
+                            vals.append(-float(conv[j][c]))
+                        self.trans_Y[row, a::2] = D[c]
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(6 * H, self.nz))
         self.trans_A = A
-        self.trans_b = beq
-        prog.AddLinearEqualityConstraint(A @ sp.diags(self.scale), beq, self.z)
+        self.trans_b0 = beq
+        self.trans_b = beq.copy()
+        self.trans_con = prog.AddLinearEqualityConstraint(A @ sp.diags(self.scale), beq, self.z)
         # Per-stage quadratic costs, [X_k, U_k] for k < H and X_H. (Splitting them into 3- to
         # 6-variable diagonal groups for SNOPT/IPOPT made no measurable difference.)
         self.costs = []
@@ -793,6 +936,15 @@ class _ProgramBase:
             # them look like an ascent direction, and the line search stalled.
             return float(worst), float(d.sum() + vs.sum() + vp.sum() + lin.sum() + x0v.sum())
         return float(worst)
+
+    def set_lag(self, y0: np.ndarray | None) -> None:
+        """Right-hand side of the translational rows for the lag state ``y0`` (CableLag)."""
+        if self.trans_Y is None:
+            return
+        b = self.trans_b0 + self.trans_Y @ np.asarray(y0, dtype=float)
+        if not np.array_equal(b, self.trans_b):
+            self.trans_b = b
+            self.trans_con.evaluator().set_bounds(b, b)
 
     def set_x0(self, x0: np.ndarray) -> None:
         self.x0 = x0
@@ -1206,6 +1358,9 @@ class PayloadNmpc:
         #: realised at once.
         self.delayed_channels = np.ones(self.n_inputs, dtype=bool)
         self.delayed_channels[[2, 3, 4]] = False
+        #: Cable-lag model of F_x, F_y (:class:`CableLag`), or None (``cable_lag_wn = 0``).
+        self.cable_lag = (CableLag(self.params.cable_lag_wn, self.params.cable_lag_zeta, self.model.mass,
+                                   self.params.cable_lag_tau) if self.params.cable_lag_wn > 0.0 else None)
         self.extra_options = dict(solver_options or {})
         self.reference = make_reference(scenario.reference)
         self._programs: dict[int, _ProgramBase] = {}
@@ -1316,6 +1471,11 @@ class PayloadNmpc:
         ref = self.reference.evaluate_many(ts)
         Xref = ref.state()
         Uref = wrench_reference(self.scenario.system, ref)[:-1]
+        if self.cable_lag is not None:
+            # The command whose lagged response is the reference force: to first order the
+            # reference force one group delay ahead (the lag's DC group delay).
+            lead = self.cable_lag.group_delay
+            Uref[:, :2] = wrench_reference(self.scenario.system, self.reference.evaluate_many(ts[:-1] + lead))[:, :2]
         return Xref, Uref
 
     def warm_start(self, t: float, x0: np.ndarray, horizon: int, Xref: np.ndarray, Uref: np.ndarray):
@@ -1359,15 +1519,34 @@ class PayloadNmpc:
         X[0] = x0
         return X, U, False
 
-    def _roll_translation(self, X: np.ndarray, U: np.ndarray) -> None:
+    def _roll_translation(self, X: np.ndarray, U: np.ndarray, y0: np.ndarray | None = None) -> None:
         """Make the warm start satisfy the (linear, exact) translational dynamics from ``X[0]``
-        under ``U``, in place, so that every point on a step from it does too."""
+        under ``U`` (and the cable lag from ``y0``), in place, so that every point on a step
+        from it does too."""
         h = self.dt
         a = U[:, :3] / self.model.mass - np.array([0.0, 0.0, self.model.g])
         v = X[0, V_IDX] + h * np.cumsum(a, axis=0)
         X[1:, V_IDX] = v
         vk = np.vstack([X[0, V_IDX], v[:-1]])
         X[1:, P_IDX] = X[0, P_IDX] + np.cumsum(h * vk + 0.5 * h * h * a, axis=0)
+        if self.cable_lag is not None and y0 is not None:
+            pv0 = np.stack([X[0, :2], X[0, 7:9]], axis=1)  # (axis, [p, v])
+            pv, _ = self.cable_lag.roll(pv0, y0, U[:, :2], h)
+            X[1:, 0:2] = pv[1:, :, 0]
+            X[1:, 7:9] = pv[1:, :, 1]
+
+    def lag_state(self, y0=None, u_prev=None) -> np.ndarray | None:
+        """The lag state ``y0`` (4,) a solve starts from: ``y0`` when given, else the rest
+        state under ``u_prev``'s F_x, F_y (None without a lag model)."""
+        if self.cable_lag is None:
+            return None
+        if y0 is not None:
+            y0 = np.asarray(y0, dtype=float).ravel()
+            if y0.shape != (self.cable_lag.size,) or not np.all(np.isfinite(y0)):
+                raise ValueError(f"lag_state: {y0.size} values, {self.cable_lag.size} finite expected "
+                                 "(see CableLag)")
+            return y0
+        return self.cable_lag.steady(np.zeros(2) if u_prev is None else np.asarray(u_prev, dtype=float)[:2])
 
     def applied_input(self, t: float, Uref: np.ndarray | None = None) -> np.ndarray:
         """The input (nu,) assumed applied just before ``t`` when ``solve`` gets no ``u_prev``:
@@ -1381,7 +1560,7 @@ class PayloadNmpc:
         return np.concatenate([Uref[0], np.zeros(self.n_lambda)])
 
     def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False,
-              u_prev=None, u_committed=None) -> Plan:
+              u_prev=None, u_committed=None, lag_state=None) -> Plan:
         """Solve the OCP from state ``x0`` at time ``t``.
 
         Args:
@@ -1398,6 +1577,9 @@ class PayloadNmpc:
                 the lower layer, which it realises over the first ``d =
                 min(committed_stages, horizon - 1)`` stages: ``U_0 .. U_(d-1)`` are fixed
                 to them. Default None: those stages are free (the plain OCP).
+            lag_state: with a cable-lag model (``cable_lag_wn > 0``), the lag state
+                (:class:`CableLag`, ``[f_x, f_y, f'_x, f'_y, ...]``) of the horizontal force
+                the payload receives at ``t``; default: at rest under ``u_prev``.
 
         Returns:
             A :class:`Plan`; ``success`` is False (and ``status`` says why)
@@ -1433,9 +1615,11 @@ class PayloadNmpc:
                 raise ValueError(f"u_committed: shape {committed.shape}, ({prog.d}, {self.n_inputs}) finite expected")
             committed = committed[: prog.d]
             Ug[: prog.d, self.delayed_channels] = committed[:, self.delayed_channels]
-        self._roll_translation(Xg, Ug)
+        y0 = self.lag_state(lag_state, u_prev)
+        self._roll_translation(Xg, Ug, y0)
         try:
             prog.set_x0(x0)
+            prog.set_lag(y0)
             prog.set_committed(committed)
             prog.set_relaxed(0 if committed is None else prog.d)
             prog.update_costs(self, Xref, Uref, u_prev)

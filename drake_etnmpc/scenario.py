@@ -198,6 +198,12 @@ class NmpcParams:
     # (periodic, 15 s: 0.27 / 0.10 / 0.34 mm for 0.22 / 0.23 / 0.25 s; 0.2 s left a 0.56 mm
     # tangential lag; 0 diverges). Tied to the default [controller] gains.
     input_delay: float = 0.23
+    # Lag model of the cable layer for the horizontal force (nmpc.py, "Cable lag"):
+    # f = wn² / ((s² + 2 zeta wn s + wn²)(tau s + 1)) u for F_x, F_y; wn = 0: off (tau = 0:
+    # no first-order stage). Exclusive with input_delay.
+    cable_lag_wn: float = 0.0
+    cable_lag_zeta: float = 0.8
+    cable_lag_tau: float = 0.0
     terminal_scale: float = 5.0
     max_iterations: int = 200
     sqp_iterations: int = 1
@@ -619,6 +625,9 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "r_moment_rate": ("float", ">=0"),
         "r_lambda_rate": ("float", ">=0"),
         "input_delay": ("float", ">=0"),
+        "cable_lag_wn": ("float", ">=0"),
+        "cable_lag_zeta": ("float", ">0"),
+        "cable_lag_tau": ("float", ">=0"),
         "terminal_scale": ("float", ">=0"),
         "max_iterations": ("int", ">0"),
         "sqp_iterations": ("int", ">0"),
@@ -883,6 +892,9 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         )
     if nmpc.horizon_min > nmpc.horizon:
         raise ScenarioError(f"[nmpc] horizon_min = {nmpc.horizon_min}: must not exceed horizon = {nmpc.horizon}")
+    if nmpc.cable_lag_wn > 0.0 and nmpc.input_delay > 0.0:
+        raise ScenarioError(f"[nmpc] cable_lag_wn = {nmpc.cable_lag_wn}: the lag model and input_delay = "
+                            f"{nmpc.input_delay} exclude each other (set one of them to 0)")
     dist = section(DisturbanceParams, "disturbance")
     if dist.t_end < dist.t_start:
         raise ScenarioError(f"[disturbance] t_end = {dist.t_end}: must not be before t_start = {dist.t_start}")
