@@ -22,6 +22,12 @@ averaged over each stage from the broadcast history), and what it received
 over the last step (``u_prev``, for the NMPC's input-rate term). The plan is
 used up (forced trigger) when its delayed channels run out, ``L`` before the
 end of its horizon. With ``L = 0`` everything is the plain scheme.
+
+Cable lag. When the NMPC has a lag model instead (``nmpc.cable_lag``, see
+nmpc.py, "Cable lag") nothing is sent early: every update propagates the lag
+state over the last step from the input sent during it (exact for inputs held
+over the step) and hands it to the solve as ``lag_state``; it starts at rest
+under the hover wrench.
 """
 from __future__ import annotations
 

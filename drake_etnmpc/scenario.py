@@ -16,8 +16,9 @@ Sections and keys (units SI)::
     [reference]   kind = "circle" | "rectangle" | "hover", radius, period,
                   height, center = [x, y], size = [a, b] (rectangle), yaw
     [nmpc]        dt, horizon, horizon_min, solver, tension_min, tension_max,
-                  separation_min, separation_max, weights..., max_iterations,
-                  sqp_iterations
+                  separation_min, separation_max, weights..., input_delay,
+                  cable_lag_wn, cable_lag_zeta, cable_lag_tau, terminal_scale,
+                  max_iterations, sqp_iterations
     [trigger]     preset = "loose" | "medium" | "tight", alpha, beta, sigma,
                   epsilon, weights = [w_p, w_q, w_v, w_w], period
     [controller]  rate_hz, cable and attitude gains, geometric payload gains
