@@ -124,8 +124,8 @@ class NmpcRunState:
     messages_sent: int = 0
     floats_sent: int = 0
     history: tuple = ()
-    #: Cable-lag state ``[f_x, f_y, f'_x, f'_y]`` of the horizontal force the payload
-    #: receives, propagated from the inputs sent (None without a lag model).
+    #: Cable-lag state (``nmpc.CableLag``: ``[f_x, f_y, f'_x, f'_y, ...]``) of the horizontal
+    #: force the payload receives, propagated from the inputs sent (None without a lag model).
     lag_state: np.ndarray | None = None
 
     # Contexts copy abstract state by deepcopy (on every unrestricted update and
@@ -300,7 +300,7 @@ class EventTriggeredNmpc(LeafSystem):
                            else np.asarray(mask, dtype=bool).copy())
         # Plans kept to reconstruct what was sent over the last L + dt seconds.
         self._history_len = 2 + int(math.ceil((self._lead + self._dt) / self._period + 1e-9))
-        # Cable-lag model of the NMPC (F_x, F_y through a second-order lag): the lag state is
+        # Cable-lag model of the NMPC (F_x, F_y through a linear lag): the lag state is
         # propagated here, every step, from what was sent over the step, and handed to each
         # solve (module docstring).
         self._lag = getattr(nmpc, "cable_lag", None) if pass_lag else None

@@ -332,11 +332,9 @@ class CableLag:
         A[1, 2] = 1.0 / self.mass
         A[2, 3] = 1.0
         A[3, 2], A[3, 3] = -w2, -2.0 * self.zeta * self.wn
+        A[3, 4] = w2  # driven by g (n = 3) or directly by u (n = 2)
         if n == 3:
-            A[3, 4] = w2
             A[4, 4], A[4, 5] = -1.0 / self.tau, 1.0 / self.tau
-        else:
-            A[3, 4] = w2
         self._A = A
         self._cache: dict[float, tuple] = {}
 
@@ -711,18 +709,8 @@ class _ProgramBase:
         self.x0_con = prog.AddBoundingBoxConstraint(np.zeros(NX), np.zeros(NX), self.z[self.Xi[0]])
         # Translational dynamics (exact RK4 of a constant force): 6H rows.
         h, m, g = model.dt, model.mass, model.g
-        rows, cols, vals = [], [], []
-        for k in range(H):
-            for a in range(3):
-                r = 6 * k + a  # p row
-                rows += [r, r, r, r]
-                cols += [self.Xi[k + 1, a], self.Xi[k, a], self.Xi[k, 7 + a], self.Ui[k, a]]
-                vals += [1.0, -1.0, -h, -0.5 * h * h / m]
-                r = 6 * k + 3 + a  # v row
-                rows += [r, r, r]
-                cols += [self.Xi[k + 1, 7 + a], self.Xi[k, 7 + a], self.Ui[k, a]]
-                vals += [1.0, -1.0, -h / m]
         beq = np.tile(np.array([0.0, 0.0, -0.5 * h * h * g, 0.0, 0.0, -h * g]), H)
+        zoh = np.array([0.5 * h * h / m, h / m])  # (p, v) rows: a constant force over the step
         # Cable lag (F_x, F_y): the received force of stage k depends on the commands of
         # stages <= k and on the lag state y_0 at the solve; with y_k eliminated, the p and v
         # rows of the horizontal axes get the commands of every earlier stage and a
@@ -731,30 +719,30 @@ class _ProgramBase:
         lag = nmpc.cable_lag
         if lag is not None:
             Phi, Gam = lag.matrices(h)
-            Ppy, Pyy, Gp, Gy = Phi[:2, 2:], Phi[2:, 2:], Gam[:2], Gam[2:]
-            nl = lag.n
-            powers = [np.eye(nl)]
+            Ppy, Pyy, Gy = Phi[:2, 2:], Phi[2:, 2:], Gam[2:]
+            powers = [np.eye(lag.n)]
             for _ in range(H):
                 powers.append(Pyy @ powers[-1])
-            lagged = set(self.Ui[:, :2].ravel().tolist())
-            keep = [i for i, c in enumerate(cols) if c not in lagged]
-            rows = [rows[i] for i in keep]
-            cols = [cols[i] for i in keep]
-            vals = [vals[i] for i in keep]
             self.trans_Y = np.zeros((6 * H, lag.size))
-            for k in range(H):
+        rows, cols, vals = [], [], []
+        for k in range(H):
+            if lag is not None:
                 conv = [Ppy @ powers[k - 1 - j] @ Gy for j in range(k)]  # (2,) each: p, v rows
-                D = Ppy @ powers[k]  # (2, nl): coefficients of axis a's lag state in y_0
-                for a in range(2):
-                    for row, c in ((6 * k + a, 0), (6 * k + 3 + a, 1)):
-                        rows.append(row)
-                        cols.append(self.Ui[k, a])
-                        vals.append(-Gp[c])
-                        for j in range(k):
-                            rows.append(row)
-                            cols.append(self.Ui[j, a])
-                            vals.append(-float(conv[j][c]))
-                        self.trans_Y[row, a::2] = D[c]
+                D = Ppy @ powers[k]  # (2, n): coefficients of an axis' lag state in y_0
+            for a in range(3):
+                lagged = lag is not None and a < 2
+                gain = Gam[:2] if lagged else zoh
+                for c, r, x_cols, x_vals in (
+                        (0, 6 * k + a, [self.Xi[k + 1, a], self.Xi[k, a], self.Xi[k, 7 + a]], [1.0, -1.0, -h]),
+                        (1, 6 * k + 3 + a, [self.Xi[k + 1, 7 + a], self.Xi[k, 7 + a]], [1.0, -1.0])):
+                    rows += [r] * (len(x_cols) + 1)
+                    cols += x_cols + [self.Ui[k, a]]
+                    vals += x_vals + [-gain[c]]
+                    if lagged:
+                        rows += [r] * k
+                        cols += [self.Ui[j, a] for j in range(k)]
+                        vals += [-float(conv[j][c]) for j in range(k)]
+                        self.trans_Y[r, a::2] = D[c]
         A = sp.csc_matrix((vals, (rows, cols)), shape=(6 * H, self.nz))
         self.trans_A = A
         self.trans_b0 = beq
@@ -1536,7 +1524,7 @@ class PayloadNmpc:
             X[1:, 7:9] = pv[1:, :, 1]
 
     def lag_state(self, y0=None, u_prev=None) -> np.ndarray | None:
-        """The lag state ``y0`` (4,) a solve starts from: ``y0`` when given, else the rest
+        """The lag state ``y0`` (``cable_lag.size``,) a solve starts from: ``y0`` when given, else the rest
         state under ``u_prev``'s F_x, F_y (None without a lag model)."""
         if self.cable_lag is None:
             return None
