@@ -1468,7 +1468,8 @@ class PayloadNmpc:
 
     def warm_start(self, t: float, x0: np.ndarray, horizon: int, Xref: np.ndarray, Uref: np.ndarray):
         """Initial guess ``(X (H+1, 13), U (H, nu), cold)``: the last *successful* plan shifted
-        to ``t``, else (``cold``) the reference wrench rolled out from ``x0``.
+        to ``t`` (up to and including its end), else (``cold``) the reference wrench rolled
+        out from ``x0``.
 
         A failed plan is never a warm start: the iterate of a real-time iteration that did
         not reach feasibility can be far from any solution, and starting the next solve
@@ -1480,7 +1481,10 @@ class PayloadNmpc:
         U = np.empty((H, nu))
         plan = self._warm_plan
         dt = self.dt
-        usable = plan is not None and -1e-9 <= t - plan.t0 < plan.horizon * dt - 1e-9
+        # A plan that has just run out (t at its end: the ET-NMPC's forced trigger under the lag
+        # model) still gives the predicted state now; beyond it the rollout is the same as cold,
+        # but the solve stays a real-time iteration (1 QP instead of a converged SQP).
+        usable = plan is not None and -1e-9 <= t - plan.t0 <= plan.horizon * dt + 1e-9
         if not usable:
             X[:] = Xref
             U[:, :6] = Uref

@@ -449,6 +449,23 @@ def test_shrinking_horizon_uses_one_cached_program_per_length(circle, solver):
         assert plan.iterations == 1  # a real-time iteration, not a cold start
 
 
+def test_a_plan_that_has_just_run_out_still_warm_starts(circle):
+    """The ET-NMPC's forced trigger under the lag model comes at k_j + N_kj, at the end of the
+    plan: the solve there is a real-time iteration from the plan's last state, not a converged
+    SQP from a cold start (3 QPs with tight tolerances, 21 ms against 3 ms measured)."""
+    nmpc = PayloadNmpc(circle, solver="osqp", horizon=9)
+    plan = nmpc.solve(0.0, nmpc.reference.state(0.0), horizon=9, converge=True)
+    assert plan.success, plan.status
+    t_end = plan.t0 + plan.horizon * plan.dt
+    nxt = nmpc.solve(t_end, plan.state_at(t_end), horizon=9)
+    assert nxt.success and nxt.iterations == 1, (nxt.iterations, nxt.status)
+    # Later than the end is a cold start again.
+    nmpc2 = PayloadNmpc(circle, solver="osqp", horizon=9)
+    plan = nmpc2.solve(0.0, nmpc2.reference.state(0.0), horizon=9, converge=True)
+    late = nmpc2.solve(t_end + plan.dt, plan.state_at(t_end), horizon=9)
+    assert late.success and late.iterations > 1, (late.iterations, late.status)
+
+
 def test_benchmark_reports_times_per_solver():
     r = nmpc_benchmark(None, ["snopt", "osqp"], 5, 3, 3)
     json.dumps(r)  # the CLI prints it as JSON
