@@ -28,6 +28,16 @@ nmpc.py, "Cable lag") nothing is sent early: every update propagates the lag
 state over the last step from the input sent during it (exact for inputs held
 over the step) and hands it to the solve as ``lag_state``; it starts at rest
 under the hover wrench.
+
+Ancillary feedback (``[trigger] ancillary``, opt-in, needs the lag model; see
+:mod:`drake_etnmpc.ancillary`). At every check that does not end in a new
+plan, the update also computes the correction ``ΔF = −K (ξ − ξ*)`` of the
+translational deviation from the plan and stores it; the ``wrench`` output
+is then the plan's input plus the held correction until the next check. The
+lag state is propagated from the input sent, correction included, and next to
+it the lag state under the plan alone (the plan's own prediction of the
+cables), whose difference is part of the deviation. A new plan clears the
+correction. In periodic mode every check solves, so the correction never acts.
 """
 from __future__ import annotations
 
@@ -127,6 +137,14 @@ class NmpcRunState:
     #: Cable-lag state (``nmpc.CableLag``: ``[f_x, f_y, f'_x, f'_y, ...]``) of the horizontal
     #: force the payload receives, propagated from the inputs sent (None without a lag model).
     lag_state: np.ndarray | None = None
+    #: The lag state under the current plan's inputs alone (without the ancillary feedback),
+    #: from the lag state at its solve; what the plan predicts for the cables.
+    plan_lag_state: np.ndarray | None = None
+    #: The ancillary wrench correction (6,) held since the last check (None: none).
+    feedback: np.ndarray | None = None
+    #: Checks that set an ancillary correction, and the largest |ΔF| (N) among them.
+    corrections: int = 0
+    correction_max_n: float = 0.0
 
     # Contexts copy abstract state by deepcopy (on every unrestricted update and
     # every Clone). This object and everything in it is never mutated (updates
@@ -306,6 +324,15 @@ class EventTriggeredNmpc(LeafSystem):
         self._lag = getattr(nmpc, "cable_lag", None) if pass_lag else None
         self._hover_wrench = np.zeros(WRENCH_SIZE)
         self._hover_wrench[2] = scenario.system.payload_mass * scenario.system.gravity
+        self._ancillary = None
+        if scenario.trigger.ancillary:
+            if self._lag is None:
+                raise ValueError("[trigger] ancillary = true: needs an NMPC with the cable-lag model "
+                                 "([nmpc] cable_lag_wn > 0) whose solve takes lag_state")
+            from .ancillary import AncillaryFeedback
+
+            self._ancillary = AncillaryFeedback(self._lag, self._lag.mass, scenario.nmpc, self._period,
+                                                scenario.trigger.ancillary_q_scale)
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
@@ -395,8 +422,11 @@ class EventTriggeredNmpc(LeafSystem):
         return acc / samples
 
     def CalcWrench(self, context, output):
-        plan = self._run_state(context).plan
-        output.SetFromVector(self._sent_input(plan, context.get_time())[:WRENCH_SIZE])
+        s = self._run_state(context)
+        u = self._sent_input(s.plan, context.get_time())[:WRENCH_SIZE]
+        if s.feedback is not None:
+            u += s.feedback
+        output.SetFromVector(u)
 
     def CalcLambda(self, context, output):
         plan = self._run_state(context).plan
@@ -421,12 +451,16 @@ class EventTriggeredNmpc(LeafSystem):
         s = self._run_state(context)
         if self._lag is not None:  # the lag state at t, from the input sent over [t - h, t)
             if s.lag_state is None:
-                lag = self._lag.steady(self._idle_input()[:2])
+                lag = plan_lag = self._lag.steady(self._idle_input()[:2])
             else:
-                u = self._sent_input(s.plan, t - 0.5 * self._period)
-                lag = self._lag.propagate(s.lag_state, u[:2], self._period)
+                u = self._sent_input(s.plan, t - 0.5 * self._period)[:2]
+                plan_lag = self._lag.propagate(s.plan_lag_state, u, self._period)
+                if s.feedback is not None:
+                    u = u + s.feedback[:2]
+                lag = self._lag.propagate(s.lag_state, u, self._period)
             lag.flags.writeable = False
-            s = dataclasses.replace(s, lag_state=lag)
+            plan_lag.flags.writeable = False
+            s = dataclasses.replace(s, lag_state=lag, plan_lag_state=plan_lag)
         x_meas = np.asarray(self._payload_state_port.Eval(context), dtype=float).copy()
         has_plan = s.plan is not None
         m = k - s.plan_step if has_plan else -1
@@ -447,7 +481,7 @@ class EventTriggeredNmpc(LeafSystem):
             fire, cause = should_trigger(k, s.plan_step, N_steps, x_meas, x_pred, self._trigger)
             if not fire:
                 state.get_mutable_abstract_state(self._state_index).set_value(
-                    dataclasses.replace(s, checks=s.checks + 1))
+                    dataclasses.replace(self._with_correction(s, x_meas, x_pred), checks=s.checks + 1))
                 return
             if has_plan:
                 m_stages = _steps(m * self._period, s.plan.dt)
@@ -490,11 +524,23 @@ class EventTriggeredNmpc(LeafSystem):
             changes = dict(plan=plan, plan_step=k, plan_errors=errors,
                            history=(s.history + (plan,))[-self._history_len:],
                            messages_sent=s.messages_sent + 1,
-                           floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda))
-        else:
+                           floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
+                           plan_lag_state=s.lag_state, feedback=None)
+        else:  # the previous plan stays in use, and so does the feedback about it
             changes = dict(failures=s.failures + 1)
+            if has_plan:
+                s = self._with_correction(s, x_meas, x_pred)
         changes.update(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
         state.get_mutable_abstract_state(self._state_index).set_value(dataclasses.replace(s, **changes))
+
+    def _with_correction(self, s: NmpcRunState, x_meas: np.ndarray, x_pred: np.ndarray) -> NmpcRunState:
+        """``s`` with the ancillary correction to hold from now (unchanged without the feedback)."""
+        if self._ancillary is None:
+            return s
+        fb = self._ancillary.correction(x_meas, x_pred, s.lag_state, s.plan_lag_state)
+        fb.flags.writeable = False
+        return dataclasses.replace(s, feedback=fb, corrections=s.corrections + 1,
+                                   correction_max_n=max(s.correction_max_n, float(np.linalg.norm(fb[:3]))))
 
     def _idle_input(self) -> np.ndarray:
         """The input sent before the first plan: the hover wrench, λ = 0."""
@@ -537,6 +583,9 @@ class EventTriggeredNmpc(LeafSystem):
             * ``floats_sent``: total size of the broadcast plans,
               ``Σ horizon × (6 + n_lambda)``;
             * ``trigger_checks``: trigger evaluations (update events);
+            * ``ancillary_corrections``, ``ancillary_max_correction_n``: checks that
+              set an ancillary correction and its largest ``|ΔF|`` (N), 0 without
+              the feedback;
             * ``mode``, ``period_s``, ``max_horizon``, ``min_horizon``.
         """
         s = self.get_run_state(context)
@@ -547,6 +596,8 @@ class EventTriggeredNmpc(LeafSystem):
             "messages_sent": s.messages_sent,
             "floats_sent": s.floats_sent,
             "trigger_checks": s.checks,
+            "ancillary_corrections": s.corrections,
+            "ancillary_max_correction_n": s.correction_max_n,
             "mode": self._mode,
             "period_s": self._period,
             "max_horizon": self._max_horizon,

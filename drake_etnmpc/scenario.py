@@ -20,7 +20,8 @@ Sections and keys (units SI)::
                   cable_lag_wn, cable_lag_zeta, cable_lag_tau, terminal_scale,
                   max_iterations, sqp_iterations
     [trigger]     preset = "loose" | "medium" | "tight", alpha, beta, sigma,
-                  epsilon, weights = [w_p, w_q, w_v, w_w], period
+                  epsilon, weights = [w_p, w_q, w_v, w_w], period,
+                  ancillary (bool), ancillary_q_scale
     [controller]  rate_hz, cable and attitude gains, geometric payload gains
     [[obstacles]] kind = "sphere" | "cylinder", center = [x, y, z], radius, margin
     [simulation]  duration, accuracy
@@ -236,6 +237,13 @@ class TriggerParams:
     epsilon: float = 0.02
     weights: tuple = (1.0, 0.5, 0.5, 0.1)  # position, attitude, velocity, angular velocity
     period: float = 0.0  # h; 0 means h = nmpc.dt
+    # Ancillary feedback between solves (drake_etnmpc/ancillary.py; opt-in, not the paper's
+    # open-loop scheme): the plan's input plus a discrete-LQR correction of the payload's
+    # translational deviation from the plan, held over each trigger period. Needs the
+    # cable-lag model. q_scale multiplies the NMPC's q_position/q_velocity in the LQR
+    # (1: the NMPC's own weights; 3 measured best, 10 amplified sensor noise).
+    ancillary: bool = False
+    ancillary_q_scale: float = 3.0
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:
@@ -636,6 +644,8 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
     },
     "trigger": {
         "preset": ("str", tuple(TRIGGER_PRESETS)),
+        "ancillary": ("bool", None),
+        "ancillary_q_scale": ("float", ">0"),
         "alpha": ("float", ">=0"),
         "beta": ("float", ">=0"),
         "sigma": ("int", ">0"),
@@ -734,6 +744,10 @@ def _check_value(where: str, v, kind: str, constraint):
         return v  # an open-ended time interval
     if kind in ("float", "int", "time"):
         out = _check_number(where, v, "int" if kind == "int" else "float")
+    elif kind == "bool":
+        if not isinstance(v, bool):
+            raise ScenarioError(f"{where} = {_fmt(v)}: must be true or false")
+        return v
     elif kind == "str":
         if not isinstance(v, str):
             raise ScenarioError(f"{where} = {_fmt(v)}: must be a string")
@@ -902,13 +916,21 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
     obstacles = tuple(Obstacle(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in o.items()})
                       for o in full.get("obstacles", []))
     faults = _fault_sections(full, system, section)
+    trigger = section(TriggerParams, "trigger", trigger_vals)
+    if trigger.ancillary and nmpc.cable_lag_wn <= 0.0:
+        raise ScenarioError("[trigger] ancillary = true: needs the cable-lag model ([nmpc] cable_lag_wn > 0 "
+                            "and input_delay = 0); with the pure input delay the feedback arrives L late "
+                            "and destabilised the loop")
+    if trigger.ancillary and faults["comm"].active:
+        raise ScenarioError("[trigger] ancillary = true: not with [comm] (the channel carries plans; the "
+                            "feedback is added at the NMPC's outputs, which the team does not receive)")
     return Scenario(
         name=full.get("name", "custom"),
         description=full.get("description", ""),
         system=system,
         reference=section(ReferenceParams, "reference"),
         nmpc=nmpc,
-        trigger=section(TriggerParams, "trigger", trigger_vals),
+        trigger=trigger,
         controller=section(ControllerParams, "controller"),
         obstacles=obstacles,
         simulation=section(SimulationParams, "simulation"),

@@ -10,7 +10,11 @@ assertions.
   thrust outside the limits, no failed solve.
 * Fewer solves: each preset at most a third of the periodic solves with an RMSE at most 1.25x
   the periodic one; presets ordered loose < medium < tight in solves (the paper's 25, 33, 49).
-* Input-to-state stability (default preset): a disturbance force on the payload through the
+  With the paper's open-loop scheme (paper-circle) loose and medium miss the 1.25x (strict
+  xfails); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
+  ancillary feedback between solves, drake_etnmpc/ancillary.py), where all three meet it.
+* Input-to-state stability (default preset, on paper-circle and paper-circle-ancillary): a
+  disturbance force on the payload through the
   diagram's exported ``payload_disturbance`` input, constant and a seeded random piecewise
   constant signal, of magnitudes 0, 0.1, 0.2, 0.4 N for 3 <= t < 7 s. The error stays bounded
   (at most ``ISS_GAIN`` per newton plus the undisturbed band), its ultimate bound (the largest
@@ -55,6 +59,16 @@ def nominal(circle):
     return out
 
 
+@pytest.fixture(scope="module")
+def ancillary():
+    """The same four runs on paper-circle-ancillary."""
+    scen = load_scenario("paper-circle-ancillary")
+    out = {"periodic": simulate(scen, "periodic-nmpc", DURATION, solver=SOLVER).summary}
+    for preset in PRESETS:
+        out[preset] = simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
+    return out
+
+
 def _check_nominal(s):
     assert s["completed"] and s["finite"], s["stopped_because"]
     assert s["duration_s"] == pytest.approx(DURATION, abs=0.05)
@@ -90,8 +104,28 @@ def test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(nominal, pre
     assert ratio <= 1.25, (preset, s["payload_position_rmse_after_settle_m"], ratio)
 
 
-def test_presets_order_the_solve_counts_like_the_paper(nominal):
-    n = [nominal[k]["nmpc_solves"] for k in PRESETS]
+@pytest.mark.parametrize("preset", ("periodic",) + PRESETS)
+def test_with_ancillary_feedback_every_run_tracks_on_the_cable_plant(ancillary, preset, nominal):
+    s = ancillary[preset]
+    _check_nominal(s)
+    assert s["trigger"]["ancillary"] and not nominal[preset]["trigger"]["ancillary"]
+    assert nominal[preset]["ancillary_corrections"] == 0
+    if preset == "periodic":  # every check solves: nothing to correct
+        assert s["ancillary_corrections"] == 0
+    else:  # every check without a solve corrects
+        assert s["ancillary_corrections"] == s["trigger_checks"] - s["nmpc_solves"] > 0
+        assert 0.0 < s["ancillary_max_correction_n"] < 0.5
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_with_ancillary_feedback_a_third_of_the_solves_track_like_periodic(ancillary, preset):
+    test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(ancillary, preset)
+
+
+@pytest.mark.parametrize("runs", ["nominal", "ancillary"])
+def test_presets_order_the_solve_counts_like_the_paper(runs, request):
+    runs = request.getfixturevalue(runs)
+    n = [runs[k]["nmpc_solves"] for k in PRESETS]
     assert n[0] < n[1] < n[2], n
     # Looser conditions wait longer between solves and fire on larger errors.
     a, b, c = (TRIGGER_PRESETS[k] for k in PRESETS)
@@ -141,13 +175,15 @@ def _iss_run(scenario, kind, magnitude):
             "tension": logs["cable_tensions"].FindLog(ctx).data().T, "applied": applied, "stats": stats}
 
 
-@pytest.fixture(scope="module")
-def iss(circle):
-    runs = {("constant", 0.0): _iss_run(circle, "constant", 0.0)}
+@pytest.fixture(scope="module", params=["paper-circle", "paper-circle-ancillary"])
+def iss(request):
+    """The ISS runs, on the paper's scheme and with the ancillary feedback."""
+    scen = load_scenario(request.param)
+    runs = {("constant", 0.0): _iss_run(scen, "constant", 0.0)}
     runs[("random", 0.0)] = runs[("constant", 0.0)]
     for kind in ("constant", "random"):
         for f in MAGNITUDES[1:]:
-            runs[(kind, f)] = _iss_run(circle, kind, f)
+            runs[(kind, f)] = _iss_run(scen, kind, f)
     return runs
 
 

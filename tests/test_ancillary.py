@@ -1,0 +1,210 @@
+"""The opt-in ancillary feedback between solves (``[trigger] ancillary``, ancillary.py).
+
+References are independent of the code under test where they can be: the gain against a
+backward Riccati recursion written here, the correction against ``-K (ξ - ξ*)`` with the
+gain read off, the ET-NMPC's bookkeeping against the lag model run by hand, and in closed
+loop the lag state the ET-NMPC propagates (feedback included) against the force the plant's
+cables apply (logged tensions and cable directions).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_etnmpc import load_scenario, simulate
+from drake_etnmpc.ancillary import AncillaryFeedback
+from drake_etnmpc.et_nmpc import EventTriggeredNmpc
+from drake_etnmpc.nmpc import CableLag, PayloadNmpc
+from drake_etnmpc.reference import make_reference
+from drake_etnmpc.rotations import quat_to_rot
+from drake_etnmpc.scenario import ScenarioError, scenario_from_dict
+
+LAG = {"input_delay": 0.0, "cable_lag_wn": 9.8, "cable_lag_zeta": 0.785, "cable_lag_tau": 0.067}
+
+
+@pytest.fixture(scope="module")
+def scen():
+    return load_scenario("paper-circle-ancillary")
+
+
+def _riccati_gain(A, B, Q, R, steps=3000):
+    """The stationary gain of the finite-horizon LQR, by the backward recursion."""
+    P = Q.copy()
+    for _ in range(steps):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A - B @ K)
+    return K
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.067])
+@pytest.mark.parametrize("q_scale", [1.0, 3.0, 10.0])
+def test_gains_are_the_infinite_horizon_lqr_of_the_nmpc_weights(scen, tau, q_scale):
+    lag = CableLag(9.8, 0.785, scen.system.payload_mass, tau)
+    fb = AncillaryFeedback(lag, scen.system.payload_mass, scen.nmpc, 0.1, q_scale)
+    nm = scen.nmpc
+    Phi, Gam = lag.matrices(0.1)
+    Q = np.diag(np.r_[q_scale * nm.q_position, q_scale * nm.q_velocity, np.zeros(lag.n)])
+    R = np.array([[nm.r_force]])
+    np.testing.assert_allclose(fb.K_horizontal, _riccati_gain(Phi, Gam[:, None], Q, R), rtol=1e-8, atol=1e-10)
+    m, h = scen.system.payload_mass, 0.1
+    A = np.array([[1.0, h], [0.0, 1.0]])
+    B = np.array([[h * h / (2 * m)], [h / m]])
+    Kz = _riccati_gain(A, B, np.diag([q_scale * nm.q_position, q_scale * nm.q_velocity]), R)
+    np.testing.assert_allclose(fb.K_vertical, Kz, rtol=1e-8, atol=1e-10)
+    for M in fb.closed_loop_matrices():
+        assert np.max(np.abs(np.linalg.eigvals(M))) < 1.0
+
+
+def test_stiffer_with_the_state_weight_scale(scen):
+    lag = CableLag(9.8, 0.785, scen.system.payload_mass, 0.067)
+    kp = [AncillaryFeedback(lag, scen.system.payload_mass, scen.nmpc, 0.1, q).K_horizontal[0, 0]
+          for q in (1.0, 3.0, 10.0)]
+    assert kp[0] < kp[1] < kp[2], kp
+
+
+def test_correction_is_a_linear_restoring_force(scen):
+    lag = CableLag(9.8, 0.785, scen.system.payload_mass, 0.067)
+    fb = AncillaryFeedback(lag, scen.system.payload_mass, scen.nmpc, 0.1, 3.0)
+    rng = np.random.default_rng(3)
+    x_pred = make_reference(scen.reference).state(1.0)
+    y_plan = rng.normal(size=lag.size) * 0.05
+    zero = fb.correction(x_pred, x_pred, y_plan, y_plan)
+    np.testing.assert_array_equal(zero, np.zeros(6))
+    for axis in range(3):  # a position error gives a force back towards the plan
+        x = x_pred.copy()
+        x[axis] += 1e-3
+        d = fb.correction(x, x_pred, y_plan, y_plan)
+        assert d[axis] < 0.0 and np.count_nonzero(d) == 1
+    # Superposition and the gain as read off: ΔF = -K (e_p, e_v, Δy) per axis.
+    e = rng.normal(size=13) * 1e-3
+    dy = rng.normal(size=lag.size) * 1e-3
+    d = fb.correction(x_pred + e, x_pred, y_plan + dy, y_plan)
+    Y = dy.reshape(lag.n, 2)
+    for a in range(2):
+        assert d[a] == pytest.approx(-fb.K_horizontal[0] @ np.r_[e[a], e[7 + a], Y[:, a]], rel=1e-12)
+    assert d[2] == pytest.approx(-fb.K_vertical[0] @ np.r_[e[2], e[9]], rel=1e-12)
+    assert np.all(d[3:] == 0.0)  # the attitude stays open loop
+
+
+@pytest.mark.parametrize("tree, words", [
+    ({"trigger": {"ancillary": True}}, ["[trigger] ancillary", "cable-lag model"]),
+    ({"nmpc": LAG, "trigger": {"ancillary": True}, "comm": {"loss_probability": 0.1}},
+     ["[trigger] ancillary", "[comm]"]),
+    ({"nmpc": LAG, "trigger": {"ancillary": 1}}, ["[trigger] ancillary", "true or false"]),
+    ({"nmpc": LAG, "trigger": {"ancillary": True, "ancillary_q_scale": 0.0}},
+     ["[trigger] ancillary_q_scale", "> 0"]),
+])
+def test_bad_ancillary_settings_are_named(tree, words):
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(tree)
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+def test_an_nmpc_without_the_lag_model_is_refused(scen):
+    plain = load_scenario("paper-circle")
+    with pytest.raises(ValueError, match="ancillary"):
+        EventTriggeredNmpc(scen, nmpc=PayloadNmpc(plain, solver="osqp"))
+
+
+def _leaf(scen, mode="event"):
+    nmpc = PayloadNmpc(scen, solver="osqp")
+    sys = EventTriggeredNmpc(scen, mode=mode, nmpc=nmpc)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, make_reference(scen.reference).state(0.0))
+    return sys, sim, ctx
+
+
+def test_between_solves_the_output_is_the_plan_plus_the_held_correction(scen):
+    sys, sim, ctx = _leaf(scen)
+    sim.AdvanceTo(0.05)  # the first solve, at t = 0
+    plan = sys.get_plan(ctx)
+    fb = AncillaryFeedback(sys.nmpc.cable_lag, scen.system.payload_mass, scen.nmpc, sys.period,
+                           scen.trigger.ancillary_q_scale)
+    wrench = sys.get_wrench_output_port()
+    np.testing.assert_array_equal(wrench.Eval(ctx), plan.input_at(0.05)[:6])  # nothing to correct yet
+    # The payload 0.5 mm off the plan along x at the check of t = 0.1 (m = 1 < σ: no solve;
+    # then below the threshold α|ξ| + β > β = 2 mm).
+    x = np.array(plan.state_at(0.1))
+    x[0] += 5e-4
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    sim.AdvanceTo(0.15)
+    s = sys.get_run_state(ctx)
+    assert s.solves == 1
+    np.testing.assert_array_equal(s.lag_state, s.plan_lag_state)  # no correction sent before 0.1
+    expected = fb.correction(x, plan.state_at(0.1), s.lag_state, s.plan_lag_state)
+    assert expected[0] < -1e-3 and np.all(expected[1:] == 0.0)
+    for t in (0.1, 0.13, 0.1999):  # held over the trigger period
+        ctx.SetTime(t)
+        np.testing.assert_allclose(wrench.Eval(ctx), plan.input_at(t)[:6] + expected, rtol=0, atol=1e-12)
+    ctx.SetTime(0.15)
+    # At the next check the lag state under what was sent differs from the plan's by the lag
+    # response to the held correction alone (the lag model is linear).
+    x = np.array(plan.state_at(0.2))
+    x[0] += 5e-4
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    sim.AdvanceTo(0.25)
+    s = sys.get_run_state(ctx)
+    assert s.solves == 1
+    lag = sys.nmpc.cable_lag
+    np.testing.assert_allclose(s.lag_state - s.plan_lag_state,
+                               lag.propagate(np.zeros(lag.size), expected[:2], sys.period), rtol=0, atol=1e-12)
+    # A new plan clears the correction: push the payload far off so that the threshold fires.
+    x = np.array(plan.state_at(0.3))
+    x[0] += 0.2
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    sim.AdvanceTo(0.35)
+    s = sys.get_run_state(ctx)
+    assert s.solves == 2 and s.feedback is None
+    np.testing.assert_array_equal(s.plan_lag_state, s.lag_state)
+    np.testing.assert_array_equal(wrench.Eval(ctx), sys.get_plan(ctx).input_at(0.35)[:6])
+
+
+def test_periodic_mode_never_corrects(scen):
+    sys, sim, ctx = _leaf(scen, mode="periodic")
+    x = make_reference(scen.reference).state(0.0)
+    x[0] += 0.01
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    for t in np.arange(0.05, 0.6, 0.1):
+        sim.AdvanceTo(t)
+        assert sys.get_run_state(ctx).feedback is None
+    assert sys.get_run_state(ctx).solves == 6
+
+
+def test_in_closed_loop_the_lag_state_with_the_correction_matches_the_cables(scen):
+    """ET-NMPC (medium) with the feedback acting, on the cable plant: the lag state it hands to
+    each solve, propagated from what it sent including the corrections, predicts the horizontal
+    force the cables actually apply."""
+    nmpc = PayloadNmpc(scen, solver="osqp")
+    seen, plans = [], []
+    solve = nmpc.solve
+
+    def recording(t, x0, horizon=None, **kw):
+        seen.append((t, np.array(kw["lag_state"])))
+        plans.append(solve(t, x0, horizon, **kw))
+        return plans[-1]
+
+    nmpc.solve = recording
+    res = simulate(scen, "etnmpc", 9.0, solver="osqp", trigger="medium", nmpc=nmpc)
+    assert res.summary["completed"] and res.summary["nmpc_failures"] == 0
+    tr = res.trajectory
+    t, x = tr["t"], tr["payload_state"]
+    # The feedback acted: between solves the wrench sent differs from the plan's own input.
+    starts = np.array([p.t0 for p in plans])
+    own = np.array([plans[np.searchsorted(starts, ti + 1e-9) - 1].input_at(ti)[:6] for ti in t])
+    correction = np.abs(tr["wrench"][:, :2] - own[:, :2])[t >= 2.0]
+    assert 1e-4 < correction.max() < 0.05, correction.max()
+    # (The logger samples an instant of a check before its update: leave those samples out.)
+    between = np.abs(t / 0.1 - np.round(t / 0.1)) > 1e-6
+    logged = np.linalg.norm(tr["wrench"][:, :3] - own[:, :3], axis=1)[between].max()
+    s = res.summary
+    assert s["trigger"]["ancillary"] and s["ancillary_corrections"] == s["trigger_checks"] - s["nmpc_solves"]
+    assert 0.5 * s["ancillary_max_correction_n"] <= logged <= s["ancillary_max_correction_n"] + 1e-12
+    att = np.einsum("tij,nj->tni", quat_to_rot(x[:, 3:7]), scen.plant_system().attachments)
+    u = tr["quad_state"][..., :3] - (x[:, None, :3] + att)
+    F = np.einsum("tn,tni->ti", tr["cable_tension"], u / np.linalg.norm(u, axis=-1, keepdims=True))
+    steady = [np.abs(y[:2] - [np.interp(ts, t, F[:, a]) for a in range(2)]).max() for ts, y in seen if ts >= 2.0]
+    assert len(steady) >= 6
+    assert max(steady) < 5e-4, max(steady)
