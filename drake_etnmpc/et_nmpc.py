@@ -29,15 +29,21 @@ state over the last step from the input sent during it (exact for inputs held
 over the step) and hands it to the solve as ``lag_state``; it starts at rest
 under the hover wrench.
 
-Ancillary feedback (``[trigger] ancillary``, opt-in, needs the lag model; see
+Ancillary feedback (``[trigger] ancillary``, opt-in; see
 :mod:`drake_etnmpc.ancillary`). At every check that does not end in a new
 plan, the update also computes the correction ``ΔF = −K (ξ − ξ*)`` of the
-translational deviation from the plan and stores it; the ``wrench`` output
-is then the plan's input plus the held correction until the next check. The
-lag state is propagated from the input sent, correction included, and next to
-it the lag state under the plan alone (the plan's own prediction of the
-cables), whose difference is part of the deviation. A new plan clears the
-correction. In periodic mode every check solves, so the correction never acts.
+translational deviation from the plan (scaled down if the commanded cable
+forces would leave the tension bounds) and stores it; the ``wrench`` output
+is then the plan's input plus the held correction until the next check, and
+the correction is part of what was sent: under the input delay the payload
+receives it ``L`` later (the committed inputs of the next solve contain it,
+and each correction knows of those sent since the plan's solve), under the
+lag model the lag state is propagated from the input sent, correction
+included, next to the lag state under the plan alone (the plan's own
+prediction of the cables), whose difference is part of the deviation. A new
+plan clears the correction. In periodic mode every check solves, so the
+correction never acts. ``[comm]`` is refused with it (the channel carries
+plans only).
 """
 from __future__ import annotations
 
@@ -54,6 +60,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from .reference import make_reference
+from .rotations import quat_to_rot
 from .scenario import Scenario
 from .trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
 
@@ -142,8 +149,12 @@ class NmpcRunState:
     plan_lag_state: np.ndarray | None = None
     #: The ancillary wrench correction (6,) held since the last check (None: none).
     feedback: np.ndarray | None = None
+    #: The ancillary corrections sent lately, ``((t_k, ΔF (6,)), ...)`` oldest first: what
+    #: the payload receives ``L`` later under the input-delay model.
+    correction_log: tuple = ()
     #: Checks that set an ancillary correction, and the largest |ΔF| (N) among them.
     corrections: int = 0
+    corrections_limited: int = 0
     correction_max_n: float = 0.0
 
     # Contexts copy abstract state by deepcopy (on every unrestricted update and
@@ -326,13 +337,17 @@ class EventTriggeredNmpc(LeafSystem):
         self._hover_wrench[2] = scenario.system.payload_mass * scenario.system.gravity
         self._ancillary = None
         if scenario.trigger.ancillary:
-            if self._lag is None:
-                raise ValueError("[trigger] ancillary = true: needs an NMPC with the cable-lag model "
-                                 "([nmpc] cable_lag_wn > 0) whose solve takes lag_state")
+            if self._lead and not (self._lead_mask[0] and self._lead_mask[1] and not self._lead_mask[2]):
+                raise ValueError("[trigger] ancillary = true: the NMPC's delayed channels must be F_x and "
+                                 "F_y, not F_z")
             from .ancillary import AncillaryFeedback
 
-            self._ancillary = AncillaryFeedback(self._lag, self._lag.mass, scenario.nmpc, self._period,
-                                                scenario.trigger.ancillary_q_scale)
+            from .allocation import allocation_matrices
+
+            self._ancillary = AncillaryFeedback(scenario.system.payload_mass, scenario.nmpc, self._period,
+                                                scenario.trigger.ancillary_q_scale, lag=self._lag,
+                                                delay=self._lead)
+            self._alloc = allocation_matrices(scenario.system.attachments)
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
@@ -409,15 +424,29 @@ class EventTriggeredNmpc(LeafSystem):
                 return plan
         return None
 
-    def _received(self, history, t0: float, t1: float, samples: int = 20) -> np.ndarray:
-        """Mean over ``[t0, t1)`` of the input the payload receives: the sent input, its
-        delayed channels as sent ``L`` earlier."""
+    def _correction_at(self, log, t: float):
+        """The ancillary correction held at ``t`` (from ``log``), or None."""
+        for tk, fb in reversed(log):
+            if tk <= t + 1e-9:
+                return fb if t < tk + self._period - 1e-9 else None
+        return None
+
+    def _sent_total(self, history, log, t: float) -> np.ndarray:
+        """What was sent at ``t``: the plan's input plus the ancillary correction held then."""
+        u = self._sent_input(self._plan_active(history, t), t)
+        fb = self._correction_at(log, t)
+        if fb is not None:
+            u[:WRENCH_SIZE] += fb
+        return u
+
+    def _received(self, history, log, t0: float, t1: float, samples: int = 20) -> np.ndarray:
+        """Mean over ``[t0, t1)`` of the input the payload receives: the sent input (plan and
+        ancillary correction), its delayed channels as sent ``L`` earlier."""
         acc = np.zeros(WRENCH_SIZE + self._n_lambda)
         for tau in t0 + (np.arange(samples) + 0.5) * (t1 - t0) / samples:
-            u = self._sent_input(self._plan_active(history, tau), tau)
+            u = self._sent_total(history, log, tau)
             if self._lead:
-                u[self._lead_mask] = self._sent_input(self._plan_active(history, tau - self._lead),
-                                                      tau - self._lead)[self._lead_mask]
+                u[self._lead_mask] = self._sent_total(history, log, tau - self._lead)[self._lead_mask]
             acc += u
         return acc / samples
 
@@ -481,7 +510,7 @@ class EventTriggeredNmpc(LeafSystem):
             fire, cause = should_trigger(k, s.plan_step, N_steps, x_meas, x_pred, self._trigger)
             if not fire:
                 state.get_mutable_abstract_state(self._state_index).set_value(
-                    dataclasses.replace(self._with_correction(s, x_meas, x_pred), checks=s.checks + 1))
+                    dataclasses.replace(self._with_correction(s, t, x_meas, x_pred), checks=s.checks + 1))
                 return
             if has_plan:
                 m_stages = _steps(m * self._period, s.plan.dt)
@@ -496,11 +525,12 @@ class EventTriggeredNmpc(LeafSystem):
         kwargs = {}
         hist = s.history
         if self._pass_u_prev:  # what the payload received over the last step
-            kwargs["u_prev"] = self._received(hist, t - self._dt, t)
+            kwargs["u_prev"] = self._received(hist, s.correction_log, t - self._dt, t)
         if self._lag is not None:
             kwargs["lag_state"] = s.lag_state
         if self._n_committed:  # what it receives over the next stages, already sent
-            kwargs["u_committed"] = np.array([self._received(hist, t + i * self._dt, t + (i + 1) * self._dt)
+            kwargs["u_committed"] = np.array([self._received(hist, s.correction_log, t + i * self._dt,
+                                                             t + (i + 1) * self._dt)
                                               for i in range(self._n_committed)])
         plan = self._nmpc.solve(t, x_meas, horizon=horizon, **kwargs)
         wall = time.perf_counter() - wall0
@@ -529,17 +559,33 @@ class EventTriggeredNmpc(LeafSystem):
         else:  # the previous plan stays in use, and so does the feedback about it
             changes = dict(failures=s.failures + 1)
             if has_plan:
-                s = self._with_correction(s, x_meas, x_pred)
+                s = self._with_correction(s, t, x_meas, x_pred)
         changes.update(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
         state.get_mutable_abstract_state(self._state_index).set_value(dataclasses.replace(s, **changes))
 
-    def _with_correction(self, s: NmpcRunState, x_meas: np.ndarray, x_pred: np.ndarray) -> NmpcRunState:
+    def _with_correction(self, s: NmpcRunState, t_now: float, x_meas: np.ndarray, x_pred: np.ndarray) -> NmpcRunState:
         """``s`` with the ancillary correction to hold from now (unchanged without the feedback)."""
         if self._ancillary is None:
             return s
-        fb = self._ancillary.correction(x_meas, x_pred, s.lag_state, s.plan_lag_state)
+        if self._lag is not None:
+            fb = self._ancillary.correction(x_meas, x_pred, lag_state=s.lag_state, plan_lag_state=s.plan_lag_state)
+        else:  # the corrections sent since the plan's solve, newest first (older ones it knows of)
+            past = np.zeros((self._ancillary.n_past, 2))
+            for i in range(self._ancillary.n_past):
+                ti = t_now - (i + 1) * self._period
+                if ti >= s.plan.t0 - 1e-9:
+                    fb_i = self._correction_at(s.correction_log, ti)
+                    if fb_i is not None:
+                        past[i] = fb_i[:2]
+            fb = self._ancillary.correction(x_meas, x_pred, past=past)
+        # Scaled down where the commanded cable forces would leave the NMPC's tension bounds.
+        fb, scale = self._ancillary.limited(fb, self._sent_input(s.plan, t_now), quat_to_rot(x_meas[3:7]),
+                                            self._alloc, self._scenario.nmpc.tension_min,
+                                            self._scenario.nmpc.tension_max)
         fb.flags.writeable = False
-        return dataclasses.replace(s, feedback=fb, corrections=s.corrections + 1,
+        log = (s.correction_log + ((t_now, fb),))[-(self._ancillary.n_past + 3):]
+        return dataclasses.replace(s, feedback=fb, correction_log=log, corrections=s.corrections + 1,
+                                   corrections_limited=s.corrections_limited + (scale < 1.0),
                                    correction_max_n=max(s.correction_max_n, float(np.linalg.norm(fb[:3]))))
 
     def _idle_input(self) -> np.ndarray:
@@ -585,7 +631,8 @@ class EventTriggeredNmpc(LeafSystem):
             * ``trigger_checks``: trigger evaluations (update events);
             * ``ancillary_corrections``, ``ancillary_max_correction_n``: checks that
               set an ancillary correction and its largest ``|ΔF|`` (N), 0 without
-              the feedback;
+              the feedback; ``ancillary_limited``: corrections scaled down for the
+              tension bounds;
             * ``mode``, ``period_s``, ``max_horizon``, ``min_horizon``.
         """
         s = self.get_run_state(context)
@@ -598,6 +645,7 @@ class EventTriggeredNmpc(LeafSystem):
             "trigger_checks": s.checks,
             "ancillary_corrections": s.corrections,
             "ancillary_max_correction_n": s.correction_max_n,
+            "ancillary_limited": s.corrections_limited,
             "mode": self._mode,
             "period_s": self._period,
             "max_horizon": self._max_horizon,

@@ -158,6 +158,7 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
         "trigger_checks": 0,
         "ancillary_corrections": 0,
         "ancillary_max_correction_n": 0.0,
+        "ancillary_limited": 0,
         "min_inter_robot_distance_m": float(dist.min()) if dist.size else None,
         "min_obstacle_clearance_m": clearance,
         "obstacle_collision": (clearance < 0.0) if clearance is not None else None,

@@ -239,9 +239,9 @@ class TriggerParams:
     period: float = 0.0  # h; 0 means h = nmpc.dt
     # Ancillary feedback between solves (drake_etnmpc/ancillary.py; opt-in, not the paper's
     # open-loop scheme): the plan's input plus a discrete-LQR correction of the payload's
-    # translational deviation from the plan, held over each trigger period. Needs the
-    # cable-lag model. q_scale multiplies the NMPC's q_position/q_velocity in the LQR
-    # (1: the NMPC's own weights; 3 measured best, 10 amplified sensor noise).
+    # translational deviation from the plan, held over each trigger period, for the input
+    # delay or the cable-lag model. q_scale multiplies the NMPC's q_position/q_velocity in
+    # the LQR (1: the NMPC's own weights; 3 measured best, 10 amplified sensor noise).
     ancillary: bool = False
     ancillary_q_scale: float = 3.0
 
@@ -917,10 +917,6 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
                       for o in full.get("obstacles", []))
     faults = _fault_sections(full, system, section)
     trigger = section(TriggerParams, "trigger", trigger_vals)
-    if trigger.ancillary and nmpc.cable_lag_wn <= 0.0:
-        raise ScenarioError("[trigger] ancillary = true: needs the cable-lag model ([nmpc] cable_lag_wn > 0 "
-                            "and input_delay = 0); with the pure input delay the feedback arrives L late "
-                            "and destabilised the loop")
     if trigger.ancillary and faults["comm"].active:
         raise ScenarioError("[trigger] ancillary = true: not with [comm] (the channel carries plans; the "
                             "feedback is added at the NMPC's outputs, which the team does not receive)")

@@ -155,6 +155,7 @@ def simulate(
             trigger_checks=int(stats.get("trigger_checks", 0)),
             ancillary_corrections=int(stats.get("ancillary_corrections", 0)),
             ancillary_max_correction_n=float(stats.get("ancillary_max_correction_n", 0.0)),
+            ancillary_limited=int(stats.get("ancillary_limited", 0)),
             trigger_causes={c: int(np.sum(traj["solve_cause"] == c)) for c in ("first", "forced", "threshold", "periodic")},
             injected_solver_failures=int(sum(1 for s in solves if not s["success"] and (
                 str(s["status"]).startswith("injected failure") or str(s["status"]).startswith("time limit")))),

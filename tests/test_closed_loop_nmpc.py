@@ -12,7 +12,9 @@ assertions.
   the periodic one; presets ordered loose < medium < tight in solves (the paper's 25, 33, 49).
   With the paper's open-loop scheme (paper-circle) loose and medium miss the 1.25x (strict
   xfails); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
-  ancillary feedback between solves, drake_etnmpc/ancillary.py), where all three meet it.
+  ancillary feedback between solves, drake_etnmpc/ancillary.py), where all three meet it, and
+  on paper-circle with only the feedback (input-delay model), where medium and tight meet it
+  and loose does not (strict xfail).
 * Input-to-state stability (default preset, on paper-circle and paper-circle-ancillary): a
   disturbance force on the payload through the
   diagram's exported ``payload_disturbance`` input, constant and a seeded random piecewise
@@ -29,7 +31,7 @@ import pytest
 
 from drake_etnmpc import build_diagram, load_scenario, simulate
 from drake_etnmpc.diagram import diagram_loggers, payload_controller_of
-from drake_etnmpc.scenario import TRIGGER_PRESETS
+from drake_etnmpc.scenario import TRIGGER_PRESETS, scenario_from_dict
 from drake_etnmpc.simulation import make_simulator
 
 DURATION = 15.0
@@ -67,6 +69,16 @@ def ancillary():
     for preset in PRESETS:
         out[preset] = simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
     return out
+
+
+@pytest.fixture(scope="module")
+def ancillary_delay():
+    """The three presets on paper-circle with only ``[trigger] ancillary = true`` (the default
+    input-delay model). The periodic run is the nominal one: every check solves, so the
+    feedback never acts in it."""
+    scen = scenario_from_dict({"trigger": {"ancillary": True}})
+    return {preset: simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
+            for preset in PRESETS}
 
 
 def _check_nominal(s):
@@ -120,6 +132,23 @@ def test_with_ancillary_feedback_every_run_tracks_on_the_cable_plant(ancillary, 
 @pytest.mark.parametrize("preset", PRESETS)
 def test_with_ancillary_feedback_a_third_of_the_solves_track_like_periodic(ancillary, preset):
     test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(ancillary, preset)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_with_ancillary_feedback_the_delay_model_tracks(ancillary_delay, preset):
+    s = ancillary_delay[preset]
+    _check_nominal(s)
+    assert s["ancillary_corrections"] > 0
+
+
+@pytest.mark.parametrize("preset", [
+    pytest.param("loose", marks=pytest.mark.xfail(
+        strict=True, reason="slower start transient (2-3 s: 2.2 mm, the plan's own error): 0.62 mm = 2.2x")),
+    "medium", "tight",
+])
+def test_with_ancillary_feedback_the_delay_model_needs_a_third_of_the_solves(ancillary_delay, nominal, preset):
+    runs = dict(ancillary_delay, periodic=nominal["periodic"])
+    test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(runs, preset)
 
 
 @pytest.mark.parametrize("runs", ["nominal", "ancillary"])
