@@ -86,7 +86,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
-from .nmpc import P_IDX, V_IDX
+from .plant import P_SLICE, V_SLICE
 
 if TYPE_CHECKING:
     from .nmpc import CableLag
@@ -212,7 +212,7 @@ class AncillaryFeedback:
                 None: all zero.
         """
         e = np.asarray(x_meas, dtype=float) - np.asarray(x_pred, dtype=float)
-        ep, ev = e[P_IDX], e[V_IDX]
+        ep, ev = e[P_SLICE], e[V_SLICE]
         if self.lag is not None:
             extra = (np.asarray(lag_state, dtype=float) - np.asarray(plan_lag_state, dtype=float)
                      ).reshape(self.lag.n, 2)

@@ -59,6 +59,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from .plant import RIGID_BODY_STATE_SIZE
 from .reference import make_reference
 from .rotations import quat_to_rot
 from .scenario import Scenario
@@ -70,7 +71,7 @@ if TYPE_CHECKING:  # the Plan / PayloadNmpc interface of docs/INTERFACES.md
 __all__ = ["EventTriggeredNmpc", "SolveRecord", "NmpcRunState", "LeadPlan", "MODES"]
 
 MODES = ("event", "periodic")
-STATE_SIZE = 13
+STATE_SIZE = RIGID_BODY_STATE_SIZE  # the payload state [p, q, v, Ω] (DESIGN.md 3.1)
 WRENCH_SIZE = 6
 # Tolerance (in steps) for converting times to step counts: sample times such
 # as 0.30000000000000004 must count as step 3.

@@ -214,6 +214,7 @@ from pydrake.solvers import (
 )
 
 from .allocation import allocation_matrices
+from .plant import P_SLICE, Q_SLICE, RIGID_BODY_STATE_SIZE, V_SLICE, W_SLICE
 from .reference import make_reference
 from .rotations import cross, quat_derivative, quat_normalize
 from .scenario import NmpcParams, Scenario
@@ -222,11 +223,8 @@ __all__ = ["Plan", "PayloadNmpc", "SOLVERS", "wrench_reference"]
 
 SOLVERS = ("snopt", "ipopt", "osqp")
 
-NX = 13
-P_IDX = slice(0, 3)
-Q_IDX = slice(3, 7)
-V_IDX = slice(7, 10)
-W_IDX = slice(10, 13)
+# The payload state layout [p, q, v, Ω] (DESIGN.md 3.1), the plant's.
+NX, P_IDX, Q_IDX, V_IDX, W_IDX = RIGID_BODY_STATE_SIZE, P_SLICE, Q_SLICE, V_SLICE, W_SLICE
 # Rotational sub-state [q, Ω] inside X.
 ROT_COLS = np.r_[3:7, 10:13]
 

@@ -177,6 +177,14 @@ def _leaf(scen, mode="event"):
     return sys, sim, ctx
 
 
+def _off_plan(sys, ctx, plan, t, axis, offset):
+    """Fix the measured payload state to the plan's prediction at ``t`` moved by ``offset``."""
+    x = np.array(plan.state_at(t))
+    x[axis] += offset
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    return x
+
+
 def test_between_solves_the_output_is_the_plan_plus_the_held_correction(scen):
     sys, sim, ctx = _leaf(scen)
     sim.AdvanceTo(0.05)  # the first solve, at t = 0
@@ -187,9 +195,7 @@ def test_between_solves_the_output_is_the_plan_plus_the_held_correction(scen):
     np.testing.assert_array_equal(wrench.Eval(ctx), plan.input_at(0.05)[:6])  # nothing to correct yet
     # The payload 0.5 mm off the plan along x at the check of t = 0.1 (m = 1 < σ: no solve;
     # then below the threshold α|ξ| + β > β = 2 mm).
-    x = np.array(plan.state_at(0.1))
-    x[0] += 5e-4
-    sys.get_payload_state_input_port().FixValue(ctx, x)
+    x = _off_plan(sys, ctx, plan, 0.1, 0, 5e-4)
     sim.AdvanceTo(0.15)
     s = sys.get_run_state(ctx)
     assert s.solves == 1
@@ -202,9 +208,7 @@ def test_between_solves_the_output_is_the_plan_plus_the_held_correction(scen):
     ctx.SetTime(0.15)
     # At the next check the lag state under what was sent differs from the plan's by the lag
     # response to the held correction alone (the lag model is linear).
-    x = np.array(plan.state_at(0.2))
-    x[0] += 5e-4
-    sys.get_payload_state_input_port().FixValue(ctx, x)
+    _off_plan(sys, ctx, plan, 0.2, 0, 5e-4)
     sim.AdvanceTo(0.25)
     s = sys.get_run_state(ctx)
     assert s.solves == 1
@@ -212,9 +216,7 @@ def test_between_solves_the_output_is_the_plan_plus_the_held_correction(scen):
     np.testing.assert_allclose(s.lag_state - s.plan_lag_state,
                                lag.propagate(np.zeros(lag.size), expected[:2], sys.period), rtol=0, atol=1e-12)
     # A new plan clears the correction: push the payload far off so that the threshold fires.
-    x = np.array(plan.state_at(0.3))
-    x[0] += 0.2
-    sys.get_payload_state_input_port().FixValue(ctx, x)
+    _off_plan(sys, ctx, plan, 0.3, 0, 0.2)
     sim.AdvanceTo(0.35)
     s = sys.get_run_state(ctx)
     assert s.solves == 2 and s.feedback is None
@@ -248,9 +250,7 @@ def test_delay_model_the_solve_receives_the_corrections_in_flight():
     fb = AncillaryFeedback(scen.system.payload_mass, scen.nmpc, h, scen.trigger.ancillary_q_scale, delay=L)
     sent = {}
     for t in (0.1, 0.2, 0.3):  # the payload 0.5 mm off the plan along y: below the threshold
-        x = np.array(plan.state_at(t))
-        x[1] += 5e-4
-        port.FixValue(ctx, x)
+        x = _off_plan(sys, ctx, plan, t, 1, 5e-4)
         sim.AdvanceTo(t + 0.05)
         s = sys.get_run_state(ctx)
         assert s.solves == 1
@@ -267,9 +267,7 @@ def test_delay_model_the_solve_receives_the_corrections_in_flight():
     assert sent[0.2][1] != sent[0.1][1]  # the one in flight changed the next one
     # A solve at 0.4 (pushed far off): its first committed stage [0.4, 0.5) is what was sent over
     # [0.17, 0.27): 30 % of the correction held from 0.1 and 70 % of the one from 0.2.
-    x = np.array(plan.state_at(0.4))
-    x[1] += 0.2
-    port.FixValue(ctx, x)
+    _off_plan(sys, ctx, plan, 0.4, 1, 0.2)
     sim.AdvanceTo(0.45)
     t, kw = calls[-1]
     assert t == pytest.approx(0.4) and len(calls) == 2

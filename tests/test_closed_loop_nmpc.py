@@ -52,23 +52,23 @@ def circle():
     return load_scenario("paper-circle")
 
 
+def _runs(scen, periodic=True):
+    """15 s summaries: the periodic baseline (unless ``periodic`` is False) and the three presets."""
+    out = {"periodic": simulate(scen, "periodic-nmpc", DURATION, solver=SOLVER).summary} if periodic else {}
+    for preset in PRESETS:
+        out[preset] = simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
+    return out
+
+
 @pytest.fixture(scope="module")
 def nominal(circle):
-    """15 s runs: the periodic baseline and the three trigger presets."""
-    out = {"periodic": simulate(circle, "periodic-nmpc", DURATION, solver=SOLVER).summary}
-    for preset in PRESETS:
-        out[preset] = simulate(circle, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
-    return out
+    return _runs(circle)
 
 
 @pytest.fixture(scope="module")
 def ancillary():
     """The same four runs on paper-circle-ancillary."""
-    scen = load_scenario("paper-circle-ancillary")
-    out = {"periodic": simulate(scen, "periodic-nmpc", DURATION, solver=SOLVER).summary}
-    for preset in PRESETS:
-        out[preset] = simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
-    return out
+    return _runs(load_scenario("paper-circle-ancillary"))
 
 
 @pytest.fixture(scope="module")
@@ -76,9 +76,7 @@ def ancillary_delay():
     """The three presets on paper-circle with only ``[trigger] ancillary = true`` (the default
     input-delay model). The periodic run is the nominal one: every check solves, so the
     feedback never acts in it."""
-    scen = scenario_from_dict({"trigger": {"ancillary": True}})
-    return {preset: simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
-            for preset in PRESETS}
+    return _runs(scenario_from_dict({"trigger": {"ancillary": True}}), periodic=False)
 
 
 def _check_nominal(s):
