@@ -87,6 +87,8 @@ def _make_parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--controller", choices=CONTROLLERS, default="etnmpc")
     s.add_argument("--trigger", choices=TRIGGERS, help="trigger condition preset (etnmpc)")
+    s.add_argument("--ancillary", action="store_const", const=True, default=None,
+                   help="ancillary feedback between solves ([trigger] ancillary; see drake_etnmpc/ancillary.py)")
     s.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds")
     s.add_argument("--no-replay", dest="replay", action="store_false",
                    help="do not write the 3-D Meshcat replay (replay.html)")
@@ -94,6 +96,8 @@ def _make_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="periodic NMPC, the three trigger conditions and the geometric baseline")
     common(c, "out/compare")
     c.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds")
+    c.add_argument("--ancillary", action="store_const", const=True, default=None,
+                   help="ancillary feedback between solves for the event-triggered runs")
 
     d = sub.add_parser("diagram", help="Graphviz of the whole diagram")
     d.add_argument("--scenario", default="paper-circle")
@@ -180,7 +184,7 @@ def cmd_simulate(args) -> int:
     from .simulation import prepare_scenario, simulate
 
     out = _check_out_dir(args.out)
-    scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger)
+    scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger, ancillary=args.ancillary)
     if args.controller != "geometric":
         _check_solver(args.solver, scenario)
     result = simulate(scenario, args.controller, args.duration, progress=not args.quiet)
@@ -211,7 +215,7 @@ def cmd_compare(args) -> int:
     out = _check_out_dir(args.out)
     from .simulation import prepare_scenario
 
-    scenario = prepare_scenario(args.scenario, solver=args.solver)
+    scenario = prepare_scenario(args.scenario, solver=args.solver, ancillary=args.ancillary)
     _check_solver(args.solver, scenario)
     table = run_compare(scenario, out, duration=args.duration, progress=not args.quiet)
     print(table)

@@ -22,8 +22,9 @@ from .scenario import Scenario, ScenarioError, load_scenario
 __all__ = ["simulate", "prepare_scenario", "make_simulator"]
 
 
-def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, trigger: str | None = None) -> Scenario:
-    """The scenario with ``--solver`` / ``--trigger`` overrides applied."""
+def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, trigger: str | None = None,
+                     ancillary: bool | None = None) -> Scenario:
+    """The scenario with ``--solver`` / ``--trigger`` / ``--ancillary`` overrides applied."""
     import dataclasses
 
     if isinstance(scenario, str):
@@ -34,6 +35,11 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
         scenario = scenario.replace(nmpc=dataclasses.replace(scenario.nmpc, solver=solver))
     if trigger is not None:
         scenario = scenario.replace(trigger=scenario.trigger.with_preset(trigger))
+    if ancillary is not None:
+        if ancillary and scenario.comm.active:
+            raise ScenarioError("--ancillary: not with [comm] (the channel carries plans; the feedback is "
+                                "added at the NMPC's outputs, which the team does not receive)")
+        scenario = scenario.replace(trigger=dataclasses.replace(scenario.trigger, ancillary=bool(ancillary)))
     return scenario
 
 
@@ -64,6 +70,7 @@ def simulate(
     *,
     solver: str | None = None,
     trigger: str | None = None,
+    ancillary: bool | None = None,
     progress: bool = False,
     log_period: float = 1.0 / 64.0,
     nmpc=None,
@@ -76,6 +83,8 @@ def simulate(
         duration: simulated time (s); default the scenario's ``[simulation] duration``.
         solver: NMPC solver override (``snopt``, ``ipopt``, ``osqp``).
         trigger: trigger preset override (``loose``, ``medium``, ``tight``).
+        ancillary: override of ``[trigger] ancillary`` (the ancillary feedback between
+            solves, :mod:`drake_etnmpc.ancillary`).
         progress: show a progress bar on stderr.
         log_period: logger sample period (s); a multiple of the controllers'
             period, so logging adds no integration steps.
@@ -84,7 +93,7 @@ def simulate(
     Returns:
         :class:`~drake_etnmpc.results.SimulationResult`.
     """
-    scenario = prepare_scenario(scenario, solver=solver, trigger=trigger)
+    scenario = prepare_scenario(scenario, solver=solver, trigger=trigger, ancillary=ancillary)
     if duration is None:
         duration = scenario.simulation.duration
     if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):

@@ -285,3 +285,18 @@ def test_ctrl_c_during_a_dask_sweep_writes_the_finished_runs(tmp_path):
     doc = json.loads((out / "sweep.json").read_text())
     assert doc["completed"] is False and 2 <= doc["runs"] < 60 and doc["runs_planned"] == 60
     assert doc["crashes"] == 0
+
+
+def test_ancillary_flag_turns_the_feedback_on(tmp_path):
+    out = tmp_path / "o"
+    rc, stdout, err = run("simulate", "--ancillary", "--solver", "osqp", "--duration", "1.5", "--no-replay",
+                          "--quiet", "--out", str(out))
+    assert rc == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["trigger"]["ancillary"] is True and s["ancillary_corrections"] > 0
+    assert s["ancillary_corrections"] == s["trigger_checks"] - s["nmpc_solves"]
+
+
+def test_ancillary_flag_is_refused_with_a_radio_link(tmp_path):
+    rc, out, err = run("simulate", "--scenario", "comm-loss", "--ancillary", "--out", str(tmp_path / "o"))
+    assert_one_line_error(rc, err, "--ancillary", "[comm]")
