@@ -72,12 +72,12 @@ every gain helped (medium 104 -> 83 mm and 68 -> 48 mm at 3). Hence the
 default ``q_scale = 3``.
 
 Not a cure for aggressive manoeuvres. On ``obstacle`` (OSQP, 15 s) every
-event-triggered run, with or without the feedback, slackens a cable for a
-moment during the avoidance (the periodic NMPC does not). With the delay model
-the feedback raised the loose run's obstacle clearance from −0.9 cm (3 failed
-solves) to +5.0 cm and medium's went from 6.5 to 2.6 cm; with the lag model
-the ET medium run lost track (119 failed solves), and the lag model alone
-fails solves there too.
+event-triggered run without the feedback lets a cable go slack for a moment
+during the avoidance (the periodic NMPC does not); with it and the delay
+model loose still does, medium and tight do not. The loose run's obstacle
+clearance rose from −0.9 cm (3 failed solves) to +5.0 cm and medium's fell
+from 6.5 to 2.6 cm; with the lag model the ET medium run lost track (119
+failed solves), and the lag model alone fails solves there too.
 """
 from __future__ import annotations
 
