@@ -71,13 +71,13 @@ feedback) and 3 did not (12.5 mm); on ``wind-gust`` and ``mass-change``
 every gain helped (medium 104 -> 83 mm and 68 -> 48 mm at 3). Hence the
 default ``q_scale = 3``.
 
-Not a cure for aggressive manoeuvres. On ``obstacle`` (OSQP, 15 s) every
-event-triggered run without the feedback lets a cable go slack for a moment
-during the avoidance (the periodic NMPC does not); with it and the delay
-model loose still does, medium and tight do not. The loose run's obstacle
-clearance rose from −0.9 cm (3 failed solves) to +5.0 cm and medium's fell
-from 6.5 to 2.6 cm; with the lag model the ET medium run lost track (119
-failed solves), and the lag model alone fails solves there too.
+On ``obstacle`` (OSQP, 6 s) every event-triggered run without the feedback
+keeps slackening cables from the avoidance on (84-161 slack events; the
+periodic NMPC none); with it and the delay model medium and tight stay taut
+and clear of the cylinder (2.6 and 6.8 cm), loose is clear (5.0 cm, against
+−0.9 cm and 3 failed solves without) but still slackens. With the lag model
+the ET medium run lost track (119 failed solves, 15 s), and the lag model
+alone fails solves there too.
 """
 from __future__ import annotations
 

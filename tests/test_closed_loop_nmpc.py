@@ -264,3 +264,45 @@ def test_iss_error_returns_to_the_undisturbed_band(iss, kind):
         outside = (t >= T_OFF) & (e > band)
         back = float(t[outside].max()) - T_OFF if outside.any() else 0.0
         assert back <= RECOVERY_S, (kind, f, back)
+
+
+# --------------------------------------------------------------------------- obstacle
+
+OBSTACLE_S = 6.0  # the cylinder is passed at 3.5-5.5 s
+
+
+@pytest.fixture(scope="module")
+def obstacle_runs():
+    """6 s of the obstacle scenario (a cylinder on the circle) on the full cable plant: the
+    periodic NMPC, the presets, and the presets with the ancillary feedback."""
+    scen = load_scenario("obstacle")
+    out = {"periodic": simulate(scen, "periodic-nmpc", OBSTACLE_S, solver=SOLVER).summary}
+    for preset in PRESETS:
+        out[preset] = simulate(scen, "etnmpc", OBSTACLE_S, solver=SOLVER, trigger=preset).summary
+        out[preset + "+ancillary"] = simulate(scen, "etnmpc", OBSTACLE_S, solver=SOLVER, trigger=preset,
+                                              ancillary=True).summary
+    return out
+
+
+def _clear_and_taut(s):
+    assert s["completed"] and s["nmpc_failures"] == 0, (s["stopped_because"], s["nmpc_failures"])
+    assert s["min_obstacle_clearance_m"] > 0.0, s["min_obstacle_clearance_m"]  # payload CoM and every quad
+    assert s["slack_events"] == 0 and s["min_cable_tension_n"] > 0.0, (s["slack_events"], s["min_cable_tension_n"])
+
+
+def _xfail(run, why):
+    return pytest.param(run, marks=pytest.mark.xfail(strict=True, reason=why))
+
+
+@pytest.mark.parametrize("run", [
+    "periodic",
+    # Measured (OSQP): from the avoidance on the cables go slack and taut again and again.
+    _xfail("loose", "3 failed solves, a quadrotor 0.9 cm inside the cylinder, 84 slack events"),
+    _xfail("medium", "clear by 6.5 cm, but 161 slack events from 3.5 s on"),
+    _xfail("tight", "clear by 4.8 cm, but 148 slack events"),
+    _xfail("loose+ancillary", "clear by 5.0 cm, but 145 slack events"),
+    "medium+ancillary",  # measured: clear by 2.6 cm, smallest tension 0.02 N
+    "tight+ancillary",  # measured: clear by 6.8 cm, smallest tension 0.15 N
+])
+def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
+    _clear_and_taut(obstacle_runs[run])
