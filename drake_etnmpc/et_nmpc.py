@@ -41,8 +41,9 @@ and each correction knows of those sent since the plan's solve), under the
 lag model the lag state is propagated from the input sent, correction
 included, next to the lag state under the plan alone (the plan's own
 prediction of the cables), whose difference is part of the deviation. A new
-plan clears the correction. In periodic mode every check solves, so the
-correction never acts. ``[comm]`` is refused with it (the channel carries
+plan clears the correction; after a failed solve the correction about the
+plan kept goes on. In periodic mode every check solves, so the correction
+acts only after a failed solve. ``[comm]`` is refused with it (the channel carries
 plans only).
 """
 from __future__ import annotations
@@ -341,9 +342,8 @@ class EventTriggeredNmpc(LeafSystem):
             if self._lead and not (self._lead_mask[0] and self._lead_mask[1] and not self._lead_mask[2]):
                 raise ValueError("[trigger] ancillary = true: the NMPC's delayed channels must be F_x and "
                                  "F_y, not F_z")
-            from .ancillary import AncillaryFeedback
-
             from .allocation import allocation_matrices
+            from .ancillary import AncillaryFeedback
 
             self._ancillary = AncillaryFeedback(scenario.system.payload_mass, scenario.nmpc, self._period,
                                                 scenario.trigger.ancillary_q_scale, lag=self._lag,
