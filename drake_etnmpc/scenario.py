@@ -74,6 +74,7 @@ __all__ = [
     "ThrustLossParams",
     "NoiseParams",
     "CommParams",
+    "check_ancillary_allowed",
     "SolverFaultParams",
     "MismatchParams",
     "FAULT_SECTIONS",
@@ -917,9 +918,8 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
                       for o in full.get("obstacles", []))
     faults = _fault_sections(full, system, section)
     trigger = section(TriggerParams, "trigger", trigger_vals)
-    if trigger.ancillary and faults["comm"].active:
-        raise ScenarioError("[trigger] ancillary = true: not with [comm] (the channel carries plans; the "
-                            "feedback is added at the NMPC's outputs, which the team does not receive)")
+    if trigger.ancillary:
+        check_ancillary_allowed(faults["comm"], "[trigger] ancillary = true")
     return Scenario(
         name=full.get("name", "custom"),
         description=full.get("description", ""),
@@ -935,6 +935,14 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         raw=clean,
         **faults,
     )
+
+
+def check_ancillary_allowed(comm: "CommParams", where: str) -> None:
+    """Refuse the ancillary feedback (``[trigger] ancillary``) with an active ``[comm]``; ``where``
+    names the setting in the message."""
+    if comm.active:
+        raise ScenarioError(f"{where}: not with [comm] (the channel carries plans; the feedback is "
+                            "added at the NMPC's outputs, which the team does not receive)")
 
 
 def _fault_sections(full: dict, system: SystemParams, section) -> dict:

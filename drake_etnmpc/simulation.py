@@ -17,7 +17,7 @@ from pydrake.systems.analysis import Simulator
 
 from .diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
 from .results import SimulationResult, compute_summary
-from .scenario import Scenario, ScenarioError, load_scenario
+from .scenario import Scenario, ScenarioError, check_ancillary_allowed, load_scenario
 
 __all__ = ["simulate", "prepare_scenario", "make_simulator"]
 
@@ -36,9 +36,8 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
     if trigger is not None:
         scenario = scenario.replace(trigger=scenario.trigger.with_preset(trigger))
     if ancillary is not None:
-        if ancillary and scenario.comm.active:
-            raise ScenarioError("--ancillary: not with [comm] (the channel carries plans; the feedback is "
-                                "added at the NMPC's outputs, which the team does not receive)")
+        if ancillary:
+            check_ancillary_allowed(scenario.comm, "--ancillary")
         scenario = scenario.replace(trigger=dataclasses.replace(scenario.trigger, ancillary=bool(ancillary)))
     return scenario
 

@@ -52,11 +52,12 @@ def circle():
     return load_scenario("paper-circle")
 
 
-def _runs(scen, periodic=True):
-    """15 s summaries: the periodic baseline (unless ``periodic`` is False) and the three presets."""
-    out = {"periodic": simulate(scen, "periodic-nmpc", DURATION, solver=SOLVER).summary} if periodic else {}
+def _runs(scen, periodic=True, duration=DURATION, suffix="", **kw):
+    """Summaries (15 s by default): the periodic baseline (unless ``periodic`` is False) and the
+    three presets, keyed by preset + ``suffix``; ``kw`` goes to every ``simulate``."""
+    out = {"periodic": simulate(scen, "periodic-nmpc", duration, solver=SOLVER, **kw).summary} if periodic else {}
     for preset in PRESETS:
-        out[preset] = simulate(scen, "etnmpc", DURATION, solver=SOLVER, trigger=preset).summary
+        out[preset + suffix] = simulate(scen, "etnmpc", duration, solver=SOLVER, trigger=preset, **kw).summary
     return out
 
 
@@ -276,11 +277,8 @@ def obstacle_runs():
     """6 s of the obstacle scenario (a cylinder on the circle) on the full cable plant: the
     periodic NMPC, the presets, and the presets with the ancillary feedback."""
     scen = load_scenario("obstacle")
-    out = {"periodic": simulate(scen, "periodic-nmpc", OBSTACLE_S, solver=SOLVER).summary}
-    for preset in PRESETS:
-        out[preset] = simulate(scen, "etnmpc", OBSTACLE_S, solver=SOLVER, trigger=preset).summary
-        out[preset + "+ancillary"] = simulate(scen, "etnmpc", OBSTACLE_S, solver=SOLVER, trigger=preset,
-                                              ancillary=True).summary
+    out = _runs(scen, duration=OBSTACLE_S)
+    out.update(_runs(scen, periodic=False, duration=OBSTACLE_S, suffix="+ancillary", ancillary=True))
     return out
 
 
