@@ -191,7 +191,9 @@ class NmpcParams:
     r_lambda: float = 0.05
     # Input-rate weights on |U_k - U_(k-1)|^2 (U_(-1): the input applied before the solve);
     # see nmpc.py, "Input rate". Off: with the input delay compensated they only slowed the
-    # convergence (periodic RMSE 0.6 -> 0.8 / 1.5 mm at r_force_rate 20 / 100).
+    # convergence (periodic RMSE 0.6 -> 0.8 / 1.5 mm at r_force_rate 20 / 100). The built-in
+    # obstacle scenario sets r_lambda_rate = 3000: next to an obstacle the real-time
+    # iterations made λ jump from stage to stage and the cables chattered (obstacle.toml).
     r_force_rate: float = 0.0
     r_moment_rate: float = 0.0
     r_lambda_rate: float = 0.0

@@ -23,6 +23,10 @@ assertions.
   error over the last 2 s of the disturbance) grows strictly with the magnitude, and within
   ``RECOVERY_S`` after the disturbance stops the error is back inside the undisturbed band
   (the largest error of the undisturbed run after 2 s) for good.
+* Obstacle (6 s, a cylinder on the circle): no failed solve, the payload and every quadrotor
+  clear of the cylinder, every cable taut, for the periodic NMPC and every preset with OSQP
+  (with and without the feedback), and with SNOPT for the periodic NMPC and tight; SNOPT's
+  loose and medium hit the cylinder (strict xfails).
 """
 from __future__ import annotations
 
@@ -274,11 +278,18 @@ OBSTACLE_S = 6.0  # the cylinder is passed at 3.5-5.5 s
 
 @pytest.fixture(scope="module")
 def obstacle_runs():
-    """6 s of the obstacle scenario (a cylinder on the circle) on the full cable plant: the
-    periodic NMPC, the presets, and the presets with the ancillary feedback."""
+    """6 s of the obstacle scenario (a cylinder on the circle, ``[nmpc] r_lambda_rate = 3000``)
+    on the full cable plant: the periodic NMPC, the presets, and the presets with the ancillary
+    feedback (OSQP); the periodic NMPC with horizon 19 (a perturbation that made the cables
+    chatter without the λ rate weight); and the periodic NMPC and the presets with SNOPT."""
     scen = load_scenario("obstacle")
     out = _runs(scen, duration=OBSTACLE_S)
     out.update(_runs(scen, periodic=False, duration=OBSTACLE_S, suffix="+ancillary", ancillary=True))
+    h19 = scenario_from_dict({**scen.to_dict(), "nmpc": {**scen.to_dict()["nmpc"], "horizon": 19}})
+    out["periodic-h19"] = simulate(h19, "periodic-nmpc", OBSTACLE_S, solver=SOLVER).summary
+    out["periodic-snopt"] = simulate(scen, "periodic-nmpc", OBSTACLE_S, solver="snopt").summary
+    for preset in PRESETS:
+        out[preset + "-snopt"] = simulate(scen, "etnmpc", OBSTACLE_S, solver="snopt", trigger=preset).summary
     return out
 
 
@@ -293,14 +304,18 @@ def _xfail(run, why):
 
 
 @pytest.mark.parametrize("run", [
-    "periodic",
-    # Measured (OSQP): from the avoidance on the cables go slack and taut again and again.
-    _xfail("loose", "3 failed solves, a quadrotor 0.9 cm inside the cylinder, 84 slack events"),
-    _xfail("medium", "clear by 6.5 cm, but 161 slack events from 3.5 s on"),
-    _xfail("tight", "clear by 4.8 cm, but 148 slack events"),
-    _xfail("loose+ancillary", "clear by 5.0 cm, but 145 slack events"),
-    "medium+ancillary",  # measured: clear by 2.6 cm, smallest tension 0.02 N
-    "tight+ancillary",  # measured: clear by 6.8 cm, smallest tension 0.15 N
+    # Measured (OSQP): clear by 9.0 / 5.1 / 7.3 / 8.9 cm, smallest tension 0.29 / 0.05 / 0.07 / 0.31 N;
+    # without the λ rate weight the three presets slackened (84-161 slack events), loose also
+    # failed 3 solves and put a quadrotor 0.9 cm inside the cylinder.
+    "periodic", "loose", "medium", "tight",
+    "periodic-h19",  # clear by 8.9 cm, 0.21 N; without the λ rate weight: 145 slack events
+    # Measured: clear by 3.8 / 8.1 / 8.6 cm, smallest tension 0.06 / 0.06 / 0.04 N.
+    "loose+ancillary", "medium+ancillary", "tight+ancillary",
+    "periodic-snopt", "tight-snopt",  # clear by 9.2 / 9.1 cm, 0.18 / 0.10 N
+    # Measured (SNOPT): the long open-loop windows, not λ chatter (they fail the same way without
+    # the λ rate weight: 12.6 / 1.9 cm inside).
+    _xfail("loose-snopt", "a quadrotor 10.7 cm inside the cylinder, 69 slack events"),
+    _xfail("medium-snopt", "1 failed solve, 150 slack events"),
 ])
 def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
     _clear_and_taut(obstacle_runs[run])
