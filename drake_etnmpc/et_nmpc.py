@@ -64,6 +64,7 @@ from .plant import RIGID_BODY_STATE_SIZE
 from .reference import make_reference
 from .rotations import quat_to_rot
 from .scenario import Scenario
+from .shared_value import SharedWhenCopied
 from .trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
 
 if TYPE_CHECKING:  # the Plan / PayloadNmpc interface of docs/INTERFACES.md
@@ -119,7 +120,7 @@ class SolveRecord:
 
 
 @dataclass(frozen=True)
-class NmpcRunState:
+class NmpcRunState(SharedWhenCopied):
     """The abstract state of :class:`EventTriggeredNmpc` (immutable, replaced on change).
 
     Attributes:
@@ -159,16 +160,6 @@ class NmpcRunState:
     corrections_limited: int = 0
     correction_max_n: float = 0.0
 
-    # Contexts copy abstract state by deepcopy (on every unrestricted update and
-    # every Clone). This object and everything in it is never mutated (updates
-    # build a new one, the stored plan's arrays are read-only private copies),
-    # so sharing it between copies is safe and keeps the copies O(1).
-    def __deepcopy__(self, memo):
-        return self
-
-    def __copy__(self):
-        return self
-
 
 def _frozen_plan(plan):
     """A shallow copy of ``plan`` whose ``states``/``inputs`` are read-only private copies."""
@@ -180,7 +171,7 @@ def _frozen_plan(plan):
     return out
 
 
-class LeadPlan:
+class LeadPlan(SharedWhenCopied):
     """A plan as broadcast to the team when the lower layer has an input delay ``L``.
 
     Everything is the wrapped (frozen) plan's, except :meth:`input_at`: the
@@ -209,12 +200,6 @@ class LeadPlan:
         u = np.array(self._plan.input_at(t), dtype=float)
         u[self.mask] = np.asarray(self._plan.input_at(t + self.lead), dtype=float)[self.mask]
         return u
-
-    def __deepcopy__(self, memo):
-        return self
-
-    def __copy__(self):
-        return self
 
 
 def _steps(duration: float, h: float) -> int:

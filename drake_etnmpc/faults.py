@@ -40,6 +40,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from .rotations import quat_multiply
+from .shared_value import SharedWhenCopied
 from .scenario import (
     CommParams,
     NoiseParams,
@@ -289,7 +290,7 @@ def message_lost(comm: CommParams, seed: int, t_sent: float, period: float) -> b
 
 
 @dataclass(frozen=True)
-class ChannelState:
+class ChannelState(SharedWhenCopied):
     """Abstract state of :class:`PlanChannel` (immutable; copies share it).
 
     Attributes:
@@ -304,12 +305,6 @@ class ChannelState:
     last_key: int | None = None
     seen: int = 0
     lost: int = 0
-
-    def __deepcopy__(self, memo):
-        return self
-
-    def __copy__(self):
-        return self
 
 
 class PlanChannel(LeafSystem):

@@ -1,6 +1,7 @@
 """EventTriggeredNmpc with a fake NMPC: ports, solve-in-update, trigger causes, failures, ZOH."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -10,7 +11,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_etnmpc.et_nmpc import EventTriggeredNmpc
+from drake_etnmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
 from drake_etnmpc.reference import make_reference
 from drake_etnmpc.scenario import load_scenario
 
@@ -265,6 +266,31 @@ def test_contexts_are_independent(hover):
     assert sys.get_statistics(saved)["nmpc_solves"] == 1
     assert sys.get_plan(saved).t0 == 0.0 and sys.get_plan(ctx).t0 == pytest.approx(0.3)
     assert sys.get_statistics(sys.CreateDefaultContext())["nmpc_solves"] == 0
+
+
+def test_clones_share_the_frozen_state(hover):
+    """A Clone (and every unrestricted update's copy) shares the stored state object instead of
+    deep-copying plans and history; that is safe because the object is frozen (an update
+    replaces it, test above) and the plan it holds is read-only."""
+    from drake_etnmpc.faults import ChannelState
+
+    sys, fake, sim, ctx = leaf(hover)
+    sim.AdvanceTo(0.05)
+    state = ctx.get_abstract_state(0).get_value()
+    assert ctx.Clone().get_abstract_state(0).get_value() is state
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        state.solves = 5
+    plan = sys.get_plan(ctx)
+    with pytest.raises(ValueError):  # read-only
+        plan.states[0, 0] = 1.0
+    lead = LeadPlan(plan, 0.2, np.ones(plan.inputs.shape[1], dtype=bool))
+    assert copy.deepcopy(lead) is lead and copy.copy(lead) is lead
+    with pytest.raises(AttributeError):  # __slots__ kept: no per-instance dict
+        lead.extra = 1
+    channel = ChannelState(seen=3)
+    assert copy.deepcopy(channel) is channel
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        channel.seen = 4
 
 
 # --------------------------------------------------------------------------- failures and periodic mode
