@@ -109,8 +109,14 @@ def _make_parser() -> argparse.ArgumentParser:
     b.add_argument("--solver", choices=SOLVERS, action="append", help="repeatable; default all three")
     b.add_argument("--horizon", type=_positive_int("--horizon"), action="append", help="repeatable")
     b.add_argument("--quads", type=_positive_int("--quads"), action="append", help="repeatable")
-    b.add_argument("--repeats", type=_positive_int("--repeats"), default=40)
+    b.add_argument("--repeats", type=_positive_int("--repeats"),
+                   help="timed solves per case (default 40); with --loop runs per configuration (default 3)")
     b.add_argument("--plant", action="store_true", help="benchmark the plant's simulation speed instead")
+    b.add_argument("--loop", action="store_true",
+                   help="the closed loop's real-time factor instead: periodic NMPC and every trigger preset per "
+                        "solver, against the geometric controller (one core, medians)")
+    b.add_argument("--duration", type=_positive_float("--duration"), default=15.0,
+                   help="simulated seconds per --loop run (default 15)")
     b.add_argument("--quiet", action="store_true")
 
     w = sub.add_parser("sweep", help="a grid of seeded runs on dask.distributed (see drake_etnmpc/sweep.py)")
@@ -237,17 +243,25 @@ def cmd_bench(args) -> int:
     from .simulation import prepare_scenario
 
     scenario = prepare_scenario(args.scenario)
-    if args.plant:
+    for s in args.solver or ():
+        _check_solver(s, scenario)
+    if args.plant and args.loop:
+        raise UsageError("--plant and --loop: choose one benchmark")
+    if args.loop:
+        from .loop_bench import realtime_benchmark
+
+        say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+        res = realtime_benchmark(args.scenario, tuple(args.solver or SOLVERS), args.duration,
+                                 repeats=args.repeats or 3, progress=say)
+    elif args.plant:
         from .plant_bench import plant_benchmark
 
         res = plant_benchmark(n_quads_list=tuple(args.quads or (4, 16)))
     else:
         from .bench import nmpc_benchmark
 
-        for s in args.solver or ():
-            _check_solver(s, scenario)
         runs = [
-            nmpc_benchmark(scenario, list(args.solver or SOLVERS), h, n, args.repeats)
+            nmpc_benchmark(scenario, list(args.solver or SOLVERS), h, n, args.repeats or 40)
             for h in (args.horizon or (scenario.nmpc.horizon,))
             for n in (args.quads or (scenario.n_quads,))
         ]

@@ -22,6 +22,10 @@ construction and result collection are not timed. ``realtime_factor`` is
 ``duration / wall`` as in ``summary.json``; ``realtime_factor_cpu`` uses the
 process CPU time of the loop (less sensitive to other processes on the machine).
 
+:func:`realtime_benchmark` (``drake-etnmpc bench --loop``) is issue #5's speed report:
+the 15 s real-time factor of the periodic NMPC and of every trigger preset per solver,
+each run pinned to one CPU, against the geometric controller measured in the same call.
+
 Command line: ``python benchmarks/bench_closed_loop.py`` (JSON on stdout).
 """
 from __future__ import annotations
@@ -34,7 +38,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["DEFAULT_CONFIGS", "closed_loop_benchmark", "run_once"]
+__all__ = ["DEFAULT_CONFIGS", "closed_loop_benchmark", "realtime_benchmark", "run_once"]
 
 #: Configurations compared by default; ``baseline`` is the reference of the ratios.
 #: ``allocation_rate_hz=None`` is the wiring before the cable-command hold: the allocator
@@ -71,7 +75,9 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
         scenario: built-in name or TOML path.
         controller: ``geometric``, ``etnmpc`` or ``periodic-nmpc``.
         duration: simulated time (s).
-        options: extra keyword options of ``build_diagram``.
+        options: extra keyword options of ``build_diagram``, and two of the run's own:
+            ``trigger`` (a preset name for the scenario's ``[trigger]``) and
+            ``single_core`` (pin this process to one CPU first, Linux).
 
     Returns:
         ``wall_s``, ``cpu_s`` (the timed loop), ``steps`` and ``derivative_evaluations``
@@ -83,12 +89,18 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
     import numpy as np
 
     from drake_etnmpc import load_scenario
-    from drake_etnmpc.diagram import build_diagram
+    from drake_etnmpc.diagram import build_diagram, payload_controller_of
     from drake_etnmpc.results import compute_summary
     from drake_etnmpc.simulation import collect_trajectory, make_simulator
 
+    options = dict(options or {})
+    trigger = options.pop("trigger", None)
+    if options.pop("single_core", False) and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
     sc = load_scenario(scenario)
-    diagram = build_diagram(sc, controller, **(options or {}))
+    if trigger is not None:
+        sc = sc.replace(trigger=sc.trigger.with_preset(trigger))
+    diagram = build_diagram(sc, controller, **options)
     simulator = make_simulator(diagram, sc)
     context = simulator.get_mutable_context()
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -104,7 +116,12 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
     summary = compute_summary(sc, traj, controller=controller, solver=None, wall_time_s=wall, extra={})
     integ = simulator.get_integrator()
     out = {"wall_s": wall, "cpu_s": cpu, "steps": int(integ.get_num_steps_taken()),
-           "derivative_evaluations": int(integ.get_num_derivative_evaluations())}
+           "derivative_evaluations": int(integ.get_num_derivative_evaluations()),
+           "nmpc_solves": 0, "nmpc_failures": 0}
+    if controller != "geometric":
+        ctrl = payload_controller_of(diagram)
+        stats = ctrl.get_statistics(ctrl.GetMyContextFromRoot(context))
+        out["nmpc_solves"], out["nmpc_failures"] = int(stats["nmpc_solves"]), int(stats["nmpc_failures"])
     err = np.linalg.norm(traj["payload_state"][:, :3] - traj["payload_reference"][:, :3], axis=1)
     late = traj["t"] >= 5.0
     out["steady_rmse_m"] = float(np.sqrt(np.mean(err[late] ** 2))) if late.any() else None
@@ -203,6 +220,68 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
             if k not in ("wall_s", "cpu_s"):
                 entry[k] = v
         out["configs"][label] = entry
+    return out
+
+
+def realtime_benchmark(scenario: str = "paper-circle", solvers=("snopt", "ipopt", "osqp"),
+                       duration: float = 15.0, *, repeats: int = 3, presets=("loose", "medium", "tight"),
+                       single_core: bool = True, progress=None) -> dict:
+    """The closed loop's real-time factor per solver: periodic NMPC and every trigger preset.
+
+    Issue #5's speed report. Every run is a fresh worker process (as in
+    :func:`closed_loop_benchmark`), pinned to one CPU when ``single_core``; per repeat the
+    runs alternate (the geometric controller, then per solver the periodic NMPC and the
+    presets), so that load from other processes hits them alike. Reported per run: the
+    medians of wall and CPU time, ``realtime_factor`` (duration / median wall),
+    ``realtime_factor_cpu``, ``relative_to_geometric`` (this run's real-time factor over
+    the geometric controller's, measured in the same call: the share of the lower layers),
+    solves, failures and the RMSE after 2 s of the first repeat.
+
+    Args:
+        scenario: built-in name or TOML path.
+        solvers: NMPC solvers to time.
+        duration: simulated seconds per run.
+        repeats: timed runs per configuration (medians reported).
+        presets: trigger presets of the event-triggered runs.
+        single_core: pin every worker to one CPU (Linux).
+        progress: ``callable(str)`` told about every finished run (``None``: silent).
+    """
+    configs = {"geometric": ("geometric", {})}
+    for solver in solvers:
+        configs[f"{solver}/periodic-nmpc"] = ("periodic-nmpc", {"solver": solver})
+        for preset in presets:
+            configs[f"{solver}/etnmpc-{preset}"] = ("etnmpc", {"solver": solver, "trigger": preset})
+    here = Path(__file__).resolve().parents[1]
+    samples: dict[str, list[dict]] = {k: [] for k in configs}
+    total, done = repeats * len(configs), 0
+    for _ in range(repeats):
+        for label, (controller, options) in configs.items():
+            opts = {**options, "single_core": single_core}
+            samples[label].append(_worker(here, scenario, controller, duration, opts))
+            done += 1
+            if progress is not None:
+                progress(f"[{done}/{total}] {label}: {duration / samples[label][-1]['wall_s']:.2f}x real time")
+    out = {"scenario": scenario, "duration_s": duration, "repeats": repeats, "single_core": single_core,
+           "baseline": "geometric", "runs": {}}
+    base = statistics.median(x["wall_s"] for x in samples["geometric"])
+    for label, (controller, options) in configs.items():
+        wall = statistics.median(x["wall_s"] for x in samples[label])
+        cpu = statistics.median(x["cpu_s"] for x in samples[label])
+        first = samples[label][0]
+        out["runs"][label] = {
+            "controller": controller,
+            "solver": options.get("solver"),
+            "trigger": options.get("trigger"),
+            "wall_s": wall,
+            "cpu_s": cpu,
+            "wall_samples_s": [x["wall_s"] for x in samples[label]],
+            "realtime_factor": duration / wall,
+            "realtime_factor_cpu": duration / cpu,
+            "relative_to_geometric": base / wall,
+            "nmpc_solves": first["nmpc_solves"],
+            "nmpc_failures": first["nmpc_failures"],
+            "payload_position_rmse_after_settle_m": first["payload_position_rmse_after_settle_m"],
+        }
     return out
 
 

@@ -72,6 +72,32 @@ def test_bench_prints_json():
     assert 0 < st["median"] <= st["p95"] <= st["max"]
 
 
+def test_bench_loop_reports_realtime_factors_against_the_geometric_run():
+    """``bench --loop``: the closed loop's real-time factor of the periodic NMPC and every preset
+    per solver, with the geometric controller measured in the same call as the baseline."""
+    duration = 0.5
+    rc, out, err = run("bench", "--loop", "--solver", "osqp", "--duration", str(duration), "--repeats", "1")
+    assert rc == 0, err
+    res = json.loads(out)
+    runs = res["runs"]
+    assert set(runs) == {"geometric", "osqp/periodic-nmpc", "osqp/etnmpc-loose", "osqp/etnmpc-medium",
+                         "osqp/etnmpc-tight"}
+    assert res["duration_s"] == duration and res["repeats"] == 1 and res["baseline"] == "geometric"
+    base = runs["geometric"]["wall_s"]
+    for label, r in runs.items():
+        assert r["realtime_factor"] == pytest.approx(duration / r["wall_s"])
+        assert r["relative_to_geometric"] == pytest.approx(base / r["wall_s"])
+        assert r["wall_samples_s"] == [r["wall_s"]]
+        if label == "geometric":
+            assert r["nmpc_solves"] == 0
+        else:  # h = 0.1 s: the periodic NMPC solves at every check, a preset at least at the first
+            assert r["solver"] == "osqp" and r["nmpc_failures"] == 0
+            assert (r["nmpc_solves"] == 5) if r["controller"] == "periodic-nmpc" else (1 <= r["nmpc_solves"] <= 5)
+    assert runs["osqp/etnmpc-tight"]["trigger"] == "tight"
+    # Progress: one line per finished run on stderr.
+    assert len([l for l in err.splitlines() if "x real time" in l]) == 5, err
+
+
 # --------------------------------------------------------------------------- issue #7: more bad input
 
 
@@ -87,6 +113,8 @@ def test_bench_prints_json():
         (["diagram", "--controller", "pid"], ["--controller", "pid"]),
         (["bench", "--solver", "cplex"], ["--solver", "cplex"]),
         (["bench", "--repeats", "-2"], ["--repeats", "-2"]),
+        (["bench", "--loop", "--plant"], ["--plant", "--loop"]),
+        (["bench", "--loop", "--duration", "0"], ["--duration", "'0'"]),
         (["sweep", "--param", "trigger.alpha"], ["--param", "PATH=VALUES"]),
         (["sweep", "--param", "nosuch.key=1"], ["--param nosuch.key", "not a parameter"]),
         (["sweep", "--param", "trigger.alfa=1"], ["trigger.alfa", "no key 'alfa'"]),
