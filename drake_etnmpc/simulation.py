@@ -6,10 +6,20 @@ the reason in ``summary["stopped_because"]``, so nothing is lost. Any exception
 inside the stepping loop counts (``"simulation error: ..."`` for Drake's own
 ``RuntimeError`` s, ``"internal error: <type>: ..."`` for the rest, with
 ``summary["internal_error"] = True``).
+
+Ctrl-C is taken between two 0.1 s chunks of simulated time, not wherever it lands:
+Python raises ``KeyboardInterrupt`` in whatever Python code runs when the signal comes,
+and inside a system's callback, half-way through pybind11's conversion of its arguments,
+it came out of Drake as a ``TypeError`` (an "internal error", CI once saw it). While the
+loop runs, SIGINT only sets a flag (:func:`_sigint_deferred`); a second Ctrl-C before the
+next chunk boundary interrupts at once, as usual.
 """
 from __future__ import annotations
 
+import contextlib
+import signal
 import sys as _sys
+import threading
 import time
 
 import numpy as np
@@ -40,6 +50,32 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
             check_ancillary_allowed(scenario.comm, "--ancillary")
         scenario = scenario.replace(trigger=dataclasses.replace(scenario.trigger, ancillary=bool(ancillary)))
     return scenario
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Within the block SIGINT sets a flag instead of raising; yields ``pending()`` (the flag).
+
+    Only where Python's own SIGINT handler is in place and in the main thread (elsewhere,
+    e.g. a dask worker's thread, nothing changes and ``pending()`` stays False). A second
+    SIGINT while one is pending raises ``KeyboardInterrupt`` at once.
+    """
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield lambda: False
+        return
+    hits = []
+
+    def handler(signum, frame):
+        if hits:
+            raise KeyboardInterrupt
+        hits.append(signum)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield lambda: bool(hits)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def make_simulator(diagram, scenario: Scenario) -> Simulator:
@@ -110,15 +146,20 @@ def simulate(
         bar = tqdm(total=round(duration, 3), unit="sim-s", file=_sys.stderr, leave=False,
                    desc=f"{scenario.name} {controller}", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
     try:
-        simulator.Initialize()
-        chunk = 0.1
-        t = 0.0
-        while t < duration - 1e-12:
-            t = min(duration, t + chunk)
-            simulator.AdvanceTo(t)
-            if bar is not None:
-                bar.n = round(t, 3)
-                bar.refresh()
+        with _sigint_deferred() as interrupted:
+            simulator.Initialize()
+            chunk = 0.1
+            t = 0.0
+            while t < duration - 1e-12:
+                if interrupted():
+                    raise KeyboardInterrupt
+                t = min(duration, t + chunk)
+                simulator.AdvanceTo(t)
+                if bar is not None:
+                    bar.n = round(t, 3)
+                    bar.refresh()
+            if interrupted():
+                raise KeyboardInterrupt
     except KeyboardInterrupt:
         stopped_because = "interrupted"
     except RuntimeError as e:  # e.g. an integrator failure: keep what was computed

@@ -60,3 +60,59 @@ def test_cli_simulate_writes_out(tmp_path):
                         "--duration", "0.2", "--out", str(out), "--quiet"], capture_output=True, text=True,
                        timeout=300)
     assert q.returncode == 0 and q.stderr.strip() == "", q.stderr
+
+
+# --------------------------------------------------------------------------- Ctrl-C
+
+
+def test_ctrl_c_inside_a_system_callback_stops_at_a_chunk_boundary(monkeypatch):
+    """SIGINT while Drake is inside a Python callback (here the plant's derivative, 0.25 s into
+    the run) is taken at the next 0.1 s chunk boundary: the run stops as "interrupted" with its
+    logs up to there, instead of an exception escaping from the middle of the callback (CI once
+    got a TypeError out of pybind11's argument conversion, an "internal error", exit 1)."""
+    import os
+    import signal
+
+    from drake_etnmpc.plant import CableSuspendedPayloadPlant
+
+    dynamics = CableSuspendedPayloadPlant._dynamics
+    calls = []
+
+    def interrupting(self, *args):
+        calls.append(None)
+        if len(calls) == 2 * 64:  # RK2 at 256 Hz: 2 evaluations per step, about t = 0.25 s
+            os.kill(os.getpid(), signal.SIGINT)
+        return dynamics(self, *args)
+
+    monkeypatch.setattr(CableSuspendedPayloadPlant, "_dynamics", interrupting)
+    res = simulate(load_scenario("paper-circle"), "geometric", 2.0)
+    s = res.summary
+    assert s["completed"] is False and s["stopped_because"] == "interrupted" and not s["internal_error"]
+    assert res.trajectory["t"][-1] == pytest.approx(0.3)  # the chunk in which the signal came, finished
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_sigint_deferred_flags_once_and_raises_on_the_second():
+    import os
+    import signal
+    import threading
+
+    from drake_etnmpc.simulation import _sigint_deferred
+
+    with _sigint_deferred() as pending:
+        assert not pending()
+        os.kill(os.getpid(), signal.SIGINT)
+        assert pending()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    seen = []
+
+    def off_main_thread():  # signal handlers can only be set in the main thread: nothing changes
+        with _sigint_deferred() as p:
+            seen.append((p(), signal.getsignal(signal.SIGINT) is signal.default_int_handler))
+
+    th = threading.Thread(target=off_main_thread)
+    th.start()
+    th.join()
+    assert seen == [(False, True)]
