@@ -25,8 +25,8 @@ assertions.
   (the largest error of the undisturbed run after 2 s) for good.
 * Obstacle (6 s, a cylinder on the circle): no failed solve, the payload and every quadrotor
   clear of the cylinder, every cable taut, for the periodic NMPC and every preset with OSQP
-  (with and without the feedback), and with SNOPT for the periodic NMPC and tight; SNOPT's
-  loose and medium hit the cylinder (strict xfails).
+  (with and without the feedback), and with SNOPT for the periodic NMPC, medium (a thin margin)
+  and tight; SNOPT's loose hits the cylinder (strict xfail).
 """
 from __future__ import annotations
 
@@ -312,10 +312,13 @@ def _xfail(run, why):
     # Measured: clear by 3.8 / 8.1 / 8.6 cm, smallest tension 0.06 / 0.06 / 0.04 N.
     "loose+ancillary", "medium+ancillary", "tight+ancillary",
     "periodic-snopt", "tight-snopt",  # clear by 9.2 / 9.1 cm, 0.18 / 0.10 N
-    # Measured (SNOPT): the long open-loop windows, not λ chatter (they fail the same way without
-    # the λ rate weight: 12.6 / 1.9 cm inside).
-    _xfail("loose-snopt", "a quadrotor 10.7 cm inside the cylinder, 69 slack events"),
-    _xfail("medium-snopt", "1 failed solve, 150 slack events"),
+    # Thin margin: clear by 2.2 cm, smallest tension 0.03 N. With the numpy derivative instead
+    # of the compiled one (the same equations, different rounding) it failed a solve and the
+    # cables slackened 150 times.
+    "medium-snopt",
+    # Measured (SNOPT): the long open-loop windows, not λ chatter (it fails the same way without
+    # the λ rate weight: 12.6 cm inside).
+    _xfail("loose-snopt", "a quadrotor 10.8 cm inside the cylinder, 59 slack events"),
 ])
 def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
     _clear_and_taut(obstacle_runs[run])

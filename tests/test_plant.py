@@ -409,6 +409,79 @@ def test_seeded_states_exercise_both_lcp_branches(system):
     assert any(zero) and not all(zero)
 
 
+@pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6"])
+def test_compiled_derivative_agrees_with_numpy(name):
+    """plant_kernel.taut_dynamics (the compiled fast path) against the numpy derivative, on
+    seeded swinging states with every cable pulling, before and after a payload mass change;
+    and it declines (the numpy path runs) for a slack flag, a cable out of its taut band and
+    a negative tension."""
+    from drake_etnmpc import plant_kernel
+    from drake_etnmpc.scenario import MassChangeParams
+
+    assert plant_kernel.AVAILABLE
+    system = load_scenario(name).system
+    n = system.n_quads
+    plant = CableSuspendedPayloadPlant(system, mass_change=MassChangeParams(time=1.0, mass_factor=1.4,
+                                                                            inertia_factor=1.3))
+    assert plant._kernel is not None
+    args = plant._r, plant._l, plant._g_vec, plant._mq, plant._f_min, plant._f_max, plant._kd, plant._kp, \
+        plant.QUAT_NORM_GAIN, plant.TAUT_BAND
+
+    def kernel(x, U, w, flags, phase=0):
+        out = np.empty(x.size), np.empty(n), np.empty(n)
+        ok = plant_kernel.taut_dynamics(x, U, w, *plant._payload_sets[phase], *args, flags, *out)
+        return ok, out
+
+    def mild(seed):  # near hover: cables at length, the team translating, thrusts ± 10 %: all pulling
+        rng = np.random.default_rng(100 + seed)
+        x = hover_state(system, (0.1, -0.2, 0.5)).reshape(-1, 13)
+        x[:, 7:10] = rng.normal(size=3) * 0.3
+        x[1:, 10:13] = rng.normal(size=(n, 3)) * 0.2
+        U = hover_commands(system) * (1.0 + 0.1 * rng.uniform(-1, 1, size=(n, 1)) * [1, 0, 0, 0])
+        return x.ravel(), U, rng.normal(size=6) * [0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4]
+
+    def swinging(seed):
+        x, U, rng = _random_state_and_commands(system, seed)
+        return x, U, rng.normal(size=6) * [0.3, 0.3, 0.3, 0.01, 0.01, 0.01]
+
+    used = 0
+    for x, U, w in [swinging(seed) for seed in range(12)] + [mild(seed) for seed in range(6)]:
+        flags = np.ones(n, dtype=bool)
+        for phase in (0, 1):
+            ok, (xd, t, f) = kernel(x, U, w, flags, phase)
+            ref = plant._dynamics_numpy(x, U, w, flags, phase)
+            if ok:
+                used += 1
+                np.testing.assert_allclose(xd, ref[0], rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(t, ref[1], rtol=1e-12, atol=1e-13)
+                np.testing.assert_array_equal(f, ref[2])
+                assert (t > 0).all()
+            else:  # it only declines where the LCP has a zero tension
+                assert (ref[1] == 0.0).any()
+            got = plant._dynamics(x, U, w, flags, phase)  # whichever path: the same numbers
+            for a, b in zip(got, ref):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert used >= 12, used  # 18 states x 2 phases; the swinging ones often have a zero tension
+    # Declines: a slack flag; a cable shorter than its taut band; the payload pushed up (the
+    # unconstrained tensions are negative).
+    x, U, rng = _random_state_and_commands(system, 0)
+    w = np.zeros(6)
+    flags = np.ones(n, dtype=bool)
+    flags[0] = False
+    assert not kernel(x, U, w, flags)[0]
+    short = x.copy().reshape(-1, 13)
+    short[1, 0:3] = short[0, 0:3] + (short[1, 0:3] - short[0, 0:3]) * 0.9
+    assert not kernel(short.ravel(), U, w, np.ones(n, dtype=bool))[0]
+    hover = hover_state(system)
+    U0 = hover_commands(system)
+    assert kernel(hover, U0, w, np.ones(n, dtype=bool))[0]
+    up = np.array([0.0, 0.0, 3.0 * system.payload_mass * system.gravity, 0.0, 0.0, 0.0])
+    assert not kernel(hover, U0, up, np.ones(n, dtype=bool))[0]
+    assert (plant._dynamics(hover, U0, up, np.ones(n, dtype=bool))[1] == 0.0).all()
+    # compiled=False: the numpy path only.
+    assert CableSuspendedPayloadPlant(system, compiled=False)._kernel is None
+
+
 def test_slack_cable_carries_no_tension(system):
     x = hover_state(system)
     x[quad_slice(2)][2] -= 0.05  # quad 2 five cm low: its cable is slack

@@ -1,0 +1,205 @@
+"""Compiled fast path of the cable plant's derivative (numba), for the all-cables-pulling case.
+
+:meth:`~drake_etnmpc.plant.CableSuspendedPayloadPlant._dynamics` is a short sequence of
+batched numpy calls; at N = 4 it costs ≈ 95 µs a call. Nearly all of that is the
+overhead of ~75 small numpy calls, not arithmetic (DESIGN.md section 6), and the
+closed loop spends ~45 % of its time there. :func:`taut_dynamics` computes the
+same equations with loops, compiled by numba (≈ 3 µs a call here). It covers only
+the common case: every cable taut and every tension of the unconstrained solve
+``G t = b`` non-negative (a Cholesky solve of the SPD ``G``). For anything else
+(a slack cable, a cable about to go slack, a negative tension) it returns False
+and the plant takes the numpy path with the exact LCP, so the numpy code stays the
+reference: ``tests/test_plant.py`` checks that both agree to rounding.
+
+The equations, per body ``k`` (0 the payload, ``1 + i`` quadrotor ``i``) and cable ``i``
+(``R_k`` the rotation of the normalised quaternion, ``ω`` the payload's body angular
+velocity, ``r_i`` its attachment point, ``l_i`` the cable length)::
+
+    α_k   = J_k⁻¹ (M_k − Ω_k × J_k Ω_k)                      free angular accelerations
+    ρ_i   = R_L r_i,  d_i = x_i − x_L − ρ_i,  n_i = d_i / |d_i|
+    ḋ_i   = v_i − v_L − (R_L Ω_L) × ρ_i,  ṡ_i = n_i·ḋ_i,  e_i = |d_i| − l_i
+    a_L   = F_ext / m_L + g,  a_i = f_i / m_q R_i e_3 + g,  f_i = clip(thrust_i)
+    â_i   = a_L + (hat(R_L α_L) + hat(R_L Ω_L)²) ρ_i         attachment acceleration
+    b_i   = n_i·(a_i − â_i) + (|ḋ_i|² − ṡ_i²)/|d_i| + k_d ṡ_i + k_p e_i
+    Jc_i  = [n_i, r_i × R_Lᵀ n_i],  JM = Jc M6⁻¹,  G = JM Jcᵀ + I / m_q
+    t     = G⁻¹ b,  [a_L,cables; α_L,cables] = JMᵀ t
+
+and the state derivative as in ``_dynamics``. Compiled on first use and cached on
+disk (``cache=True``); the plant calls it once when it is built, so no simulation
+pays the compilation.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a declared dependency; without it the numpy path runs
+    njit = None
+
+__all__ = ["AVAILABLE", "taut_dynamics"]
+
+AVAILABLE = njit is not None
+
+
+def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, fmax, kd, kp,
+                   quat_gain, taut_band, flags, xdot, tension, thrust):
+    """Fill ``xdot`` (13 (N+1)), ``tension`` (N), ``thrust`` (N) and return True, or return
+    False (outputs unspecified) when a cable is not taut or a tension would be negative."""
+    n = U.shape[0]
+    K = n + 1
+    S = x.reshape(K, 13)
+    out = xdot.reshape(K, 13)
+    R = np.empty((K, 3, 3))
+    qn = np.empty((K, 4))
+    nq2 = np.empty(K)
+    alpha = np.empty((K, 3))
+    for k in range(K):
+        w, a, b, c = S[k, 3], S[k, 4], S[k, 5], S[k, 6]
+        s2 = w * w + a * a + b * b + c * c
+        nq2[k] = s2
+        inv = 1.0 / np.sqrt(s2)
+        w, a, b, c = w * inv, a * inv, b * inv, c * inv
+        qn[k, 0], qn[k, 1], qn[k, 2], qn[k, 3] = w, a, b, c
+        # (w² − v·v) I + 2 v vᵀ + 2 w hat(v)
+        d0 = w * w - a * a - b * b - c * c
+        R[k, 0, 0] = d0 + 2.0 * a * a
+        R[k, 0, 1] = 2.0 * (a * b - w * c)
+        R[k, 0, 2] = 2.0 * (a * c + w * b)
+        R[k, 1, 0] = 2.0 * (a * b + w * c)
+        R[k, 1, 1] = d0 + 2.0 * b * b
+        R[k, 1, 2] = 2.0 * (b * c - w * a)
+        R[k, 2, 0] = 2.0 * (a * c - w * b)
+        R[k, 2, 1] = 2.0 * (b * c + w * a)
+        R[k, 2, 2] = d0 + 2.0 * c * c
+        # Free angular acceleration J⁻¹ (M − Ω × J Ω).
+        W0, W1, W2 = S[k, 10], S[k, 11], S[k, 12]
+        h0 = J_all[k, 0, 0] * W0 + J_all[k, 0, 1] * W1 + J_all[k, 0, 2] * W2
+        h1 = J_all[k, 1, 0] * W0 + J_all[k, 1, 1] * W1 + J_all[k, 1, 2] * W2
+        h2 = J_all[k, 2, 0] * W0 + J_all[k, 2, 1] * W1 + J_all[k, 2, 2] * W2
+        if k == 0:
+            M0, M1, M2 = wrench[3], wrench[4], wrench[5]
+        else:
+            M0, M1, M2 = U[k - 1, 1], U[k - 1, 2], U[k - 1, 3]
+        g0 = M0 - (W1 * h2 - W2 * h1)
+        g1 = M1 - (W2 * h0 - W0 * h2)
+        g2 = M2 - (W0 * h1 - W1 * h0)
+        for i in range(3):
+            alpha[k, i] = Jinv_all[k, i, 0] * g0 + Jinv_all[k, i, 1] * g1 + Jinv_all[k, i, 2] * g2
+    RL = R[0]
+    # World-frame payload angular velocity and free angular acceleration.
+    om = np.empty(3)
+    al = np.empty(3)
+    for i in range(3):
+        om[i] = RL[i, 0] * S[0, 10] + RL[i, 1] * S[0, 11] + RL[i, 2] * S[0, 12]
+        al[i] = RL[i, 0] * alpha[0, 0] + RL[i, 1] * alpha[0, 1] + RL[i, 2] * alpha[0, 2]
+    aL = np.empty(3)
+    for i in range(3):
+        aL[i] = wrench[i] / mL + g[i]
+    Jc = np.empty((n, 6))
+    bvec = np.empty(n)
+    nvec = np.empty((n, 3))
+    aq = np.empty((n, 3))
+    for i in range(n):
+        rho = np.empty(3)
+        for j in range(3):
+            rho[j] = RL[j, 0] * r[i, 0] + RL[j, 1] * r[i, 1] + RL[j, 2] * r[i, 2]
+        d = np.empty(3)
+        for j in range(3):
+            d[j] = S[1 + i, j] - S[0, j] - rho[j]
+        dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        err = dist - l[i]
+        if not (flags[i] and err >= -taut_band):
+            return False
+        nv = d / dist
+        # ω × ρ, α × ρ, ω × (ω × ρ)
+        wr0 = om[1] * rho[2] - om[2] * rho[1]
+        wr1 = om[2] * rho[0] - om[0] * rho[2]
+        wr2 = om[0] * rho[1] - om[1] * rho[0]
+        ar0 = al[1] * rho[2] - al[2] * rho[1]
+        ar1 = al[2] * rho[0] - al[0] * rho[2]
+        ar2 = al[0] * rho[1] - al[1] * rho[0]
+        ww0 = om[1] * wr2 - om[2] * wr1
+        ww1 = om[2] * wr0 - om[0] * wr2
+        ww2 = om[0] * wr1 - om[1] * wr0
+        dd0 = S[1 + i, 7] - S[0, 7] - wr0
+        dd1 = S[1 + i, 8] - S[0, 8] - wr1
+        dd2 = S[1 + i, 9] - S[0, 9] - wr2
+        sdot = nv[0] * dd0 + nv[1] * dd1 + nv[2] * dd2
+        f = min(max(U[i, 0], fmin), fmax)
+        thrust[i] = f
+        fq = f / mq
+        for j in range(3):
+            aq[i, j] = fq * R[1 + i, j, 2] + g[j]
+        e0 = aq[i, 0] - (aL[0] + ar0 + ww0)
+        e1 = aq[i, 1] - (aL[1] + ar1 + ww1)
+        e2 = aq[i, 2] - (aL[2] + ar2 + ww2)
+        bvec[i] = (nv[0] * e0 + nv[1] * e1 + nv[2] * e2
+                   + (dd0 * dd0 + dd1 * dd1 + dd2 * dd2 - sdot * sdot) / dist + kd * sdot + kp * err)
+        # Jc_i = [n_i, r_i × R_Lᵀ n_i]
+        nb0 = RL[0, 0] * nv[0] + RL[1, 0] * nv[1] + RL[2, 0] * nv[2]
+        nb1 = RL[0, 1] * nv[0] + RL[1, 1] * nv[1] + RL[2, 1] * nv[2]
+        nb2 = RL[0, 2] * nv[0] + RL[1, 2] * nv[1] + RL[2, 2] * nv[2]
+        Jc[i, 0], Jc[i, 1], Jc[i, 2] = nv[0], nv[1], nv[2]
+        Jc[i, 3] = r[i, 1] * nb2 - r[i, 2] * nb1
+        Jc[i, 4] = r[i, 2] * nb0 - r[i, 0] * nb2
+        Jc[i, 5] = r[i, 0] * nb1 - r[i, 1] * nb0
+        nvec[i] = nv
+    JM = Jc @ Minv6
+    G = JM @ Jc.T
+    for i in range(n):
+        G[i, i] += 1.0 / mq
+    # Cholesky G = L Lᵀ, then L y = b, Lᵀ t = y.
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            s = G[i, j]
+            for m in range(j):
+                s -= L[i, m] * L[j, m]
+            if i == j:
+                if s <= 0.0:
+                    return False
+                L[i, i] = np.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    y = np.empty(n)
+    for i in range(n):
+        s = bvec[i]
+        for m in range(i):
+            s -= L[i, m] * y[m]
+        y[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = y[i]
+        for m in range(i + 1, n):
+            s -= L[m, i] * tension[m]
+        tension[i] = s / L[i, i]
+    for i in range(n):
+        if tension[i] < 0.0:
+            return False
+    gen = np.zeros(6)
+    for i in range(n):
+        for j in range(6):
+            gen[j] += tension[i] * JM[i, j]
+    for k in range(K):
+        w, a, b, c = qn[k, 0], qn[k, 1], qn[k, 2], qn[k, 3]
+        W0, W1, W2 = S[k, 10], S[k, 11], S[k, 12]
+        corr = quat_gain * (nq2[k] - 1.0)
+        # ½ q ⊗ [0, Ω] − gain (|q|² − 1) q̂
+        out[k, 3] = 0.5 * (-a * W0 - b * W1 - c * W2) - corr * w
+        out[k, 4] = 0.5 * (w * W0 + b * W2 - c * W1) - corr * a
+        out[k, 5] = 0.5 * (w * W1 + c * W0 - a * W2) - corr * b
+        out[k, 6] = 0.5 * (w * W2 + a * W1 - b * W0) - corr * c
+        for j in range(3):
+            out[k, j] = S[k, 7 + j]
+    for j in range(3):
+        out[0, 7 + j] = aL[j] + gen[j]
+        out[0, 10 + j] = alpha[0, j] + gen[3 + j]
+    for i in range(n):
+        ti = tension[i] / mq
+        for j in range(3):
+            out[1 + i, 7 + j] = aq[i, j] - ti * nvec[i, j]
+            out[1 + i, 10 + j] = alpha[1 + i, j]
+    return True
+
+
+taut_dynamics = njit(cache=True)(_taut_dynamics) if AVAILABLE else None
