@@ -58,7 +58,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from .plant import RIGID_BODY_STATE_SIZE
 from .reference import make_reference
@@ -338,6 +338,11 @@ class EventTriggeredNmpc(LeafSystem):
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
         prereqs = {self.time_ticket(), self.abstract_state_ticket(self._state_index)}
+        # The input sent at the context's time ([F, M, λ], ancillary correction included),
+        # computed once for both the wrench and the lambda outputs.
+        self._sent_cache = self.DeclareCacheEntry(
+            "sent_input", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(WRENCH_SIZE + self._n_lambda)),
+                                        calc=self._calc_sent), prereqs)
         self._wrench_port = self.DeclareVectorOutputPort(
             "wrench", WRENCH_SIZE, self.CalcWrench, prerequisites_of_calc=prereqs)
         self._lambda_port = self.DeclareVectorOutputPort(
@@ -436,16 +441,18 @@ class EventTriggeredNmpc(LeafSystem):
             acc += u
         return acc / samples
 
-    def CalcWrench(self, context, output):
+    def _calc_sent(self, context, value):
         s = self._run_state(context)
-        u = self._sent_input(s.plan, context.get_time())[:WRENCH_SIZE]
+        u = self._sent_input(s.plan, context.get_time())
         if s.feedback is not None:
-            u += s.feedback
-        output.SetFromVector(u)
+            u[:WRENCH_SIZE] += s.feedback
+        value.set_value(u)
+
+    def CalcWrench(self, context, output):
+        output.SetFromVector(self._sent_cache.Eval(context)[:WRENCH_SIZE])
 
     def CalcLambda(self, context, output):
-        plan = self._run_state(context).plan
-        output.SetFromVector(self._sent_input(plan, context.get_time())[WRENCH_SIZE:])
+        output.SetFromVector(self._sent_cache.Eval(context)[WRENCH_SIZE:])
 
     def CalcPredictedState(self, context, output):
         plan = self._run_state(context).plan

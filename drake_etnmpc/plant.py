@@ -531,6 +531,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         if compiled and plant_kernel.AVAILABLE:
             self._kernel = plant_kernel.taut_dynamics
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
+            self._length_errors(hover_state(system))
 
         self.DeclareContinuousState(BasicVector(hover_state(system)))
         self.DeclareDiscreteState(np.concatenate((np.ones(n), np.zeros(2))))
@@ -740,6 +741,13 @@ class CableSuspendedPayloadPlant(LeafSystem):
         return xdot.ravel(), t, f
 
     def _length_errors(self, x: np.ndarray) -> np.ndarray:
+        if self._kernel is not None:
+            out = np.empty(self._n)
+            plant_kernel.length_errors(np.ascontiguousarray(x, dtype=float), self._r, self._l, out)
+            return out
+        return self._length_errors_numpy(x)
+
+    def _length_errors_numpy(self, x: np.ndarray) -> np.ndarray:
         RL = _rotations(x[None, Q_SLICE] / np.sqrt(x[Q_SLICE] @ x[Q_SLICE]))[0]
         d = x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)[:, 0:3] - x[0:3] - self._r @ RL.T
         return np.sqrt(_einsum("ij,ij->i", d, d)) - self._l

@@ -37,7 +37,7 @@ try:
 except ImportError:  # pragma: no cover - numba is a declared dependency; without it the numpy path runs
     njit = None
 
-__all__ = ["AVAILABLE", "taut_dynamics"]
+__all__ = ["AVAILABLE", "taut_dynamics", "length_errors"]
 
 AVAILABLE = njit is not None
 
@@ -202,4 +202,24 @@ def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, 
     return True
 
 
+def _length_errors(x, r, l, out):
+    """Fill ``out`` (N) with the cables' length errors ``|x_i − x_L − R_L r_i| − l_i`` (m)."""
+    w, a, b, c = x[3], x[4], x[5], x[6]
+    s2 = w * w + a * a + b * b + c * c
+    inv = 1.0 / np.sqrt(s2)
+    w, a, b, c = w * inv, a * inv, b * inv, c * inv
+    d0 = w * w - a * a - b * b - c * c
+    R00, R01, R02 = d0 + 2.0 * a * a, 2.0 * (a * b - w * c), 2.0 * (a * c + w * b)
+    R10, R11, R12 = 2.0 * (a * b + w * c), d0 + 2.0 * b * b, 2.0 * (b * c - w * a)
+    R20, R21, R22 = 2.0 * (a * c - w * b), 2.0 * (b * c + w * a), d0 + 2.0 * c * c
+    for i in range(out.shape[0]):
+        o = 13 * (1 + i)
+        dx = x[o] - x[0] - (R00 * r[i, 0] + R01 * r[i, 1] + R02 * r[i, 2])
+        dy = x[o + 1] - x[1] - (R10 * r[i, 0] + R11 * r[i, 1] + R12 * r[i, 2])
+        dz = x[o + 2] - x[2] - (R20 * r[i, 0] + R21 * r[i, 1] + R22 * r[i, 2])
+        out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) - l[i]
+
+
 taut_dynamics = njit(cache=True)(_taut_dynamics) if AVAILABLE else None
+#: The witness functions' length errors (the numpy form: ``CableSuspendedPayloadPlant._length_errors_numpy``).
+length_errors = njit(cache=True)(_length_errors) if AVAILABLE else None

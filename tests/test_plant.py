@@ -411,7 +411,8 @@ def test_seeded_states_exercise_both_lcp_branches(system):
 
 @pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6"])
 def test_compiled_derivative_agrees_with_numpy(name):
-    """plant_kernel.taut_dynamics (the compiled fast path) against the numpy derivative, on
+    """plant_kernel.taut_dynamics (the compiled fast path) against the numpy derivative (and the
+    compiled cable length errors of the witness functions against theirs), on
     seeded swinging states with every cable pulling, before and after a payload mass change;
     and it declines (the numpy path runs) for a slack flag, a cable out of its taut band and
     a negative tension."""
@@ -458,6 +459,7 @@ def test_compiled_derivative_agrees_with_numpy(name):
                 assert (t > 0).all()
             else:  # it only declines where the LCP has a zero tension
                 assert (ref[1] == 0.0).any()
+            np.testing.assert_allclose(plant._length_errors(x), plant._length_errors_numpy(x), atol=1e-15)
             got = plant._dynamics(x, U, w, flags, phase)  # whichever path: the same numbers
             for a, b in zip(got, ref):
                 np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
