@@ -276,3 +276,29 @@ def test_gains_scale_the_cable_loop(scenario):
         # ξ_des = R_x(eps)(−e3) = (0, sin eps, −cos eps) puts the desired quadrotor at
         # a − l ξ_des, towards −y: the force pushes it there.
         assert info["u"][1] == pytest.approx(-sys.quad_mass * sys.cable_lengths[0] * k_xi * eps, rel=1e-3)
+
+
+def test_compiled_update_is_the_law_of_control(scenario):
+    """The 256 Hz update runs the law compiled with numba (cable_controller._command_compiled,
+    the same source as control()): equal commands on seeded inputs, through the system's own
+    update; compiled=False runs the Python law."""
+    from drake_etnmpc import cable_controller as cc
+
+    assert cc._command_compiled is not None
+    rng = np.random.default_rng(3)
+    for compiled in (True, False):
+        ctrl = QuadrotorCableController(scenario.system, scenario.controller, 1, compiled=compiled)
+        assert (ctrl._command_fn is cc._command_compiled) == compiled
+        ctx = ctrl.CreateDefaultContext()
+        for _ in range(6):
+            c = rng.normal(size=CABLE_COMMAND_SIZE)
+            c[3:6] /= np.linalg.norm(c[3:6])
+            qs = np.r_[rng.normal(size=3), quat_from_axis_angle(rng.normal(size=3) * 0.5), rng.normal(size=6)]
+            ps = np.r_[rng.normal(size=3), quat_from_axis_angle(rng.normal(size=3) * 0.5), rng.normal(size=6)]
+            ctrl.GetInputPort("cable_command").FixValue(ctx, c)
+            ctrl.GetInputPort("quad_state").FixValue(ctx, qs)
+            ctrl.GetInputPort("payload_state").FixValue(ctx, ps)
+            state = ctrl.AllocateDiscreteVariables()
+            ctrl._update(ctx, state)  # the periodic update's handler
+            expected, _ = ctrl.control(c, qs, ps)
+            np.testing.assert_allclose(state.get_vector(0).CopyToVector(), expected, rtol=1e-13, atol=1e-13)
