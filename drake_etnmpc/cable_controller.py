@@ -91,6 +91,8 @@ class QuadrotorCableController(LeafSystem):
             ``m_i l_i``; ``k_R`` (N m/rad) and ``k_Omega`` (N m s/rad) are absolute,
             diagonal.
         index: which quadrotor (0 … N−1).
+        compiled: run the periodic update's law compiled with numba (the same source as
+            :meth:`control`, which stays Python); False: Python only.
     """
 
     def __init__(self, system: SystemParams, controller: ControllerParams, index: int, *, compiled: bool = True):
