@@ -530,6 +530,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
         self._kernel = None
         if compiled and plant_kernel.AVAILABLE:
             self._kernel = plant_kernel.taut_dynamics
+            # Its arguments after the payload set (see plant_kernel.taut_dynamics).
+            self._kernel_params = (self._r, self._l, self._g_vec, self._mq, self._f_min, self._f_max, self._kd,
+                                   self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
 
@@ -669,12 +672,10 @@ class CableSuspendedPayloadPlant(LeafSystem):
         reference, :meth:`_dynamics_numpy`.
         """
         if self._kernel is not None:
-            mL, J_all, Jinv_all, Minv6 = self._payload_sets[phase]
             x = np.ascontiguousarray(x, dtype=float)
             xdot, t, f = np.empty(x.shape[0]), np.empty(self._n), np.empty(self._n)
             if self._kernel(x, np.ascontiguousarray(U, dtype=float), np.ascontiguousarray(wrench, dtype=float),
-                            mL, J_all, Jinv_all, Minv6, self._r, self._l, self._g_vec, self._mq, self._f_min,
-                            self._f_max, self._kd, self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND,
+                            *self._payload_sets[phase], *self._kernel_params,
                             np.ascontiguousarray(flags, dtype=np.bool_), xdot, t, f):
                 return xdot, t, f
         return self._dynamics_numpy(x, U, wrench, flags, phase)

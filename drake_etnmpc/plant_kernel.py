@@ -42,6 +42,28 @@ __all__ = ["AVAILABLE", "taut_dynamics", "length_errors"]
 AVAILABLE = njit is not None
 
 
+def _unit_rotation(q, qn, R):
+    """Write the normalised quaternion ``q`` (4, wxyz) into ``qn`` and its rotation into ``R``
+    (3, 3); return ``|q|²``. ``R = (w² − v·v) I + 2 v vᵀ + 2 w hat(v)`` of the unit quaternion,
+    as the plant's numpy ``_rotations``."""
+    w, a, b, c = q[0], q[1], q[2], q[3]
+    s2 = w * w + a * a + b * b + c * c
+    inv = 1.0 / np.sqrt(s2)
+    w, a, b, c = w * inv, a * inv, b * inv, c * inv
+    qn[0], qn[1], qn[2], qn[3] = w, a, b, c
+    d0 = w * w - a * a - b * b - c * c
+    R[0, 0] = d0 + 2.0 * a * a
+    R[0, 1] = 2.0 * (a * b - w * c)
+    R[0, 2] = 2.0 * (a * c + w * b)
+    R[1, 0] = 2.0 * (a * b + w * c)
+    R[1, 1] = d0 + 2.0 * b * b
+    R[1, 2] = 2.0 * (b * c - w * a)
+    R[2, 0] = 2.0 * (a * c - w * b)
+    R[2, 1] = 2.0 * (b * c + w * a)
+    R[2, 2] = d0 + 2.0 * c * c
+    return s2
+
+
 def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, fmax, kd, kp,
                    quat_gain, taut_band, flags, xdot, tension, thrust):
     """Fill ``xdot`` (13 (N+1)), ``tension`` (N), ``thrust`` (N) and return True, or return
@@ -55,23 +77,7 @@ def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, 
     nq2 = np.empty(K)
     alpha = np.empty((K, 3))
     for k in range(K):
-        w, a, b, c = S[k, 3], S[k, 4], S[k, 5], S[k, 6]
-        s2 = w * w + a * a + b * b + c * c
-        nq2[k] = s2
-        inv = 1.0 / np.sqrt(s2)
-        w, a, b, c = w * inv, a * inv, b * inv, c * inv
-        qn[k, 0], qn[k, 1], qn[k, 2], qn[k, 3] = w, a, b, c
-        # (w² − v·v) I + 2 v vᵀ + 2 w hat(v)
-        d0 = w * w - a * a - b * b - c * c
-        R[k, 0, 0] = d0 + 2.0 * a * a
-        R[k, 0, 1] = 2.0 * (a * b - w * c)
-        R[k, 0, 2] = 2.0 * (a * c + w * b)
-        R[k, 1, 0] = 2.0 * (a * b + w * c)
-        R[k, 1, 1] = d0 + 2.0 * b * b
-        R[k, 1, 2] = 2.0 * (b * c - w * a)
-        R[k, 2, 0] = 2.0 * (a * c - w * b)
-        R[k, 2, 1] = 2.0 * (b * c + w * a)
-        R[k, 2, 2] = d0 + 2.0 * c * c
+        nq2[k] = _unit_rotation(S[k, 3:7], qn[k], R[k])
         # Free angular acceleration J⁻¹ (M − Ω × J Ω).
         W0, W1, W2 = S[k, 10], S[k, 11], S[k, 12]
         h0 = J_all[k, 0, 0] * W0 + J_all[k, 0, 1] * W1 + J_all[k, 0, 2] * W2
@@ -204,22 +210,19 @@ def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, 
 
 def _length_errors(x, r, l, out):
     """Fill ``out`` (N) with the cables' length errors ``|x_i − x_L − R_L r_i| − l_i`` (m)."""
-    w, a, b, c = x[3], x[4], x[5], x[6]
-    s2 = w * w + a * a + b * b + c * c
-    inv = 1.0 / np.sqrt(s2)
-    w, a, b, c = w * inv, a * inv, b * inv, c * inv
-    d0 = w * w - a * a - b * b - c * c
-    R00, R01, R02 = d0 + 2.0 * a * a, 2.0 * (a * b - w * c), 2.0 * (a * c + w * b)
-    R10, R11, R12 = 2.0 * (a * b + w * c), d0 + 2.0 * b * b, 2.0 * (b * c - w * a)
-    R20, R21, R22 = 2.0 * (a * c - w * b), 2.0 * (b * c + w * a), d0 + 2.0 * c * c
+    qn = np.empty(4)
+    R = np.empty((3, 3))
+    _unit_rotation(x[3:7], qn, R)
     for i in range(out.shape[0]):
         o = 13 * (1 + i)
-        dx = x[o] - x[0] - (R00 * r[i, 0] + R01 * r[i, 1] + R02 * r[i, 2])
-        dy = x[o + 1] - x[1] - (R10 * r[i, 0] + R11 * r[i, 1] + R12 * r[i, 2])
-        dz = x[o + 2] - x[2] - (R20 * r[i, 0] + R21 * r[i, 1] + R22 * r[i, 2])
+        dx = x[o] - x[0] - (R[0, 0] * r[i, 0] + R[0, 1] * r[i, 1] + R[0, 2] * r[i, 2])
+        dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
+        dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
         out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) - l[i]
 
 
+if AVAILABLE:  # the kernels below call the compiled helper (resolved when they compile)
+    _unit_rotation = njit(cache=True, inline="always")(_unit_rotation)
 taut_dynamics = njit(cache=True)(_taut_dynamics) if AVAILABLE else None
 #: The witness functions' length errors (the numpy form: ``CableSuspendedPayloadPlant._length_errors_numpy``).
 length_errors = njit(cache=True)(_length_errors) if AVAILABLE else None

@@ -425,12 +425,10 @@ def test_compiled_derivative_agrees_with_numpy(name):
     plant = CableSuspendedPayloadPlant(system, mass_change=MassChangeParams(time=1.0, mass_factor=1.4,
                                                                             inertia_factor=1.3))
     assert plant._kernel is not None
-    args = plant._r, plant._l, plant._g_vec, plant._mq, plant._f_min, plant._f_max, plant._kd, plant._kp, \
-        plant.QUAT_NORM_GAIN, plant.TAUT_BAND
 
     def kernel(x, U, w, flags, phase=0):
         out = np.empty(x.size), np.empty(n), np.empty(n)
-        ok = plant_kernel.taut_dynamics(x, U, w, *plant._payload_sets[phase], *args, flags, *out)
+        ok = plant_kernel.taut_dynamics(x, U, w, *plant._payload_sets[phase], *plant._kernel_params, flags, *out)
         return ok, out
 
     def mild(seed):  # near hover: cables at length, the team translating, thrusts ± 10 %: all pulling
