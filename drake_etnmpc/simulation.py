@@ -150,9 +150,7 @@ def simulate(
             simulator.Initialize()
             chunk = 0.1
             t = 0.0
-            while t < duration - 1e-12:
-                if interrupted():
-                    raise KeyboardInterrupt
+            while t < duration - 1e-12 and not interrupted():
                 t = min(duration, t + chunk)
                 simulator.AdvanceTo(t)
                 if bar is not None:
