@@ -88,18 +88,15 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
 
     import numpy as np
 
-    from drake_etnmpc import load_scenario
     from drake_etnmpc.diagram import build_diagram, payload_controller_of
     from drake_etnmpc.results import compute_summary
-    from drake_etnmpc.simulation import collect_trajectory, make_simulator
+    from drake_etnmpc.simulation import collect_trajectory, make_simulator, prepare_scenario
 
     options = dict(options or {})
     trigger = options.pop("trigger", None)
     if options.pop("single_core", False) and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
-    sc = load_scenario(scenario)
-    if trigger is not None:
-        sc = sc.replace(trigger=sc.trigger.with_preset(trigger))
+    sc = prepare_scenario(scenario, trigger=trigger)
     diagram = build_diagram(sc, controller, **options)
     simulator = make_simulator(diagram, sc)
     context = simulator.get_mutable_context()
@@ -151,7 +148,7 @@ def _worker(pythonpath: Path, scenario: str, controller: str, duration: float, o
 
 def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geometric", duration: float = 15.0,
                           *, repeats: int = 3, configs: dict | None = None, baseline: str = "baseline",
-                          baseline_rev: str | None = None) -> dict:
+                          baseline_rev: str | None = None, progress=None) -> dict:
     """Median speed and physics of the closed loop for several configurations, measured together.
 
     Args:
@@ -160,11 +157,12 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
         duration: simulated seconds per run.
         repeats: timed runs per configuration (medians reported); the configurations
             alternate within each repeat.
-        configs: ``{label: {"options": {...}, "rev": "<git rev>" (optional)}}``;
-            default :data:`DEFAULT_CONFIGS`.
+        configs: ``{label: {"options": {...}, "rev": "<git rev>" (optional), "controller":
+            ... (optional, default ``controller``)}}``; default :data:`DEFAULT_CONFIGS`.
         baseline: label of the configuration the ratios are taken against.
         baseline_rev: when given, a configuration ``"rev:<baseline_rev>"`` (the package
             at that git revision with its defaults) is added and becomes the baseline.
+        progress: ``callable(str)`` told about every finished run (``None``: silent).
 
     Returns:
         A JSON-able dict: the settings, and per configuration ``wall_s`` / ``cpu_s``
@@ -192,9 +190,14 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
                     dest.mkdir()
                     _export_rev(here, rev, dest)
                 paths[label] = dest
+        total, done = repeats * len(configs), 0
         for _ in range(repeats):
             for label, cfg in configs.items():
-                samples[label].append(_worker(paths[label], scenario, controller, duration, cfg.get("options", {})))
+                samples[label].append(_worker(paths[label], scenario, cfg.get("controller", controller), duration,
+                                              cfg.get("options", {})))
+                done += 1
+                if progress is not None:
+                    progress(f"[{done}/{total}] {label}: {duration / samples[label][-1]['wall_s']:.2f}x real time")
 
     def med(label, key):
         return statistics.median(s[key] for s in samples[label])
@@ -205,6 +208,7 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
         first = samples[label][0]
         wall, cpu = med(label, "wall_s"), med(label, "cpu_s")
         entry = {
+            "controller": cfg.get("controller", controller),
             "options": cfg.get("options", {}),
             "rev": cfg.get("rev"),
             "wall_s": wall,
@@ -228,10 +232,10 @@ def realtime_benchmark(scenario: str = "paper-circle", solvers=("snopt", "ipopt"
                        single_core: bool = True, progress=None) -> dict:
     """The closed loop's real-time factor per solver: periodic NMPC and every trigger preset.
 
-    Issue #5's speed report. Every run is a fresh worker process (as in
-    :func:`closed_loop_benchmark`), pinned to one CPU when ``single_core``; per repeat the
-    runs alternate (the geometric controller, then per solver the periodic NMPC and the
-    presets), so that load from other processes hits them alike. Reported per run: the
+    Issue #5's speed report, measured by :func:`closed_loop_benchmark`: every run is a fresh
+    worker process, pinned to one CPU when ``single_core``; per repeat the runs alternate
+    (the geometric controller, then per solver the periodic NMPC and the presets), so that
+    load from other processes hits them alike. Reported per run: the
     medians of wall and CPU time, ``realtime_factor`` (duration / median wall),
     ``realtime_factor_cpu``, ``relative_to_geometric`` (this run's real-time factor over
     the geometric controller's, measured in the same call: the share of the lower layers),
@@ -246,41 +250,25 @@ def realtime_benchmark(scenario: str = "paper-circle", solvers=("snopt", "ipopt"
         single_core: pin every worker to one CPU (Linux).
         progress: ``callable(str)`` told about every finished run (``None``: silent).
     """
-    configs = {"geometric": ("geometric", {})}
+    configs = {"geometric": {"controller": "geometric", "options": {"single_core": single_core}}}
     for solver in solvers:
-        configs[f"{solver}/periodic-nmpc"] = ("periodic-nmpc", {"solver": solver})
+        configs[f"{solver}/periodic-nmpc"] = {"controller": "periodic-nmpc",
+                                              "options": {"solver": solver, "single_core": single_core}}
         for preset in presets:
-            configs[f"{solver}/etnmpc-{preset}"] = ("etnmpc", {"solver": solver, "trigger": preset})
-    here = Path(__file__).resolve().parents[1]
-    samples: dict[str, list[dict]] = {k: [] for k in configs}
-    total, done = repeats * len(configs), 0
-    for _ in range(repeats):
-        for label, (controller, options) in configs.items():
-            opts = {**options, "single_core": single_core}
-            samples[label].append(_worker(here, scenario, controller, duration, opts))
-            done += 1
-            if progress is not None:
-                progress(f"[{done}/{total}] {label}: {duration / samples[label][-1]['wall_s']:.2f}x real time")
+            configs[f"{solver}/etnmpc-{preset}"] = {
+                "controller": "etnmpc", "options": {"solver": solver, "trigger": preset, "single_core": single_core}}
+    res = closed_loop_benchmark(scenario, "geometric", duration, repeats=repeats, configs=configs,
+                                baseline="geometric", progress=progress)
     out = {"scenario": scenario, "duration_s": duration, "repeats": repeats, "single_core": single_core,
            "baseline": "geometric", "runs": {}}
-    base = statistics.median(x["wall_s"] for x in samples["geometric"])
-    for label, (controller, options) in configs.items():
-        wall = statistics.median(x["wall_s"] for x in samples[label])
-        cpu = statistics.median(x["cpu_s"] for x in samples[label])
-        first = samples[label][0]
+    for label, e in res["configs"].items():
         out["runs"][label] = {
-            "controller": controller,
-            "solver": options.get("solver"),
-            "trigger": options.get("trigger"),
-            "wall_s": wall,
-            "cpu_s": cpu,
-            "wall_samples_s": [x["wall_s"] for x in samples[label]],
-            "realtime_factor": duration / wall,
-            "realtime_factor_cpu": duration / cpu,
-            "relative_to_geometric": base / wall,
-            "nmpc_solves": first["nmpc_solves"],
-            "nmpc_failures": first["nmpc_failures"],
-            "payload_position_rmse_after_settle_m": first["payload_position_rmse_after_settle_m"],
+            "controller": e["controller"],
+            "solver": e["options"].get("solver"),
+            "trigger": e["options"].get("trigger"),
+            **{k: e[k] for k in ("wall_s", "cpu_s", "wall_samples_s", "realtime_factor", "realtime_factor_cpu")},
+            "relative_to_geometric": e["speedup_wall"],
+            **{k: e[k] for k in ("nmpc_solves", "nmpc_failures", "payload_position_rmse_after_settle_m")},
         }
     return out
 
