@@ -121,9 +121,11 @@ class QuadrotorCableController(LeafSystem):
         self._law_params = (self._m, self._ml, self._r, self._Jt, self._kRt, self._kWt, self._k_xi, self._k_om)
         # The 256 Hz update runs the law compiled (numba; the same source as control()),
         # compiled or loaded from numba's cache here, not in the first update.
-        self._command_fn = _command_compiled if (compiled and _command_compiled is not None) else _command
-        self._command_fn(np.eye(1, CABLE_COMMAND_SIZE, 5)[0], np.eye(1, 13, 3)[0] + np.eye(1, 13, 2)[0],
-                         np.eye(1, 13, 3)[0], *self._law_params)
+        self._command_fn = _command
+        if compiled and _command_compiled is not None:
+            self._command_fn = _command_compiled
+            self._command_fn(np.eye(1, CABLE_COMMAND_SIZE, 5)[0], np.eye(1, 13, 3)[0] + np.eye(1, 13, 2)[0],
+                             np.eye(1, 13, 3)[0], *self._law_params)
         self.period = 1.0 / float(controller.rate_hz)
         self.hover_command = np.array([self._m * self._g + system.hover_tensions()[index], 0.0, 0.0, 0.0])
 
