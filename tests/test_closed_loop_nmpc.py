@@ -56,12 +56,15 @@ def circle():
     return load_scenario("paper-circle")
 
 
-def _runs(scen, periodic=True, duration=DURATION, suffix="", **kw):
+def _runs(scen, periodic=True, duration=DURATION, suffix="", solver=SOLVER, **kw):
     """Summaries (15 s by default): the periodic baseline (unless ``periodic`` is False) and the
-    three presets, keyed by preset + ``suffix``; ``kw`` goes to every ``simulate``."""
-    out = {"periodic": simulate(scen, "periodic-nmpc", duration, solver=SOLVER, **kw).summary} if periodic else {}
+    three presets, keyed by ``periodic`` or the preset, + ``suffix``; ``kw`` goes to every
+    ``simulate``."""
+    out = {}
+    if periodic:
+        out["periodic" + suffix] = simulate(scen, "periodic-nmpc", duration, solver=solver, **kw).summary
     for preset in PRESETS:
-        out[preset + suffix] = simulate(scen, "etnmpc", duration, solver=SOLVER, trigger=preset, **kw).summary
+        out[preset + suffix] = simulate(scen, "etnmpc", duration, solver=solver, trigger=preset, **kw).summary
     return out
 
 
@@ -287,9 +290,7 @@ def obstacle_runs():
     out.update(_runs(scen, periodic=False, duration=OBSTACLE_S, suffix="+ancillary", ancillary=True))
     h19 = scenario_from_dict({**scen.to_dict(), "nmpc": {**scen.to_dict()["nmpc"], "horizon": 19}})
     out["periodic-h19"] = simulate(h19, "periodic-nmpc", OBSTACLE_S, solver=SOLVER).summary
-    out["periodic-snopt"] = simulate(scen, "periodic-nmpc", OBSTACLE_S, solver="snopt").summary
-    for preset in PRESETS:
-        out[preset + "-snopt"] = simulate(scen, "etnmpc", OBSTACLE_S, solver="snopt", trigger=preset).summary
+    out.update(_runs(scen, duration=OBSTACLE_S, suffix="-snopt", solver="snopt"))
     return out
 
 
