@@ -247,8 +247,12 @@ class EventTriggeredNmpc(LeafSystem):
       from stages to trigger steps (``floor(N dt / h)``, identical when
       ``h = dt``). When it fires, the horizon of the new solve is
       :func:`~drake_etnmpc.trigger.next_horizon` (paper eqs. 29–31 plus the
-      grow-back rule) of the previous plan, or ``nmpc.max_horizon`` for the
-      first solve;
+      grow-back rules, one of them ``nmpc.reference_admissible(t)`` when the
+      NMPC has it) of the previous plan, or ``nmpc.max_horizon`` for the
+      first solve. Where the reference ahead is not admissible (it runs
+      through an obstacle) the solve also gets ``sqp_iterations =
+      trigger.constrained_sqp_iterations`` (OSQP's real-time QPs): its plan is
+      held open loop next to active clearance constraints;
     * ``mode="periodic"``: a solve at every step with the fixed horizon
       ``nmpc.max_horizon`` (cause ``"periodic"``, ``"first"`` for the first).
 
@@ -304,8 +308,9 @@ class EventTriggeredNmpc(LeafSystem):
             self._pass_u_prev = kw or "u_prev" in params
             pass_committed = kw or "u_committed" in params
             pass_lag = kw or "lag_state" in params
+            self._pass_qps = kw or "sqp_iterations" in params
         except (TypeError, ValueError):
-            self._pass_u_prev = pass_committed = pass_lag = False
+            self._pass_u_prev = pass_committed = pass_lag = self._pass_qps = False
         # Input delay L of the lower layer: the delayed channels of the outputs lead the plan
         # by L, and each solve gets the inputs the payload receives over its first stages
         # (already sent) as committed (module docstring).
@@ -320,6 +325,9 @@ class EventTriggeredNmpc(LeafSystem):
         # propagated here, every step, from what was sent over the step, and handed to each
         # solve (module docstring).
         self._lag = getattr(nmpc, "cable_lag", None) if pass_lag else None
+        # Whether the reference ahead satisfies the NMPC's constraints (horizon rule); an NMPC
+        # without the check is taken to have none that the reference could violate.
+        self._admissible = getattr(nmpc, "reference_admissible", None)
         self._hover_wrench = np.zeros(WRENCH_SIZE)
         self._hover_wrench[2] = scenario.system.payload_mass * scenario.system.gravity
         self._ancillary = None
@@ -397,6 +405,10 @@ class EventTriggeredNmpc(LeafSystem):
         return self._min_horizon
 
     # ------------------------------------------------------------------ outputs
+
+    def _reference_admissible(self, t: float) -> bool:
+        """The reference over the next ``max_horizon`` stages satisfies the NMPC's constraints."""
+        return True if self._admissible is None else bool(self._admissible(t, self._max_horizon))
 
     def _run_state(self, context) -> NmpcRunState:
         return context.get_abstract_state(self._state_index).get_value()
@@ -495,6 +507,7 @@ class EventTriggeredNmpc(LeafSystem):
         if self._mode == "periodic":
             fire, cause = True, ("periodic" if has_plan else "first")
             horizon = self._max_horizon
+            admissible = True  # not used: the periodic baseline is DESIGN's fixed-horizon NMPC
         else:
             # The plan is used up when it has no fresh input left to send: with the lead L its
             # delayed channels reach the end of the horizon L earlier.
@@ -505,17 +518,21 @@ class EventTriggeredNmpc(LeafSystem):
                 state.get_mutable_abstract_state(self._state_index).set_value(
                     dataclasses.replace(self._with_correction(s, t, x_meas, x_pred), checks=s.checks + 1))
                 return
+            admissible = self._reference_admissible(t)
             if has_plan:
                 m_stages = _steps(m * self._period, s.plan.dt)
                 horizon = next_horizon(
                     int(s.plan.horizon), m_stages, s.plan_errors, epsilon=self._trigger.epsilon,
                     N_min=self._min_horizon, N_max=self._max_horizon, cause=cause,
-                    drift_ratio=error / bound if bound > 0 else math.inf, grow_factor=self._grow_factor)
+                    drift_ratio=error / bound if bound > 0 else math.inf, grow_factor=self._grow_factor,
+                    admissible=admissible)
             else:
                 horizon = self._max_horizon
 
         wall0 = time.perf_counter()
         kwargs = {}
+        if self._pass_qps and not admissible:
+            kwargs["sqp_iterations"] = self._trigger.constrained_sqp_iterations
         hist = s.history
         if self._pass_u_prev:  # what the payload received over the last step
             kwargs["u_prev"] = self._received(hist, s.correction_log, t - self._dt, t)

@@ -162,7 +162,9 @@ Solvers
   and obstacle norms); the translational dynamics and ``X_0`` are exact.
 
   - Real-time iteration (default): ``NmpcParams.sqp_iterations`` QPs per
-    call from the shifted plan, full steps, Gauss-Newton Hessian (the cost's
+    call (or ``solve(..., sqp_iterations=)``; the ET-NMPC asks for more where
+    the reference ahead leaves the constraint set, see ``et_nmpc.py``)
+    from the shifted plan, full steps, Gauss-Newton Hessian (the cost's
     own); if the nonlinear violation is then above ``rti_tolerance``, up to
     ``sqp_extra_qps`` more QPs.
   - Converged (``solve(..., converge=True)``, and every cold start): a
@@ -1464,6 +1466,36 @@ class PayloadNmpc:
             Uref[:, :2] = wrench_reference(self.scenario.system, self.reference.evaluate_many(ts[:-1] + lead))[:, :2]
         return Xref, Uref
 
+    def reference_admissible(self, t: float, horizon: int | None = None) -> bool:
+        """Whether the reference over ``[t, t + H dt]`` satisfies this NMPC's constraints.
+
+        The reference states with the reference wrenches and ``λ = 0`` (the team in its
+        nominal formation around the reference pose) are checked against the stage rows
+        (tension, separation and quadrotor-obstacle bounds of stages ``0 .. H-1``) and the
+        payload's obstacle clearance (``X_1 .. X_H``), the rows :meth:`solve` imposes.
+        The ET-NMPC's horizon rule uses it: a terminal region around a reference that
+        leaves the constraint set (a reference through an obstacle) is not admissible, so
+        the horizon must not shrink there (:func:`~drake_etnmpc.trigger.next_horizon`).
+
+        Args:
+            t: start time (s).
+            horizon: stages to look ahead (default ``max_horizon``).
+
+        Returns:
+            True when every row holds (within 1e-9).
+        """
+        H = self.max_horizon if horizon is None else int(horizon)
+        m = self.model
+        Xref, Uref = self.references(t, H)
+        U = np.concatenate([Uref, np.zeros((H, m.nu - Uref.shape[1]))], axis=1)
+        g = m.stage(Xref[:-1, P_IDX], Xref[:-1, Q_IDX], U, jac=False)
+        tol = 1e-9
+        if np.any(g < m.stage_lb - tol) or np.any(g > m.stage_ub + tol):
+            return False
+        if m.n_obs and np.any(m.payload_clearance(Xref[1:, P_IDX], jac=False) < m.obs_rho - tol):
+            return False
+        return True
+
     def warm_start(self, t: float, x0: np.ndarray, horizon: int, Xref: np.ndarray, Uref: np.ndarray):
         """Initial guess ``(X (H+1, 13), U (H, nu), cold)``: the last *successful* plan shifted
         to ``t`` (up to and including its end), else (``cold``) the reference wrench rolled
@@ -1550,7 +1582,7 @@ class PayloadNmpc:
         return np.concatenate([Uref[0], np.zeros(self.n_lambda)])
 
     def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False,
-              u_prev=None, u_committed=None, lag_state=None) -> Plan:
+              u_prev=None, u_committed=None, lag_state=None, sqp_iterations: int | None = None) -> Plan:
         """Solve the OCP from state ``x0`` at time ``t``.
 
         Args:
@@ -1560,6 +1592,9 @@ class PayloadNmpc:
             converge: SQP only: iterate QPs until the step is below
                 ``sqp_tolerance`` (up to ``max_iterations``) instead of
                 ``sqp_iterations`` QPs.
+            sqp_iterations: SQP only: the real-time iteration's QPs for this
+                solve (default ``NmpcParams.sqp_iterations``); SNOPT and IPOPT
+                ignore it.
             u_prev: the input ``[F, M, λ]`` (nu, or 6 with ``λ = 0``) applied just
                 before ``t``, the reference of the rate term of ``U_0``; default
                 :meth:`applied_input`.
@@ -1579,6 +1614,8 @@ class PayloadNmpc:
         H = self.max_horizon if horizon is None else int(horizon)
         if not 1 <= H <= self.max_horizon:
             raise ValueError(f"horizon {horizon}: must be in 1..{self.max_horizon}")
+        if sqp_iterations is not None and int(sqp_iterations) < 1:
+            raise ValueError(f"sqp_iterations = {sqp_iterations}: must be at least 1")
         x0 = np.asarray(x0, dtype=float).copy()
         Xref, Uref = self.references(t, H)
         if u_prev is None:
@@ -1622,8 +1659,8 @@ class PayloadNmpc:
                                                            self.feasibility_tolerance)
                 else:
                     tol = self.rti_tolerance
-                    z, ok, status, n_it, viol = prog.solve(z0, p.sqp_iterations,
-                                                           p.sqp_iterations + self.sqp_extra_qps, False,
+                    n_qp = int(sqp_iterations) if sqp_iterations is not None else p.sqp_iterations
+                    z, ok, status, n_it, viol = prog.solve(z0, n_qp, n_qp + self.sqp_extra_qps, False,
                                                            self.sqp_tolerance, self.rti_tolerance)
                     if not ok or viol is None or not np.isfinite(viol) or viol > tol:
                         # The full-step iterations did not reach a feasible point (x0 far from

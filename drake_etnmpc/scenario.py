@@ -21,7 +21,7 @@ Sections and keys (units SI)::
                   max_iterations, sqp_iterations
     [trigger]     preset = "loose" | "medium" | "tight", alpha, beta, sigma,
                   epsilon, weights = [w_p, w_q, w_v, w_w], period,
-                  ancillary (bool), ancillary_q_scale
+                  ancillary (bool), ancillary_q_scale, constrained_sqp_iterations
     [controller]  rate_hz, cable and attitude gains, geometric payload gains
     [[obstacles]] kind = "sphere" | "cylinder", center = [x, y, z], radius, margin
     [simulation]  duration, accuracy
@@ -247,6 +247,14 @@ class TriggerParams:
     # the LQR (1: the NMPC's own weights; 3 measured best, 10 amplified sensor noise).
     ancillary: bool = False
     ancillary_q_scale: float = 3.0
+    # Real-time QPs of an OSQP solve (SQP) whose look-ahead is not admissible (the reference
+    # ahead leaves the constraint set, e.g. runs through an obstacle; et_nmpc.py): such a plan
+    # is held open loop next to active clearance constraints, where one QP from the shifted
+    # plan is far from the solution. Measured on obstacle (6 s, OSQP, full horizon there):
+    # medium with 1 QP slackened the cables 156 times; 2 QPs clear by 7.5 cm (0.06 N smallest
+    # tension), 3 by 8.8 cm (0.14 N), converged by 8.6 cm (SNOPT's 8.6 cm). Elsewhere the
+    # solve keeps [nmpc] sqp_iterations; SNOPT and IPOPT are not affected.
+    constrained_sqp_iterations: int = 3
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:
@@ -649,6 +657,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "preset": ("str", tuple(TRIGGER_PRESETS)),
         "ancillary": ("bool", None),
         "ancillary_q_scale": ("float", ">0"),
+        "constrained_sqp_iterations": ("int", ">0"),
         "alpha": ("float", ">=0"),
         "beta": ("float", ">=0"),
         "sigma": ("int", ">0"),

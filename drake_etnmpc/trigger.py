@@ -47,7 +47,7 @@ horizon lies beyond the old one) whenever ``N_min`` does not bind.
 
 Grow-back (:func:`next_horizon`; the paper's rule only ever shrinks, so a
 horizon that has reached ``N_min`` would stay there after a disturbance). The
-horizon resets to ``N_max`` when either
+horizon resets to ``N_max`` when any of
 
 * the previous plan never entered the terminal region (no ``i < N_kj`` with
   ``e* ≤ ε``, i.e. ``N̂ = N_kj``): the horizon was too short for the tracking
@@ -55,7 +55,16 @@ horizon resets to ``N_max`` when either
 * the trigger fired on the threshold with a drift far beyond the bound,
   ``‖ξ ⊖ ξ*‖_W > grow_factor · (α‖ξ‖_W + β)`` (default ``grow_factor = 3``):
   the previous prediction, and hence its ``N̂``, no longer describes the
-  payload (a disturbance, a model change).
+  payload (a disturbance, a model change); or
+* the reference over the next ``N_max`` stages is not admissible
+  (``admissible=False``: it violates the NMPC's constraints, e.g. it runs
+  through an obstacle, :meth:`~drake_etnmpc.nmpc.PayloadNmpc.reference_admissible`).
+  The shrink rule rests on a terminal region ``Ω_ε`` around the reference that
+  lies inside the constraint set; where the reference leaves that set there is
+  no such region, and a short horizon sees the constraint too late. Measured on
+  ``obstacle`` (6 s, SNOPT): the loose preset shrank to 9 stages at 2.7 s,
+  saw the cylinder 0.4 s later and put a quadrotor 10.8 cm inside it (59 slack
+  events); with this rule it keeps 20 stages from 0.6 s to 5.0 s and passes.
 
 Otherwise the shrink rule above holds, clamped to ``[N_min, N_max]``.
 """
@@ -234,7 +243,7 @@ def shrink_horizon(N_kj: int, m: int, errors_along_plan, epsilon: float, N_min: 
 
 def next_horizon(N_kj: int, m: int, errors_along_plan, *, epsilon: float, N_min: int, N_max: int,
                  cause: str | None = None, drift_ratio: float = 0.0,
-                 grow_factor: float = GROW_BACK_FACTOR) -> int:
+                 grow_factor: float = GROW_BACK_FACTOR, admissible: bool = True) -> int:
     """Horizon of the next solve: :func:`shrink_horizon` plus the grow-back rule.
 
     Args:
@@ -243,12 +252,17 @@ def next_horizon(N_kj: int, m: int, errors_along_plan, *, epsilon: float, N_min:
         cause: the trigger cause of this solve.
         drift_ratio: ``‖ξ ⊖ ξ*‖_W / (α‖ξ‖_W + β)`` at this step.
         grow_factor: drift ratio above which a threshold trigger resets the horizon.
+        admissible: whether the reference over the next ``N_max`` stages satisfies
+            the constraints (module docstring).
 
     Returns:
-        ``N_max`` when the previous plan never entered the terminal region or
-        when ``cause == "threshold"`` and ``drift_ratio > grow_factor``;
-        otherwise the shrunken horizon, clamped to ``[N_min, N_max]``.
+        ``N_max`` when the reference ahead is not admissible, when the previous
+        plan never entered the terminal region or when ``cause == "threshold"``
+        and ``drift_ratio > grow_factor``; otherwise the shrunken horizon,
+        clamped to ``[N_min, N_max]``.
     """
+    if not admissible:
+        return int(N_max)
     if _first_inside(N_kj, errors_along_plan, epsilon) >= N_kj:
         return int(N_max)
     if cause == "threshold" and drift_ratio > grow_factor:

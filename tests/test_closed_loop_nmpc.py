@@ -25,8 +25,8 @@ assertions.
   (the largest error of the undisturbed run after 2 s) for good.
 * Obstacle (6 s, a cylinder on the circle): no failed solve, the payload and every quadrotor
   clear of the cylinder, every cable taut, for the periodic NMPC and every preset with OSQP
-  (with and without the feedback), and with SNOPT for the periodic NMPC, medium (a thin margin)
-  and tight; SNOPT's loose hits the cylinder (strict xfail).
+  (with and without the feedback) and with SNOPT; while the reference ahead runs through the
+  cylinder the ET-NMPC keeps the full horizon.
 """
 from __future__ import annotations
 
@@ -60,11 +60,14 @@ def _runs(scen, periodic=True, duration=DURATION, suffix="", solver=SOLVER, **kw
     """Summaries (15 s by default): the periodic baseline (unless ``periodic`` is False) and the
     three presets, keyed by ``periodic`` or the preset, + ``suffix``; ``kw`` goes to every
     ``simulate``."""
+    def summary(res):  # with the time and horizon of every solve
+        return {**res.summary, "solve_t_horizon": [(r["t"], r["horizon"]) for r in res.solves]}
+
     out = {}
     if periodic:
-        out["periodic" + suffix] = simulate(scen, "periodic-nmpc", duration, solver=solver, **kw).summary
+        out["periodic" + suffix] = summary(simulate(scen, "periodic-nmpc", duration, solver=solver, **kw))
     for preset in PRESETS:
-        out[preset + suffix] = simulate(scen, "etnmpc", duration, solver=solver, trigger=preset, **kw).summary
+        out[preset + suffix] = summary(simulate(scen, "etnmpc", duration, solver=solver, trigger=preset, **kw))
     return out
 
 
@@ -300,10 +303,6 @@ def _clear_and_taut(s):
     assert s["slack_events"] == 0 and s["min_cable_tension_n"] > 0.0, (s["slack_events"], s["min_cable_tension_n"])
 
 
-def _xfail(run, why):
-    return pytest.param(run, marks=pytest.mark.xfail(strict=True, reason=why))
-
-
 @pytest.mark.parametrize("run", [
     # Measured (OSQP): clear by 9.0 / 5.1 / 7.3 / 8.9 cm, smallest tension 0.29 / 0.05 / 0.07 / 0.31 N;
     # without the λ rate weight the three presets slackened (84-161 slack events), loose also
@@ -312,14 +311,31 @@ def _xfail(run, why):
     "periodic-h19",  # clear by 8.9 cm, 0.21 N; without the λ rate weight: 145 slack events
     # Measured: clear by 3.8 / 8.1 / 8.6 cm, smallest tension 0.06 / 0.06 / 0.04 N.
     "loose+ancillary", "medium+ancillary", "tight+ancillary",
-    "periodic-snopt", "tight-snopt",  # clear by 9.2 / 9.1 cm, 0.18 / 0.10 N
-    # Thin margin: clear by 2.2 cm, smallest tension 0.03 N. With the numpy derivative instead
-    # of the compiled one (the same equations, different rounding) it failed a solve and the
-    # cables slackened 150 times.
-    "medium-snopt",
-    # Measured (SNOPT): the long open-loop windows, not λ chatter (it fails the same way without
-    # the λ rate weight: 12.6 cm inside).
-    _xfail("loose-snopt", "a quadrotor 10.8 cm inside the cylinder, 59 slack events"),
+    # Measured (SNOPT): clear by 9.2 / 8.8 / 8.6 / 9.2 cm, smallest tension 0.18 / 0.15 / 0.27 /
+    # 0.18 N. Before the horizon kept its length while the reference ahead runs through the
+    # cylinder (trigger.next_horizon, admissible=False), loose shrank to 9 stages at 2.7 s and
+    # put a quadrotor 10.8 cm inside the cylinder (59 slack events), and medium cleared it by
+    # only 2.2 cm.
+    "periodic-snopt", "loose-snopt", "medium-snopt", "tight-snopt",
 ])
 def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
     _clear_and_taut(obstacle_runs[run])
+
+
+def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cylinder(obstacle_runs):
+    from drake_etnmpc.nmpc import PayloadNmpc
+
+    scen = load_scenario("obstacle")
+    nmpc = PayloadNmpc(scen, solver=SOLVER)
+    N_max = nmpc.max_horizon
+    shrunk_outside = full_inside = 0
+    for run in ("loose", "medium", "tight", "loose-snopt", "medium-snopt", "tight-snopt"):
+        for t, H in obstacle_runs[run]["solve_t_horizon"]:
+            if not nmpc.reference_admissible(t):
+                assert H == N_max, (run, t, H)
+                full_inside += 1
+            elif H < N_max:
+                shrunk_outside += 1
+    # the rule is not vacuous: the look-ahead meets the cylinder while the horizons would
+    # otherwise shrink (they do shrink where the reference ahead is clear)
+    assert full_inside > 0 and shrunk_outside > 0

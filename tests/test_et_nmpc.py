@@ -488,3 +488,45 @@ def test_plan_is_used_up_a_delay_before_its_end(hover):
     sys0.get_payload_state_input_port().FixValue(ctx0, ref_state(hover))
     sim0.AdvanceTo(1.05)
     assert solves(sys0, ctx0) == [(0, "first", 6), (6, "forced", 6)]
+
+
+class ConstrainedFakeNmpc(FakeNmpc):
+    """A FakeNmpc whose reference ahead is not admissible for ``lo <= t < hi`` and whose
+    ``solve`` records the ``sqp_iterations`` it was given."""
+
+    def __init__(self, scenario, lo, hi, **kw):
+        super().__init__(scenario, **kw)
+        self.window = (lo, hi)
+        self.qps = []
+        self.asked = []
+
+    def reference_admissible(self, t, horizon):
+        self.asked.append((round(t, 9), horizon))
+        return not (self.window[0] <= t < self.window[1])
+
+    def solve(self, t, x0, horizon=None, sqp_iterations=None):
+        self.qps.append(sqp_iterations)
+        return super().solve(t, x0, horizon)
+
+
+@pytest.mark.parametrize("mode", ["event", "periodic"])
+def test_inadmissible_reference_keeps_the_horizon_and_asks_for_more_qps(hover, mode):
+    fake = ConstrainedFakeNmpc(hover, 2.45, 2.55)
+    sys = EventTriggeredNmpc(hover, mode=mode, nmpc=fake)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
+    sim.AdvanceTo(5.05)
+    got = solves(sys, ctx)
+    K = hover.trigger.constrained_sqp_iterations
+    if mode == "periodic":  # DESIGN's fixed-horizon baseline: untouched by the rule
+        assert len(got) == 51 and all(h == 20 for _, _, h in got) and set(fake.qps) == {None}
+        return
+    # The plan predicts the measured state (no threshold trigger): forced solves. The shrink rule
+    # takes 20 -> 5 at step 20; the solve at step 25 sees an inadmissible reference ahead and keeps
+    # 20 stages (with K QPs); the next forced solve, at step 45, shrinks again.
+    assert got == [(0, "first", 20), (20, "forced", 5), (25, "forced", 20), (45, "forced", 5),
+                   (50, "forced", 5)]
+    assert fake.qps == [None, None, K, None, None]
+    assert all(h == fake.max_horizon for _, h in fake.asked)  # the look-ahead is the longest horizon
+    assert K > 1

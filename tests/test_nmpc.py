@@ -213,6 +213,35 @@ def test_cylinder_on_the_circle_is_avoided_with_margin(obstacle, solver):
     assert all(p.success for p in plans), [p.status for p in plans if not p.success][:3]
 
 
+def test_reference_admissible_matches_an_independent_check(circle, obstacle):
+    """``reference_admissible(t)``: the reference over the next horizon (reference wrench,
+    λ = 0) satisfies the tension, separation and clearance bounds, computed here with the
+    test's own allocation and quadrotor positions (``plan_violations``)."""
+    from types import SimpleNamespace
+
+    seen = set()
+    for scen in (circle, obstacle):
+        nmpc = PayloadNmpc(scen, solver="osqp")
+        H = nmpc.max_horizon
+        for t in np.arange(0.0, 8.0, 0.1):
+            Xref, Uref = nmpc.references(t, H)
+            U = np.concatenate([Uref, np.zeros((H, nmpc.n_lambda))], axis=1)
+            v = plan_violations(scen, SimpleNamespace(states=Xref, inputs=U, horizon=H, dt=nmpc.dt), Xref[0])
+            worst = max(v["tension"], v["separation"], v["obstacle"])
+            if 0.0 < worst < 1e-6:
+                continue  # on the boundary: rounding decides
+            assert nmpc.reference_admissible(t) == (worst == 0.0), (scen.name, t, v)
+            seen.add((scen.name, worst == 0.0))
+    # paper-circle is admissible throughout; the obstacle's reference runs through the cylinder,
+    # so its look-ahead is not admissible for a while, and is again once the team is past it.
+    assert seen == {("paper-circle", True), ("obstacle", True), ("obstacle", False)}
+    nmpc = PayloadNmpc(obstacle, solver="osqp")
+    assert nmpc.reference_admissible(0.0) and not nmpc.reference_admissible(3.75)
+    assert nmpc.reference_admissible(7.0)
+    # a shorter look-ahead sees the cylinder later
+    assert not nmpc.reference_admissible(1.0) and nmpc.reference_admissible(1.0, horizon=5)
+
+
 # --------------------------------------------------------------------------- single problems
 
 

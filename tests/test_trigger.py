@@ -196,3 +196,8 @@ def test_grow_back_rules():
     # A plan that never entered the terminal region (N̂ = N) resets to N_max.
     assert next_horizon(12, 4, never, cause="forced", **kw) == 20
     assert shrink_horizon(12, 4, never, eps, 5) == 12
+    # A reference ahead that leaves the constraint set (an obstacle) keeps the full horizon,
+    # whatever the cause; an admissible one changes nothing.
+    assert next_horizon(12, 4, inside, cause="forced", admissible=False, **kw) == 20
+    assert next_horizon(5, 4, inside, cause="threshold", drift_ratio=0.5, admissible=False, **kw) == 20
+    assert next_horizon(12, 4, inside, cause="forced", admissible=True, **kw) == 9
