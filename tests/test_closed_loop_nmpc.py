@@ -304,12 +304,11 @@ def _clear_and_taut(s):
 
 
 @pytest.mark.parametrize("run", [
-    # Measured (OSQP): clear by 9.0 / 5.1 / 7.3 / 8.9 cm, smallest tension 0.29 / 0.05 / 0.07 / 0.31 N;
-    # without the λ rate weight the three presets slackened (84-161 slack events), loose also
-    # failed 3 solves and put a quadrotor 0.9 cm inside the cylinder.
+    # Measured (OSQP): clear by 9.0 / 9.0 / 8.7 / 8.9 cm, smallest tension 0.29 / 0.30 / 0.17 / 0.17 N;
+    # without the λ rate weight loose and medium slacken (158 and 155 slack events).
     "periodic", "loose", "medium", "tight",
     "periodic-h19",  # clear by 8.9 cm, 0.21 N; without the λ rate weight: 145 slack events
-    # Measured: clear by 3.8 / 8.1 / 8.6 cm, smallest tension 0.06 / 0.06 / 0.04 N.
+    # Measured: clear by 6.4 / 8.2 / 8.9 cm, smallest tension 0.18 / 0.07 / 0.18 N.
     "loose+ancillary", "medium+ancillary", "tight+ancillary",
     # Measured (SNOPT): clear by 9.2 / 8.8 / 8.6 / 9.2 cm, smallest tension 0.18 / 0.15 / 0.27 /
     # 0.18 N. Before the horizon kept its length while the reference ahead runs through the
