@@ -18,7 +18,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from .rotations import hat
+from .rotations import hat, quat_to_rot
 from .scenario import NmpcParams, SystemParams
 
 __all__ = [
@@ -187,9 +187,11 @@ class TensionAllocator(LeafSystem):
     Args:
         system: the team's physical parameters.
         nmpc: NMPC parameters; ``tension_min`` and ``tension_max`` (N) bound the default λ.
+        compiled: evaluate the allocation compiled with numba (:func:`_allocation_core`,
+            ≈ 2 µs for N = 4 against ≈ 90 µs for the same source in Python); False: Python.
     """
 
-    def __init__(self, system: SystemParams, nmpc: NmpcParams):
+    def __init__(self, system: SystemParams, nmpc: NmpcParams, *, compiled: bool = True):
         super().__init__()
         self._sys = system
         self._mats = allocation_matrices(system.attachments)
@@ -204,11 +206,19 @@ class TensionAllocator(LeafSystem):
         self._tmin = float(nmpc.tension_min)
         self._tmax = float(nmpc.tension_max)
         self.stats = {"qp_solves": 0, "qp_infeasible": 0}
-        # Plain-float copies for the hot path (see _calc_allocation).
-        self._JLt = tuple(tuple(row) for row in self._JL.tolist())
-        self._JL_invt = tuple(tuple(row) for row in self._JL_inv.tolist())
-        self._rt = [tuple(row) for row in self._r.tolist()]
-        self._inv_mL = 1.0 / self._mL
+        # The kernel's fixed arguments (after the inputs and λ), and the kernel: compiled with
+        # numba (loaded from its cache, or compiled, here rather than in the first step), or
+        # the same source in Python.
+        self._core_params = (self._mats.P_pinv.copy(), self._null.copy(), self._r.copy(), self._JL.copy(),
+                             self._JL_inv.copy(), 1.0 / self._mL, self._tmin, self._tmax)
+        self._zero_lambda = np.zeros(self._nl)
+        self._core = _allocation_core
+        if compiled and _allocation_core_compiled is not None:
+            self._core = _allocation_core_compiled
+            x0 = np.zeros(13)
+            x0[3] = 1.0
+            self._core(np.r_[0.0, 0.0, 1.0, 0.0, 0.0, 0.0], x0, self._zero_lambda, True, np.tile(x0, (n, 1)),
+                       *self._core_params, np.zeros((n, CABLE_COMMAND_SIZE + 3)))
         self._setup_qp()
 
         self._wrench = self.DeclareVectorInputPort("wrench", 6)
@@ -293,107 +303,156 @@ class TensionAllocator(LeafSystem):
     # ------------------------------------------------------------------ calc
 
     def _calc_allocation(self, context, abstract_value) -> None:
-        # Hot path (every cable-command sample). On these machines each small numpy call
-        # costs ≈ 1 µs and each scalar float operation ≈ 20 ns, so the linear map of the
-        # wrench and its derivatives is one matrix product (P⁺ [f_b ḟ_b f̈_b; M 0 0]) and
-        # everything per cable is plain-float code: ≈ 35 µs for N = 4 against ≈ 70 µs
-        # for the batched-numpy form.
-        n = self._n
-        F0, F1, F2, M0, M1, M2 = self._wrench.Eval(context).tolist()
-        x = self._payload.Eval(context).tolist()
-        w, qx, qy, qz = x[3:7]
-        k = 2.0 / (w * w + qx * qx + qy * qy + qz * qz)
-        R00, R01, R02 = 1.0 - k * (qy * qy + qz * qz), k * (qx * qy - w * qz), k * (qx * qz + w * qy)
-        R10, R11, R12 = k * (qx * qy + w * qz), 1.0 - k * (qx * qx + qz * qz), k * (qy * qz - w * qx)
-        R20, R21, R22 = k * (qx * qz - w * qy), k * (qy * qz + w * qx), 1.0 - k * (qx * qx + qy * qy)
-        W0, W1, W2 = x[10:13]
-        # Payload angular acceleration under the commanded moment: J⁻¹ (M − Ω × J Ω).
-        (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = self._JLt
-        (I00, I01, I02), (I10, I11, I12), (I20, I21, I22) = self._JL_invt
-        h0, h1, h2 = J00 * W0 + J01 * W1 + J02 * W2, J10 * W0 + J11 * W1 + J12 * W2, J20 * W0 + J21 * W1 + J22 * W2
-        g0, g1, g2 = M0 - (W1 * h2 - W2 * h1), M1 - (W2 * h0 - W0 * h2), M2 - (W0 * h1 - W1 * h0)
-        A0, A1, A2 = I00 * g0 + I01 * g1 + I02 * g2, I10 * g0 + I11 * g1 + I12 * g2, I20 * g0 + I21 * g1 + I22 * g2
-        # f_b = R_Lᵀ F, ḟ_b = −Ω × f_b, f̈_b = Ω × (Ω × f_b) − Ω̇ × f_b.
-        f0, f1, f2 = R00 * F0 + R10 * F1 + R20 * F2, R01 * F0 + R11 * F1 + R21 * F2, R02 * F0 + R12 * F1 + R22 * F2
-        c0, c1, c2 = W1 * f2 - W2 * f1, W2 * f0 - W0 * f2, W0 * f1 - W1 * f0  # Ω × f_b
-        Z = np.array([
-            [f0, -c0, (W1 * c2 - W2 * c1) - (A1 * f2 - A2 * f1)],
-            [f1, -c1, (W2 * c0 - W0 * c2) - (A2 * f0 - A0 * f2)],
-            [f2, -c2, (W0 * c1 - W1 * c0) - (A0 * f1 - A1 * f0)],
-            [M0, 0.0, 0.0], [M1, 0.0, 0.0], [M2, 0.0, 0.0],
-        ])
-        mz = self._mats.P_pinv @ Z  # (3N, 3): columns m, ṁ, m̈ (body frame), rows cable-major
+        # Hot path (every cable-command sample): one call of the compiled kernel
+        # (_allocation_core) with the inputs read once.
+        out = abstract_value.get_mutable_value()
+        w = self._wrench.Eval(context)
+        x = self._payload.Eval(context)
+        quads = np.array([port.Eval(context) for port in self._quads])
         if self._lambda.HasValue(context):
-            mz[:, 0] += self._null @ self._lambda.Eval(context)
-            mzl = mz.tolist()
-        else:
-            mzl = mz.tolist()
-            t0 = [sqrt(mzl[3 * i][0] ** 2 + mzl[3 * i + 1][0] ** 2 + mzl[3 * i + 2][0] ** 2) for i in range(n)]
-            if min(t0) < self._tmin or max(t0) > self._tmax:
-                m0 = mz[:, 0].reshape(n, 3)
-                mz[:, 0] += self._null @ self._solve_default_lambda(m0, np.array(t0), np.array([R20, R21, R22]))
-                mzl = mz.tolist()
-        pL0, pL1, pL2 = x[0:3]
-        iL = self._inv_mL
-        a0, a1, a2 = F0 * iL, F1 * iL, F2 * iL
-        q = [port.Eval(context).tolist() for port in self._quads]
-        rows = []
-        for i in range(n):
-            (m0, d0, e0), (m1, d1, e1), (m2, d2, e2) = mzl[3 * i:3 * i + 3]
-            # Body-frame rates: R_Lᵀ μ̇ = Ω × m + ṁ, R_Lᵀ μ̈ = Ω̇ × m + Ω × (Ω × m) + 2 Ω × ṁ + m̈.
-            u0, u1, u2 = W1 * m2 - W2 * m1, W2 * m0 - W0 * m2, W0 * m1 - W1 * m0  # Ω × m
-            p0, p1, p2 = u0 + d0, u1 + d1, u2 + d2
-            s0 = (A1 * m2 - A2 * m1) + (W1 * u2 - W2 * u1) + 2.0 * (W1 * d2 - W2 * d1) + e0
-            s1 = (A2 * m0 - A0 * m2) + (W2 * u0 - W0 * u2) + 2.0 * (W2 * d0 - W0 * d2) + e1
-            s2_ = (A0 * m1 - A1 * m0) + (W0 * u1 - W1 * u0) + 2.0 * (W0 * d1 - W1 * d0) + e2
-            mm = m0 * m0 + m1 * m1 + m2 * m2
-            # World-frame desired force μ_des = R_L m.
-            y0 = R00 * m0 + R01 * m1 + R02 * m2
-            y1 = R10 * m0 + R11 * m1 + R12 * m2
-            y2 = R20 * m0 + R21 * m1 + R22 * m2
-            # Actual cable direction ξ = (a − x_i)/|a − x_i|, a = x_L + R_L r_i; projection ξ ξᵀ μ_des.
-            rx, ry, rz = self._rt[i]
-            qi = q[i]
-            v0 = pL0 + R00 * rx + R01 * ry + R02 * rz - qi[0]
-            v1 = pL1 + R10 * rx + R11 * ry + R12 * rz - qi[1]
-            v2 = pL2 + R20 * rx + R21 * ry + R22 * rz - qi[2]
-            il = 1.0 / sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-            v0, v1, v2 = v0 * il, v1 * il, v2 * il
-            pr = v0 * y0 + v1 * y1 + v2 * y2
-            if mm > _MU_EPS**2:
-                inv = 1.0 / mm
-                # ω_des = m × R_Lᵀ μ̇ / |m|², ω̇_des = m × R_Lᵀ μ̈ / |m|² − 2 (m·R_Lᵀ μ̇)/|m|² ω_des (body).
-                o0, o1, o2 = (m1 * p2 - m2 * p1) * inv, (m2 * p0 - m0 * p2) * inv, (m0 * p1 - m1 * p0) * inv
-                kk = 2.0 * (m0 * p0 + m1 * p1 + m2 * p2) * inv
-                od0 = (m1 * s2_ - m2 * s1) * inv - kk * o0
-                od1 = (m2 * s0 - m0 * s2_) * inv - kk * o1
-                od2 = (m0 * s1 - m1 * s0) * inv - kk * o2
-                nm = -sqrt(inv)
-                xd0, xd1, xd2 = y0 * nm, y1 * nm, y2 * nm
-            else:
-                o0 = o1 = o2 = od0 = od1 = od2 = 0.0
-                xd0, xd1, xd2 = v0, v1, v2
-            # Attachment acceleration feed-forward: F/m_L + R_L (Ω̇ × r + Ω × (Ω × r)).
-            b0, b1, b2 = W1 * rz - W2 * ry, W2 * rx - W0 * rz, W0 * ry - W1 * rx
-            k0 = (A1 * rz - A2 * ry) + (W1 * b2 - W2 * b1)
-            k1 = (A2 * rx - A0 * rz) + (W2 * b0 - W0 * b2)
-            k2 = (A0 * ry - A1 * rx) + (W0 * b1 - W1 * b0)
-            rows.append([
-                v0 * pr, v1 * pr, v2 * pr, xd0, xd1, xd2,
-                R00 * o0 + R01 * o1 + R02 * o2, R10 * o0 + R11 * o1 + R12 * o2, R20 * o0 + R21 * o1 + R22 * o2,
-                R00 * od0 + R01 * od1 + R02 * od2, R10 * od0 + R11 * od1 + R12 * od2,
-                R20 * od0 + R21 * od1 + R22 * od2,
-                a0 + R00 * k0 + R01 * k1 + R02 * k2, a1 + R10 * k0 + R11 * k1 + R12 * k2,
-                a2 + R20 * k0 + R21 * k1 + R22 * k2,
-                y0, y1, y2,
-            ])
-        abstract_value.get_mutable_value()[:] = rows
+            self._core(w, x, self._lambda.Eval(context), True, quads, *self._core_params, out)
+            return
+        if not self._core(w, x, self._zero_lambda, False, quads, *self._core_params, out):
+            # Minimum-norm forces outside the tension bounds: the default λ (class docstring).
+            R = quat_to_rot(x[3:7])
+            wb = np.concatenate([R.T @ w[:3], w[3:6]])
+            m0 = (self._mats.P_pinv @ wb).reshape(self._n, 3)
+            lam = self._solve_default_lambda(m0, np.sqrt(np.einsum("ij,ij->i", m0, m0)), R[2].copy())
+            self._core(w, x, lam, True, quads, *self._core_params, out)
 
     def CalcCableCommand(self, context, output, i: int) -> None:
         output.SetFromVector(self._cache.Eval(context)[i, :CABLE_COMMAND_SIZE])
 
     def CalcCableForcesDesired(self, context, output) -> None:
         output.SetFromVector(self._cache.Eval(context)[:, CABLE_COMMAND_SIZE:].ravel())
+
+
+def _allocation_core(w, x, lam, use_lam, quads, P_pinv, null, r, JL, JLinv, inv_mL, tmin, tmax, out):
+    """The allocator's outputs for one context (class docstring), into ``out`` (N, 18).
+
+    Args:
+        w: wrench (6) ``[F world, M body]``; x: payload state (13); lam: λ (3N − 6);
+        use_lam: add ``N_p λ``; False: λ = 0, and return False, leaving ``out``
+            unfinished, when a minimum-norm force lies outside ``[tmin, tmax]``;
+        quads: the quadrotors' states (N, 13); P_pinv (3N, 6), null (3N, 3N − 6), r (N, 3),
+        JL, JLinv (3, 3), inv_mL: the allocation matrices, attachments, payload inertia,
+        its inverse and the inverse payload mass.
+
+    Returns:
+        True when ``out`` holds the rows ``[cable command (15), μ_des (3)]`` of every cable.
+
+    Written with scalar loops: compiled by numba it costs ≈ 2 µs for N = 4 (the numpy form
+    of the same equations ≈ 70 µs, all call overhead); the same source runs in Python
+    when numba is missing.
+    """
+    n = r.shape[0]
+    F0, F1, F2, M0, M1, M2 = w[0], w[1], w[2], w[3], w[4], w[5]
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    k = 2.0 / (qw * qw + qx * qx + qy * qy + qz * qz)
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = 1.0 - k * (qy * qy + qz * qz), k * (qx * qy - qw * qz), k * (qx * qz + qw * qy)
+    R[1, 0], R[1, 1], R[1, 2] = k * (qx * qy + qw * qz), 1.0 - k * (qx * qx + qz * qz), k * (qy * qz - qw * qx)
+    R[2, 0], R[2, 1], R[2, 2] = k * (qx * qz - qw * qy), k * (qy * qz + qw * qx), 1.0 - k * (qx * qx + qy * qy)
+    W0, W1, W2 = x[10], x[11], x[12]
+    # Payload angular acceleration under the commanded moment: J⁻¹ (M − Ω × J Ω).
+    h0 = JL[0, 0] * W0 + JL[0, 1] * W1 + JL[0, 2] * W2
+    h1 = JL[1, 0] * W0 + JL[1, 1] * W1 + JL[1, 2] * W2
+    h2 = JL[2, 0] * W0 + JL[2, 1] * W1 + JL[2, 2] * W2
+    g0, g1, g2 = M0 - (W1 * h2 - W2 * h1), M1 - (W2 * h0 - W0 * h2), M2 - (W0 * h1 - W1 * h0)
+    A0 = JLinv[0, 0] * g0 + JLinv[0, 1] * g1 + JLinv[0, 2] * g2
+    A1 = JLinv[1, 0] * g0 + JLinv[1, 1] * g1 + JLinv[1, 2] * g2
+    A2 = JLinv[2, 0] * g0 + JLinv[2, 1] * g1 + JLinv[2, 2] * g2
+    # f_b = R_Lᵀ F, ḟ_b = −Ω × f_b, f̈_b = Ω × (Ω × f_b) − Ω̇ × f_b.
+    f0 = R[0, 0] * F0 + R[1, 0] * F1 + R[2, 0] * F2
+    f1 = R[0, 1] * F0 + R[1, 1] * F1 + R[2, 1] * F2
+    f2 = R[0, 2] * F0 + R[1, 2] * F1 + R[2, 2] * F2
+    c0, c1, c2 = W1 * f2 - W2 * f1, W2 * f0 - W0 * f2, W0 * f1 - W1 * f0  # Ω × f_b
+    Z = np.zeros((6, 3))
+    Z[0, 0], Z[1, 0], Z[2, 0], Z[3, 0], Z[4, 0], Z[5, 0] = f0, f1, f2, M0, M1, M2
+    Z[0, 1], Z[1, 1], Z[2, 1] = -c0, -c1, -c2
+    Z[0, 2] = (W1 * c2 - W2 * c1) - (A1 * f2 - A2 * f1)
+    Z[1, 2] = (W2 * c0 - W0 * c2) - (A2 * f0 - A0 * f2)
+    Z[2, 2] = (W0 * c1 - W1 * c0) - (A0 * f1 - A1 * f0)
+    # mz = P⁺ Z + [N_p λ, 0, 0]: columns m, ṁ, m̈ (body frame), rows cable-major.
+    mz = np.zeros((3 * n, 3))
+    for a in range(3 * n):
+        for b in range(3):
+            acc = 0.0
+            for j in range(6):
+                acc += P_pinv[a, j] * Z[j, b]
+            mz[a, b] = acc
+    if use_lam:
+        for a in range(3 * n):
+            acc = 0.0
+            for j in range(lam.shape[0]):
+                acc += null[a, j] * lam[j]
+            mz[a, 0] += acc
+    else:
+        for i in range(n):
+            t = np.sqrt(mz[3 * i, 0] ** 2 + mz[3 * i + 1, 0] ** 2 + mz[3 * i + 2, 0] ** 2)
+            if t < tmin or t > tmax:
+                return False
+    a0, a1, a2 = F0 * inv_mL, F1 * inv_mL, F2 * inv_mL
+    for i in range(n):
+        m0, d0, e0 = mz[3 * i, 0], mz[3 * i, 1], mz[3 * i, 2]
+        m1, d1, e1 = mz[3 * i + 1, 0], mz[3 * i + 1, 1], mz[3 * i + 1, 2]
+        m2, d2, e2 = mz[3 * i + 2, 0], mz[3 * i + 2, 1], mz[3 * i + 2, 2]
+        # Body-frame rates: R_Lᵀ μ̇ = Ω × m + ṁ, R_Lᵀ μ̈ = Ω̇ × m + Ω × (Ω × m) + 2 Ω × ṁ + m̈.
+        u0, u1, u2 = W1 * m2 - W2 * m1, W2 * m0 - W0 * m2, W0 * m1 - W1 * m0  # Ω × m
+        p0, p1, p2 = u0 + d0, u1 + d1, u2 + d2
+        s0 = (A1 * m2 - A2 * m1) + (W1 * u2 - W2 * u1) + 2.0 * (W1 * d2 - W2 * d1) + e0
+        s1 = (A2 * m0 - A0 * m2) + (W2 * u0 - W0 * u2) + 2.0 * (W2 * d0 - W0 * d2) + e1
+        s2 = (A0 * m1 - A1 * m0) + (W0 * u1 - W1 * u0) + 2.0 * (W0 * d1 - W1 * d0) + e2
+        mm = m0 * m0 + m1 * m1 + m2 * m2
+        # World-frame desired force μ_des = R_L m.
+        y0 = R[0, 0] * m0 + R[0, 1] * m1 + R[0, 2] * m2
+        y1 = R[1, 0] * m0 + R[1, 1] * m1 + R[1, 2] * m2
+        y2 = R[2, 0] * m0 + R[2, 1] * m1 + R[2, 2] * m2
+        # Actual cable direction ξ = (a − x_i)/|a − x_i|, a = x_L + R_L r_i; projection ξ ξᵀ μ_des.
+        rx, ry, rz = r[i, 0], r[i, 1], r[i, 2]
+        v0 = x[0] + R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz - quads[i, 0]
+        v1 = x[1] + R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz - quads[i, 1]
+        v2 = x[2] + R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz - quads[i, 2]
+        il = 1.0 / np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+        v0, v1, v2 = v0 * il, v1 * il, v2 * il
+        pr = v0 * y0 + v1 * y1 + v2 * y2
+        if mm > _MU_EPS**2:
+            inv = 1.0 / mm
+            # ω_des = m × R_Lᵀ μ̇ / |m|², ω̇_des = m × R_Lᵀ μ̈ / |m|² − 2 (m·R_Lᵀ μ̇)/|m|² ω_des (body).
+            o0, o1, o2 = (m1 * p2 - m2 * p1) * inv, (m2 * p0 - m0 * p2) * inv, (m0 * p1 - m1 * p0) * inv
+            kk = 2.0 * (m0 * p0 + m1 * p1 + m2 * p2) * inv
+            od0 = (m1 * s2 - m2 * s1) * inv - kk * o0
+            od1 = (m2 * s0 - m0 * s2) * inv - kk * o1
+            od2 = (m0 * s1 - m1 * s0) * inv - kk * o2
+            nm = -np.sqrt(inv)
+            xd0, xd1, xd2 = y0 * nm, y1 * nm, y2 * nm
+        else:
+            o0 = o1 = o2 = od0 = od1 = od2 = 0.0
+            xd0, xd1, xd2 = v0, v1, v2
+        # Attachment acceleration feed-forward: F/m_L + R_L (Ω̇ × r + Ω × (Ω × r)).
+        b0, b1, b2 = W1 * rz - W2 * ry, W2 * rx - W0 * rz, W0 * ry - W1 * rx
+        k0 = (A1 * rz - A2 * ry) + (W1 * b2 - W2 * b1)
+        k1 = (A2 * rx - A0 * rz) + (W2 * b0 - W0 * b2)
+        k2 = (A0 * ry - A1 * rx) + (W0 * b1 - W1 * b0)
+        o = out[i]
+        o[0], o[1], o[2] = v0 * pr, v1 * pr, v2 * pr
+        o[3], o[4], o[5] = xd0, xd1, xd2
+        for j in range(3):
+            o[6 + j] = R[j, 0] * o0 + R[j, 1] * o1 + R[j, 2] * o2
+            o[9 + j] = R[j, 0] * od0 + R[j, 1] * od1 + R[j, 2] * od2
+        o[12] = a0 + R[0, 0] * k0 + R[0, 1] * k1 + R[0, 2] * k2
+        o[13] = a1 + R[1, 0] * k0 + R[1, 1] * k1 + R[1, 2] * k2
+        o[14] = a2 + R[2, 0] * k0 + R[2, 1] * k1 + R[2, 2] * k2
+        o[15], o[16], o[17] = y0, y1, y2
+    return True
+
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a declared dependency; without it the same source runs in Python
+    _allocation_core_compiled = None
+else:
+    _allocation_core_compiled = njit(cache=True)(_allocation_core)
 
 
 # --------------------------------------------------------------------------- CableCommandHold

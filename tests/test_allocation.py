@@ -313,3 +313,34 @@ def test_zero_desired_force_is_finite():
     assert np.all(np.isfinite(cmd))
     np.testing.assert_allclose(cmd[:, XI_DES_SLICE], np.tile([0.0, 0.0, -1.0], (sys.n_quads, 1)), atol=1e-12)
     np.testing.assert_allclose(cmd[:, OMEGA_DES_SLICE], 0.0)
+
+
+def test_compiled_allocation_is_the_python_source(scenario):
+    """The allocator runs ``_allocation_core`` compiled (numba); the same source in Python
+    gives the same outputs, with λ given and with the default λ (minimum-norm forces inside
+    and outside the tension bounds)."""
+    from drake_etnmpc import allocation
+
+    allocator = TensionAllocator(scenario.system, scenario.nmpc)
+    assert allocator._core is allocation._allocation_core_compiled is not None
+    python = TensionAllocator(scenario.system, scenario.nmpc, compiled=False)
+    assert python._core is allocation._allocation_core
+    system, n = scenario.system, scenario.n_quads
+    rng = np.random.default_rng(11)
+    violating = violating_feasible_wrenches(system, scenario.nmpc, 4, seed=5)
+    for k in range(24):
+        x = random_payload_state(rng)
+        xi = rng.normal(size=(n, 3)) * 0.2 + [0.0, 0.0, -1.0]
+        quads = quads_on_cables(system, x, xi / np.linalg.norm(xi, axis=1, keepdims=True))
+        if k < len(violating):
+            R = quat_to_rot(x[3:7])
+            wb = violating[k]
+            wrench, lam = np.r_[R @ wb[:3], wb[3:]], None
+        else:
+            wrench = np.r_[rng.normal(size=3) * 0.5 + [0.0, 0.0, 2.3], rng.normal(size=3) * 0.05]
+            lam = rng.normal(size=3 * n - 6) * 0.2 if k % 2 else None
+        a, b = (make_context(s, system, x, wrench, lam, quads) for s in (allocator, python))
+        got = np.r_[commands(allocator, a, n).ravel(), desired_forces(allocator, a, n).ravel()]
+        want = np.r_[commands(python, b, n).ravel(), desired_forces(python, b, n).ravel()]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert allocator.stats["qp_solves"] >= len(violating) and python.stats == allocator.stats
