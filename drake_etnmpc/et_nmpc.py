@@ -507,7 +507,7 @@ class EventTriggeredNmpc(LeafSystem):
         if self._mode == "periodic":
             fire, cause = True, ("periodic" if has_plan else "first")
             horizon = self._max_horizon
-            admissible = True  # not used: the periodic baseline is DESIGN's fixed-horizon NMPC
+            admissible = True  # the baseline keeps DESIGN's fixed horizon and [nmpc] sqp_iterations
         else:
             # The plan is used up when it has no fresh input left to send: with the lead L its
             # delayed channels reach the end of the horizon L earlier.
