@@ -220,7 +220,10 @@ def test_reference_admissible_matches_an_independent_check(circle, obstacle):
     from types import SimpleNamespace
 
     seen = set()
-    for scen in (circle, obstacle):
+    d = obstacle.to_dict()
+    sphere = scenario_from_dict({**d, "name": "sphere", "obstacles": [
+        {**d["obstacles"][0], "kind": "sphere", "center": [0.0, 1.0, 1.73], "radius": 0.15}]})
+    for scen in (circle, obstacle, sphere):
         nmpc = PayloadNmpc(scen, solver="osqp")
         H = nmpc.max_horizon
         for t in np.arange(0.0, 8.0, 0.1):
@@ -234,7 +237,9 @@ def test_reference_admissible_matches_an_independent_check(circle, obstacle):
             seen.add((scen.name, worst == 0.0))
     # paper-circle is admissible throughout; the obstacle's reference runs through the cylinder,
     # so its look-ahead is not admissible for a while, and is again once the team is past it.
-    assert seen == {("paper-circle", True), ("obstacle", True), ("obstacle", False)}
+    # (The sphere, centred at the quadrotors' height above the circle, is met by them only.)
+    assert seen == {("paper-circle", True), ("obstacle", True), ("obstacle", False), ("sphere", True),
+                    ("sphere", False)}
     nmpc = PayloadNmpc(obstacle, solver="osqp")
     assert nmpc.reference_admissible(0.0) and not nmpc.reference_admissible(3.75)
     assert nmpc.reference_admissible(7.0)
