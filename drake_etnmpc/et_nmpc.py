@@ -99,6 +99,8 @@ class SolveRecord:
         steps_since_last: ``m = k − k_j`` (``-1`` without a previous plan).
         error: ``‖ξ ⊖ ξ*‖_W`` at the trigger (nan without a plan).
         bound: ``α‖ξ‖_W + β`` at the trigger (nan without a plan).
+        constrained: the reference ahead was not admissible (event mode): the
+            solve kept the full horizon and got ``constrained_sqp_iterations``.
     """
 
     t: float
@@ -114,6 +116,7 @@ class SolveRecord:
     steps_since_last: int
     error: float
     bound: float
+    constrained: bool = False
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -551,7 +554,7 @@ class EventTriggeredNmpc(LeafSystem):
             t=float(t), step=k, cause=cause, horizon=int(horizon),
             solve_time_s=float(plan.solve_time_s), wall_time_s=float(wall), success=ok, status=status,
             iterations=int(plan.iterations), cost=float(cost) if cost is not None else math.nan,
-            steps_since_last=int(m), error=float(error), bound=float(bound))
+            steps_since_last=int(m), error=float(error), bound=float(bound), constrained=not admissible)
         if ok:
             plan = _frozen_plan(plan)
             if self._lead:

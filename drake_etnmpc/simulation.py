@@ -190,6 +190,7 @@ def simulate(
         traj["horizon"] = np.array([s["horizon"] for s in solves], dtype=int)
         traj["solve_success"] = np.array([s["success"] for s in solves], dtype=bool)
         traj["solve_cause"] = np.array([s["cause"] for s in solves], dtype="U16")
+        traj["solve_constrained"] = np.array([s["constrained"] for s in solves], dtype=bool)
         extra.update(
             nmpc_failures=int(stats["nmpc_failures"]),
             messages_sent=int(stats["messages_sent"]),
@@ -198,6 +199,7 @@ def simulate(
                      "alpha": scenario.trigger.alpha, "beta": scenario.trigger.beta,
                      "sigma": scenario.trigger.sigma, "epsilon": scenario.trigger.epsilon,
                      "weights": list(scenario.trigger.weights), "ancillary": scenario.trigger.ancillary,
+                     "constrained_sqp_iterations": scenario.trigger.constrained_sqp_iterations,
                      "ancillary_q_scale": scenario.trigger.ancillary_q_scale},
             trigger_checks=int(stats.get("trigger_checks", 0)),
             ancillary_corrections=int(stats.get("ancillary_corrections", 0)),

@@ -61,7 +61,7 @@ def _runs(scen, periodic=True, duration=DURATION, suffix="", solver=SOLVER, **kw
     three presets, keyed by ``periodic`` or the preset, + ``suffix``; ``kw`` goes to every
     ``simulate``."""
     def summary(res):  # with the time and horizon of every solve
-        return {**res.summary, "solve_t_horizon": [(r["t"], r["horizon"]) for r in res.solves]}
+        return {**res.summary, "solve_records": [(r["t"], r["horizon"], r["constrained"]) for r in res.solves]}
 
     out = {}
     if periodic:
@@ -322,6 +322,8 @@ def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
 
 
 def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cylinder(obstacle_runs):
+    """Solves whose look-ahead meets the cylinder keep the full horizon and are marked
+    ``constrained`` (they get ``constrained_sqp_iterations``); the others are not."""
     from drake_etnmpc.nmpc import PayloadNmpc
 
     scen = load_scenario("obstacle")
@@ -329,8 +331,10 @@ def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cyli
     N_max = nmpc.max_horizon
     shrunk_outside = full_inside = 0
     for run in ("loose", "medium", "tight", "loose-snopt", "medium-snopt", "tight-snopt"):
-        for t, H in obstacle_runs[run]["solve_t_horizon"]:
-            if not nmpc.reference_admissible(t):
+        for t, H, constrained in obstacle_runs[run]["solve_records"]:
+            admissible = nmpc.reference_admissible(t)
+            assert constrained == (not admissible), (run, t)  # and then more real-time QPs
+            if not admissible:
                 assert H == N_max, (run, t, H)
                 full_inside += 1
             elif H < N_max:

@@ -521,6 +521,7 @@ def test_inadmissible_reference_keeps_the_horizon_and_asks_for_more_qps(hover, m
     K = hover.trigger.constrained_sqp_iterations
     if mode == "periodic":  # DESIGN's fixed-horizon baseline: untouched by the rule
         assert len(got) == 51 and all(h == 20 for _, _, h in got) and set(fake.qps) == {None}
+        assert not any(r["constrained"] for r in sys.get_statistics(ctx)["solves"])
         return
     # The plan predicts the measured state (no threshold trigger): forced solves. The shrink rule
     # takes 20 -> 5 at step 20; the solve at step 25 sees an inadmissible reference ahead and keeps
@@ -528,5 +529,6 @@ def test_inadmissible_reference_keeps_the_horizon_and_asks_for_more_qps(hover, m
     assert got == [(0, "first", 20), (20, "forced", 5), (25, "forced", 20), (45, "forced", 5),
                    (50, "forced", 5)]
     assert fake.qps == [None, None, K, None, None]
+    assert [r["constrained"] for r in sys.get_statistics(ctx)["solves"]] == [False, False, True, False, False]
     assert all(h == fake.max_horizon for _, h in fake.asked)  # the look-ahead is the longest horizon
     assert K > 1
