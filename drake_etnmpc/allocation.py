@@ -188,7 +188,8 @@ class TensionAllocator(LeafSystem):
         system: the team's physical parameters.
         nmpc: NMPC parameters; ``tension_min`` and ``tension_max`` (N) bound the default λ.
         compiled: evaluate the allocation compiled with numba (:func:`_allocation_core`,
-            ≈ 2 µs for N = 4 against ≈ 90 µs for the same source in Python); False: Python.
+            1.2 µs for N = 4 against 128 µs for the same source in Python; with the
+            inputs read, 7.8 µs a context); False: Python.
     """
 
     def __init__(self, system: SystemParams, nmpc: NmpcParams, *, compiled: bool = True):
@@ -341,9 +342,9 @@ def _allocation_core(w, x, lam, use_lam, quads, P_pinv, null, r, JL, JLinv, inv_
     Returns:
         True when ``out`` holds the rows ``[cable command (15), μ_des (3)]`` of every cable.
 
-    Written with scalar loops: compiled by numba it costs ≈ 2 µs for N = 4 (the numpy form
-    of the same equations ≈ 70 µs, all call overhead); the same source runs in Python
-    when numba is missing.
+    Written with scalar loops: compiled by numba it costs 1.2 µs for N = 4 (the former
+    hand-written float code, which it replaces, ≈ 20 µs; a batched-numpy form ≈ 70 µs, all
+    call overhead); the same source runs in Python (128 µs) when numba is missing.
     """
     n = r.shape[0]
     F0, F1, F2, M0, M1, M2 = w[0], w[1], w[2], w[3], w[4], w[5]
