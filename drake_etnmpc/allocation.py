@@ -316,9 +316,7 @@ class TensionAllocator(LeafSystem):
         if not self._core(w, x, self._zero_lambda, False, quads, *self._core_params, out):
             # Minimum-norm forces outside the tension bounds: the default λ (class docstring).
             R = quat_to_rot(x[3:7])
-            wb = np.concatenate([R.T @ w[:3], w[3:6]])
-            m0 = (self._mats.P_pinv @ wb).reshape(self._n, 3)
-            lam = self._solve_default_lambda(m0, np.sqrt(np.einsum("ij,ij->i", m0, m0)), R[2].copy())
+            lam = self.default_lambda(np.concatenate([R.T @ w[:3], w[3:6]]), R[2])
             self._core(w, x, lam, True, quads, *self._core_params, out)
 
     def CalcCableCommand(self, context, output, i: int) -> None:
