@@ -11,7 +11,6 @@ that pull the cables apart without moving the payload).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import sqrt
 
 import numpy as np
 from pydrake.common.value import AbstractValue

@@ -86,6 +86,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
+from .allocation import cable_forces_body
 from .plant import P_SLICE, V_SLICE
 
 if TYPE_CHECKING:
@@ -189,9 +190,8 @@ class AncillaryFeedback:
         bounds without the correction only has to get no further outside.
         """
         u = np.asarray(u_sent, dtype=float)
-        n = alloc.P_pinv.shape[0] // 3
-        m0 = (alloc.P_pinv @ np.r_[R.T @ u[:3], u[3:6]] + alloc.null @ u[6:]).reshape(n, 3)
-        d = (alloc.P_pinv[:, :3] @ (R.T @ delta[:3])).reshape(n, 3)
+        m0 = cable_forces_body(alloc, np.r_[R.T @ u[:3], u[3:6]], u[6:])
+        d = (alloc.P_pinv[:, :3] @ (R.T @ delta[:3])).reshape(m0.shape)  # the forces' part from ΔF
         s = _SCALES[:, None, None]
         t = np.linalg.norm(m0[None] + s * d[None], axis=-1)  # (scales, N)
         t0 = t[-1]
