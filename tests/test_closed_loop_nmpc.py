@@ -60,7 +60,7 @@ def _runs(scen, periodic=True, duration=DURATION, suffix="", solver=SOLVER, **kw
     """Summaries (15 s by default): the periodic baseline (unless ``periodic`` is False) and the
     three presets, keyed by ``periodic`` or the preset, + ``suffix``; ``kw`` goes to every
     ``simulate``."""
-    def summary(res):  # with the time and horizon of every solve
+    def summary(res):  # with the time, horizon and constrained flag of every solve
         return {**res.summary, "solve_records": [(r["t"], r["horizon"], r["constrained"]) for r in res.solves]}
 
     out = {}
