@@ -12,39 +12,10 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_etnmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
+from drake_etnmpc.nmpc import Plan
+from drake_etnmpc.plant import PayloadWrenchPlant
 from drake_etnmpc.reference import make_reference
 from drake_etnmpc.scenario import load_scenario
-
-try:
-    from drake_etnmpc.nmpc import Plan
-except ImportError:  # nmpc.py not committed yet: a Plan with the interface of docs/INTERFACES.md
-
-    @dataclasses.dataclass
-    class Plan:
-        t0: float
-        dt: float
-        states: np.ndarray
-        inputs: np.ndarray
-        horizon: int
-        cost: float = 0.0
-        success: bool = True
-        status: str = "ok"
-        iterations: int = 1
-        solve_time_s: float = 0.0
-        solver: str = "fake"
-
-        def _index(self, t):
-            return int(np.clip(math.floor((t - self.t0) / self.dt + 1e-9), 0, self.horizon - 1))
-
-        def input_at(self, t):
-            return self.inputs[self._index(t)]
-
-        def state_at(self, t):
-            s = np.clip((t - self.t0) / self.dt, 0.0, self.horizon)
-            i = min(int(math.floor(s)), self.horizon - 1)
-            x = (1 - (s - i)) * self.states[i] + (s - i) * self.states[i + 1]
-            x[3:7] /= np.linalg.norm(x[3:7])
-            return x
 
 
 class FakeNmpc:
@@ -344,13 +315,12 @@ def test_closed_loop_with_payload_plant(hover):
     of it the payload sinks (4.9 m/s²) and the threshold fires at k = σ = 3,
     the drift (≈ 1.1) far above 3 bounds (≈ 0.06): horizon back to N_max.
     """
-    plant_mod = pytest.importorskip("drake_etnmpc.plant")
     x0 = ref_state(hover)
     out = {}
     for scale in (1.0, 0.5):
         fake = FakeNmpc(hover, wrench_scale=scale, tag=False)
         b = DiagramBuilder()
-        plant = b.AddNamedSystem("plant", plant_mod.PayloadWrenchPlant(hover.system))
+        plant = b.AddNamedSystem("plant", PayloadWrenchPlant(hover.system))
         nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc(hover, nmpc=fake))
         b.Connect(plant.GetOutputPort("payload_state"), nmpc.GetInputPort("payload_state"))
         b.Connect(nmpc.GetOutputPort("wrench"), plant.GetInputPort("wrench"))

@@ -9,11 +9,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_etnmpc.diagram import build_diagram, diagram_loggers
 from drake_etnmpc.payload_controller import GeometricPayloadController
 from drake_etnmpc.plant import PayloadWrenchPlant
 from drake_etnmpc.reference import make_reference
 from drake_etnmpc.rotations import quat_from_axis_angle, quat_to_rot, so3_error
 from drake_etnmpc.scenario import load_scenario
+from drake_etnmpc.simulation import make_simulator
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -133,13 +135,7 @@ def test_integral_state_and_term():
 
 
 def test_team_closed_loop_smoke():
-    """Geometric controller + allocator + cable controllers on the team plant (when it exists)."""
-    plant_mod = pytest.importorskip("drake_etnmpc.plant")
-    if not hasattr(plant_mod, "CableSuspendedPayloadPlant"):
-        pytest.skip("CableSuspendedPayloadPlant not written yet")
-    from drake_etnmpc.diagram import build_diagram, diagram_loggers
-    from drake_etnmpc.simulation import make_simulator
-
+    """Geometric controller + allocator + cable controllers on the team plant (CableSuspendedPayloadPlant)."""
     sc = load_scenario("paper-circle")
     diagram = build_diagram(sc, "geometric")
     sim = make_simulator(diagram, sc)
