@@ -234,7 +234,8 @@ class EventTriggeredNmpc(LeafSystem):
         predicted_state (13): the plan's predicted payload state ξ*(t|k_j).
         plan (abstract): the current plan as broadcast (``None`` before the
             first successful solve), from state only; what a communication
-            channel carries to the team (``faults.PlanChannel``, issue #7).
+            channel carries to the team (``faults.PlanChannel``, the ``[comm]``
+            fault).
 
     Before the first successful solve the outputs are the hover wrench
     ``[m_L g e3, 0]``, λ = 0 and the reference state at the context time.
@@ -246,9 +247,11 @@ class EventTriggeredNmpc(LeafSystem):
     does, at step ``k = t / h``:
 
     * ``mode="event"``: :func:`~drake_etnmpc.trigger.should_trigger` with the
-      measured state and ``plan.state_at(t)``; the plan's horizon is converted
-      from stages to trigger steps (``floor(N dt / h)``, identical when
-      ``h = dt``). When it fires, the horizon of the new solve is
+      measured state and ``plan.state_at(t)``; the plan is used up after
+      ``max(1, floor((N dt − L) / h))`` trigger steps, ``N`` its horizon in
+      stages and ``L`` the input delay (its delayed channels run out ``L``
+      before the end of the horizon; ``floor(N dt / h)`` with ``L = 0``, ``N``
+      when also ``h = dt``). When it fires, the horizon of the new solve is
       :func:`~drake_etnmpc.trigger.next_horizon` (paper eqs. 29–31 plus the
       grow-back rules, one of them ``nmpc.reference_admissible(t)`` when the
       NMPC has it) of the previous plan, or ``nmpc.max_horizon`` for the
@@ -259,11 +262,16 @@ class EventTriggeredNmpc(LeafSystem):
     * ``mode="periodic"``: a solve at every step with the fixed horizon
       ``nmpc.max_horizon`` (cause ``"periodic"``, ``"first"`` for the first).
 
-    Then ``nmpc.solve(t, x_meas, horizon=N)`` (plus ``u_prev`` and
-    ``u_committed`` when the NMPC takes them, see the module docstring). A plan with ``success`` False
-    (or non-finite numbers) is recorded and counted as a failure and the
-    previous plan stays in use, with its ``k_j`` and horizon, so the trigger
-    tries again at the next step whenever its condition still holds.
+    Then ``nmpc.solve(t, x_meas, horizon=N)``, plus, when the NMPC's ``solve``
+    takes them: ``u_prev`` (what the payload received over the last step),
+    ``u_committed`` (under an input delay, what it receives over the first
+    ``committed_stages`` stages, already sent), ``lag_state`` (under the cable-lag
+    model) and ``sqp_iterations`` (``trigger.constrained_sqp_iterations``, only
+    where the reference ahead is not admissible); see the module docstring. A plan
+    with ``success`` False (or non-finite numbers) is recorded and counted as a
+    failure and the previous plan stays in use, with its ``k_j`` and horizon,
+    so the trigger tries again at the next step whenever its condition still
+    holds.
     Statistics come out of a context with :meth:`get_statistics`.
 
     Timing (drake 1.51 event order, checked in the tests): the update at
@@ -634,7 +642,7 @@ class EventTriggeredNmpc(LeafSystem):
             * ``solves``: a list of :meth:`SolveRecord.to_dict` dicts, one per
               solve attempt, with ``t, step, cause, horizon, solve_time_s,
               wall_time_s, success, status, iterations, cost,
-              steps_since_last, error, bound``;
+              steps_since_last, error, bound, constrained``;
             * ``nmpc_solves``: solve attempts (successful or not);
             * ``nmpc_failures``: attempts whose plan was rejected;
             * ``messages_sent``: successful solves (each broadcasts a plan to
