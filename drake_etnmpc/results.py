@@ -18,12 +18,11 @@ Metric definitions (all on the logged samples, period ``log_period``):
 * ``slack_events``: count of taut→slack transitions of any cable in the log.
 * ``thrust_saturation_fraction``: share of (sample, quadrotor) pairs whose
   commanded thrust lay outside ``[thrust_min, thrust_max]`` before the plant
-  clipped it.
+  clipped it; the upper limit is the *effective* one, so a ``[thrust_loss]``
+  quadrotor counts against ``fraction · thrust_max`` in its window.
 * ``max_cable_length_error_m``: the largest ``|d_i| − l_i`` over the samples
   (a stretched cable), and ``|(|d_i| − l_i)|`` wherever the cable carries tension.
   Cable geometry is the plant's true one (``scenario.plant_system()``).
-* ``thrust_saturation_fraction``: the upper limit is the *effective* one, so a
-  ``[thrust_loss]`` quadrotor counts against ``fraction · thrust_max`` in its window.
 * ``messages_lost`` (0 without ``[comm]``), and with ``[comm]``
   ``messages_delivered`` / ``messages_in_flight`` (see :mod:`drake_etnmpc.faults`).
 * ``faults``: ``{"active": [...]}`` and, when a fault is active, its outcome

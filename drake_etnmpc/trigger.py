@@ -88,6 +88,10 @@ __all__ = [
     "next_horizon",
 ]
 
+#: The causes :func:`should_trigger` returns. A solve record's ``cause`` (and summary.json's
+#: ``trigger_causes``) can also be ``"periodic"``: every solve after the first in the
+#: periodic NMPC (:class:`~drake_etnmpc.et_nmpc.EventTriggeredNmpc` ``mode="periodic"``),
+#: which does not use this rule.
 CAUSES = ("first", "forced", "threshold")
 GROW_BACK_FACTOR = 3.0
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
