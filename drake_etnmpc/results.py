@@ -283,7 +283,8 @@ class SimulationResult:
     solves: list = field(default_factory=list)
 
     def save(self, out_dir, *, figures: bool = True) -> Path:
-        """Write ``summary.json``, ``trajectory.npz`` and (optionally) the figures to ``out_dir``."""
+        """Write ``summary.json``, ``trajectory.npz``, ``scenario.toml`` (the scenario as run) and
+        (optionally) the figures of :mod:`drake_etnmpc.plots` to ``out_dir``."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(_jsonable(self.summary), indent=2) + "\n")
