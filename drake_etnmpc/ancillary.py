@@ -4,8 +4,9 @@ The paper's ET-NMPC (DESIGN.md 3.2) applies the stored plan open loop between
 solves. Whatever the plan did not predict (the force the cable layer really
 delivers, disturbances) then grows unchecked for the whole open-loop window,
 0.6-0.9 s at the default horizons, and the event-triggered error settles at
-2-6x the periodic one (issue #5). This module is the standard remedy of
-tube MPC (Mayne, Seron and Raković, Automatica 2005) that robust
+2-6x the periodic one (the project's target: at most 1.25x). This module
+is the standard remedy of tube MPC (Mayne, Seron and Raković, Automatica
+2005) that robust
 event-triggered MPC builds on (Brunner, Heemels and Allgöwer, IEEE TAC 2017):
 ``u(k) = u*(k|k_j) + K (x(k) − x*(k|k_j))``, a fixed linear
 feedback on the deviation of the measured state from the plan's prediction,
@@ -60,7 +61,9 @@ no feedback   0.220 mm    0.907 (18)    0.600 (21)    0.245 (46)
 3 (default)   0.220       0.186 (17)    0.207 (21)    0.201 (42)
 ============  ==========  ============  ============  ============
 
-The periodic NMPC solves at every check, so the feedback never acts there.
+The periodic NMPC solves at every check, so there the feedback acts only
+after a failed solve, about the plan kept (its column is the same with and
+without the feedback).
 The event-triggered runs beat it after 2 s because their start transient
 (2-3 s) settles faster, while from 5 s on their error stays about 1.8x the
 periodic one (0.16 against 0.09 mm; tight 0.06). With the lag model and
@@ -71,13 +74,17 @@ feedback) and 3 did not (12.5 mm); on ``wind-gust`` and ``mass-change``
 every gain helped (medium 104 -> 83 mm and 68 -> 48 mm at 3). Hence the
 default ``q_scale = 3``.
 
-On ``obstacle`` (OSQP, 6 s) every event-triggered run without the feedback
-keeps slackening cables from the avoidance on (84-161 slack events; the
-periodic NMPC none); with it and the delay model medium and tight stay taut
-and clear of the cylinder (2.6 and 6.8 cm), loose is clear (5.0 cm, against
-−0.9 cm and 3 failed solves without) but still slackens. With the lag model
-the ET medium run lost track (119 failed solves, 15 s), and the lag model
-alone fails solves there too.
+On ``obstacle`` (OSQP, 6 s; measured before that scenario got ``[nmpc]
+r_lambda_rate = 3000`` and the ET-NMPC kept its full horizon where the
+reference ahead is not admissible; with both, every run of the delay model is
+clear and taut with and without the feedback, see the README section
+"Obstacle") every event-triggered run without the feedback kept slackening
+cables from the avoidance on (84-161 slack events; the periodic NMPC none);
+with it and the delay model medium and tight stayed taut and clear of the
+cylinder (2.6 and 6.8 cm), loose was clear (5.0 cm, against −0.9 cm and 3
+failed solves without) but still slackened. With the lag model the ET medium
+run lost track (119 failed solves, 15 s), and the lag model alone failed
+solves there too.
 """
 from __future__ import annotations
 
