@@ -8,10 +8,11 @@ assertions.
 * Nominal tracking, 15 s, every trigger preset and the periodic baseline: RMSE after 2 s
   (``payload_position_rmse_after_settle_m``) at most 5 cm, every cable taut, no commanded
   thrust outside the limits, no failed solve.
-* Fewer solves: each preset at most a third of the periodic solves with an RMSE at most 1.25x
-  the periodic one; presets ordered loose < medium < tight in solves (the paper's 25, 33, 49).
+* Fewer solves: each preset at most a third of the periodic solves (every preset, every
+  variant, never xfailed) and, as a separate test, an RMSE at most 1.25x the periodic one;
+  presets ordered loose < medium < tight in solves (the paper's 25, 33, 49).
   With the paper's open-loop scheme (paper-circle) loose and medium miss the 1.25x (strict
-  xfails); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
+  xfails of the ratio test only); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
   ancillary feedback between solves, drake_etnmpc/ancillary.py), where all three meet it, and
   on paper-circle with only the feedback (input-delay model), where medium and tight meet it
   and loose does not (strict xfail).
@@ -111,6 +112,24 @@ def test_etnmpc_tracks_on_the_cable_plant(nominal, preset):
     _check_nominal(nominal[preset])
 
 
+def _check_a_third_of_the_solves(runs, preset):
+    s, p = runs[preset], runs["periodic"]
+    assert s["nmpc_solves"] <= p["nmpc_solves"] / 3.0, (preset, s["nmpc_solves"], p["nmpc_solves"])
+
+
+def _check_comparable_tracking(runs, preset):
+    s, p = runs[preset], runs["periodic"]
+    ratio = s["payload_position_rmse_after_settle_m"] / p["payload_position_rmse_after_settle_m"]
+    assert ratio <= 1.25, (preset, s["payload_position_rmse_after_settle_m"], ratio)
+
+
+# The solve count and the RMSE ratio are separate tests: the strict xfails below are for the
+# ratio only, so a regression in the number of solves fails even on the xfailed presets.
+@pytest.mark.parametrize("preset", PRESETS)
+def test_etnmpc_needs_a_third_of_the_solves(nominal, preset):
+    _check_a_third_of_the_solves(nominal, preset)
+
+
 @pytest.mark.parametrize("preset", [
     pytest.param("loose", marks=pytest.mark.xfail(
         strict=True, reason="open-loop drift between solves: 26 solves, RMSE 1.63 mm = 5.8x periodic 0.28 mm")),
@@ -119,10 +138,7 @@ def test_etnmpc_tracks_on_the_cable_plant(nominal, preset):
     "tight",
 ])
 def test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(nominal, preset):
-    s, p = nominal[preset], nominal["periodic"]
-    assert s["nmpc_solves"] <= p["nmpc_solves"] / 3.0, (s["nmpc_solves"], p["nmpc_solves"])
-    ratio = s["payload_position_rmse_after_settle_m"] / p["payload_position_rmse_after_settle_m"]
-    assert ratio <= 1.25, (preset, s["payload_position_rmse_after_settle_m"], ratio)
+    _check_comparable_tracking(nominal, preset)
 
 
 @pytest.mark.parametrize("preset", ("periodic",) + PRESETS)
@@ -139,8 +155,13 @@ def test_with_ancillary_feedback_every_run_tracks_on_the_cable_plant(ancillary, 
 
 
 @pytest.mark.parametrize("preset", PRESETS)
+def test_with_ancillary_feedback_needs_a_third_of_the_solves(ancillary, preset):
+    _check_a_third_of_the_solves(ancillary, preset)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
 def test_with_ancillary_feedback_a_third_of_the_solves_track_like_periodic(ancillary, preset):
-    test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(ancillary, preset)
+    _check_comparable_tracking(ancillary, preset)
 
 
 @pytest.mark.parametrize("preset", PRESETS)
@@ -150,14 +171,19 @@ def test_with_ancillary_feedback_the_delay_model_tracks(ancillary_delay, preset)
     assert s["ancillary_corrections"] > 0
 
 
+@pytest.mark.parametrize("preset", PRESETS)
+def test_with_ancillary_feedback_the_delay_model_needs_a_third_of_the_solves(ancillary_delay, nominal, preset):
+    _check_a_third_of_the_solves(dict(ancillary_delay, periodic=nominal["periodic"]), preset)
+
+
 @pytest.mark.parametrize("preset", [
     pytest.param("loose", marks=pytest.mark.xfail(
         strict=True, reason="slower start transient (2-3 s: 2.2 mm, the plan's own error): 0.62 mm = 2.2x")),
     "medium", "tight",
 ])
-def test_with_ancillary_feedback_the_delay_model_needs_a_third_of_the_solves(ancillary_delay, nominal, preset):
-    runs = dict(ancillary_delay, periodic=nominal["periodic"])
-    test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(runs, preset)
+def test_with_ancillary_feedback_the_delay_model_needs_a_third_of_the_solves_for_comparable_tracking(
+        ancillary_delay, nominal, preset):
+    _check_comparable_tracking(dict(ancillary_delay, periodic=nominal["periodic"]), preset)
 
 
 @pytest.mark.parametrize("runs", ["nominal", "ancillary"])
