@@ -164,7 +164,7 @@ def _check_solver(solver: str | None, scenario) -> None:
         raise UsageError(f"--solver {name}: not available in this Drake build")
 
 
-def _print_summary(summary: dict, out: Path) -> None:
+def _print_summary(summary: dict, out: Path, *, replay: bool = True) -> None:
     keys = ("payload_position_rmse_m", "payload_position_max_error_m", "nmpc_solves", "nmpc_failures",
             "realtime_factor", "min_cable_tension_n", "max_cable_length_error_m", "slack_events",
             "thrust_saturation_fraction")
@@ -183,7 +183,7 @@ def _print_summary(summary: dict, out: Path) -> None:
         v = f.get("payload_position_max_error_after_onset_m")
         print(f"faults: {', '.join(faults)} from t = {f.get('onset_s')} s; max position error after onset "
               + (f"{v:.4g} m" if isinstance(v, float) else str(v)))
-    print(f"wrote {out}/summary.json, trajectory.npz, figures and replay.html")
+    print(f"wrote {out}/summary.json, trajectory.npz, figures" + (" and replay.html" if replay else ""))
 
 
 def cmd_simulate(args) -> int:
@@ -203,7 +203,7 @@ def cmd_simulate(args) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C while saving: keep at least the summary
         result.save(out, figures=False)
         raise
-    _print_summary(result.summary, out)
+    _print_summary(result.summary, out, replay=args.replay)
     why = result.summary.get("stopped_because")
     if why == "interrupted":
         print("interrupted: wrote what was computed", file=sys.stderr)
@@ -216,15 +216,24 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import run_compare
+    from .compare import CompareInterrupted, run_compare_summaries
 
     out = _check_out_dir(args.out)
     from .simulation import prepare_scenario
 
     scenario = prepare_scenario(args.scenario, solver=args.solver, ancillary=args.ancillary)
     _check_solver(args.solver, scenario)
-    table = run_compare(scenario, out, duration=args.duration, progress=not args.quiet)
+    try:
+        rows, table = run_compare_summaries(scenario, out, duration=args.duration, progress=not args.quiet)
+    except CompareInterrupted:
+        print(f"interrupted: wrote the runs so far to {out}", file=sys.stderr)
+        return 130
     print(table)
+    stopped = [f"{r['run']} ({r['stopped_because']})" for r in rows if r.get("stopped_because")]
+    if stopped:
+        print(f"drake-etnmpc: runs that did not finish: {', '.join(stopped)}; partial results in {out}",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -295,6 +304,12 @@ def cmd_sweep(args) -> int:
     duration = args.duration or suite.get("duration")
     if args.workers == 0 and args.scheduler:
         raise UsageError("--workers 0 runs without Dask; it cannot be combined with --scheduler")
+    if args.workers != 0 or args.scheduler:
+        import importlib.util
+
+        if importlib.util.find_spec("distributed") is None:
+            raise UsageError("sweep: parallel runs need dask.distributed, which is not installed: "
+                             "pip install -e \".[sweep]\" (or --workers 0 to run one after another here)")
     out = _check_out_dir(args.out)
     specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver)
     controllers = {s["params"].get("controller", s["controller"]) for s in specs}
@@ -361,8 +376,10 @@ def _fmt(v) -> str:
 def cmd_scenarios(args) -> int:
     from .scenario import builtin_scenarios
 
-    for name, desc in builtin_scenarios().items():
-        print(f"{name:18s} {desc}")
+    scenarios = builtin_scenarios()
+    width = max(map(len, scenarios), default=0)
+    for name, desc in scenarios.items():
+        print(f"{name:{width}s}  {desc}")
     return 0
 
 

@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 from .results import _jsonable  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
-__all__ = ["RUNS", "run_compare", "compare_table"]
+__all__ = ["RUNS", "CompareInterrupted", "run_compare", "run_compare_summaries", "compare_table"]
 
 # (label, controller, trigger preset)
 RUNS = (
@@ -81,7 +81,24 @@ def compare_table(rows: list[dict]) -> str:
 
 def run_compare(scenario: Scenario, out_dir, *, duration: float | None = None, progress: bool = True,
                 runs=RUNS) -> str:
-    """Run every comparison run, write the files, return the Markdown table."""
+    """Run every comparison run, write the files, return the Markdown table.
+
+    A run that Drake or a bug stops is kept (its row says so under ``completed`` in
+    ``compare.json``) and the next run starts. A run stopped with Ctrl-C ends the
+    comparison: the runs so far, the interrupted one included, are written first and
+    :class:`CompareInterrupted` (a ``KeyboardInterrupt``) is raised. See
+    :func:`run_compare_summaries` for the rows as well.
+    """
+    return run_compare_summaries(scenario, out_dir, duration=duration, progress=progress, runs=runs)[1]
+
+
+class CompareInterrupted(KeyboardInterrupt):
+    """Ctrl-C during ``compare``; the runs so far were written."""
+
+
+def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None = None, progress: bool = True,
+                          runs=RUNS) -> tuple[list[dict], str]:
+    """:func:`run_compare`, returning ``(summaries, table)``."""
     from .nmpc import PayloadNmpc
     from .simulation import prepare_scenario, simulate
 
@@ -89,6 +106,7 @@ def run_compare(scenario: Scenario, out_dir, *, duration: float | None = None, p
     out.mkdir(parents=True, exist_ok=True)
     nmpc = PayloadNmpc(scenario)
     results = []
+    interrupted = False
     for label, controller, preset in runs:
         sc = prepare_scenario(scenario, trigger=preset) if preset else scenario
         if progress:
@@ -99,12 +117,17 @@ def run_compare(scenario: Scenario, out_dir, *, duration: float | None = None, p
         res.summary["run"] = label
         res.save(out / label)
         results.append(res)
+        if res.summary.get("stopped_because") == "interrupted":
+            interrupted = True
+            break
     rows = [r.summary for r in results]
     (out / "compare.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
     table = compare_table(rows)
     (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
     save_compare_figures(results, out)
-    return table
+    if interrupted:
+        raise CompareInterrupted()
+    return rows, table
 
 
 def save_compare_figures(results, out: Path) -> list[Path]:

@@ -416,7 +416,8 @@ def run_sweep(specs: list[dict], *, scheduler: str | None = None, workers: int =
         on_row: called with each row as it arrives.
 
     ``finished`` is False when Ctrl-C stopped the sweep; the rows then hold the
-    runs that completed.
+    runs that completed (sequentially: and the interrupted one, ``crashed`` with
+    ``error = "interrupted"``).
     """
     rows: list[dict] = []
     if scheduler is not None:
@@ -438,7 +439,11 @@ def run_sweep(specs: list[dict], *, scheduler: str | None = None, workers: int =
     try:
         if scheduler is None and workers == 0:
             for spec in specs:
-                got(run_one(spec))
+                row = run_one(spec)
+                got(row)
+                if row["error"] == "interrupted":  # Ctrl-C, deferred by simulate(): stop here
+                    finished = False
+                    break
         else:
             _run_dask(specs, scheduler, workers, got)
     except KeyboardInterrupt:

@@ -219,51 +219,110 @@ def test_unexpected_error_outside_the_loop_is_one_line(monkeypatch, capsys, tmp_
     assert rc == 1 and err.count("\n") == 1 and "internal error: KeyError" in err and "Traceback" not in err
 
 
-def test_ctrl_c_during_simulate_writes_partial_results(tmp_path):
-    """SIGINT while `drake-etnmpc simulate` runs: exit 130, summary.json with completed = false."""
+def _interrupted(args, ready, *, group=False, limit_s=120.0):
+    """Run ``drake-etnmpc args`` as from a terminal and send it SIGINT once ``ready(stderr so
+    far)`` holds (to its whole process group with ``group``, as Ctrl-C does); returns the exit
+    status and stderr. The run fails the test if it ends, or ``ready`` never holds, first."""
     import os
     import signal
     import threading
     import time
 
-    out = tmp_path / "o"
-    # As from a terminal: SIGINT at its default (a background job of a script inherits it ignored,
-    # and Python then installs no KeyboardInterrupt handler).
-    p = subprocess.Popen([sys.executable, "-m", "drake_etnmpc", "simulate", "--controller", "geometric",
-                          "--duration", "600", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    def child():  # SIGINT at its default: a background job inherits it ignored, and Python
+        if group:  # then installs no KeyboardInterrupt handler
+            os.setsid()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    p = subprocess.Popen([sys.executable, "-m", "drake_etnmpc", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, preexec_fn=child)
     err = bytearray()
 
     def read():
-        while True:
-            chunk = os.read(p.stderr.fileno(), 4096)
-            if not chunk:
-                return
+        while chunk := os.read(p.stderr.fileno(), 4096):
             err.extend(chunk)
 
     th = threading.Thread(target=read, daemon=True)
     th.start()
-    t0 = time.time()
+    deadline = time.monotonic() + limit_s
+    while not ready(bytes(err)):
+        if p.poll() is not None or time.monotonic() > deadline:
+            p.kill()
+            pytest.fail(f"never ready to interrupt ({'ended' if p.returncode is not None else 'hung'}): "
+                        + err.decode(errors="replace"))
+        time.sleep(0.2)
+    if group:
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        p.send_signal(signal.SIGINT)
+    rc = p.wait(timeout=limit_s)
+    th.join(timeout=10)
+    return rc, err.decode(errors="replace")
+
+
+def _simulated_at_least(seconds, total):
+    """``ready`` for :func:`_interrupted`: the progress bar ("<n>/<total> s") shows ``seconds``."""
     import re
 
-    def simulated():  # the progress bar shows "<n>/600.0 s"
-        found = re.findall(rb"([0-9.]+)/600\.0 s", bytes(err))
-        return float(found[-1]) if found else 0.0
+    def ready(err):
+        found = re.findall(rb"([0-9.]+)/" + re.escape(f"{total:.1f}".encode()) + rb" s", err)
+        return bool(found) and float(found[-1]) >= seconds
+    return ready
 
-    while simulated() < 1.0:  # interrupt once at least 1 s is simulated, however slow the machine
-        assert p.poll() is None, err.decode()
-        assert time.time() - t0 < 120, err.decode()
-        time.sleep(0.2)
-    p.send_signal(signal.SIGINT)
-    rc = p.wait(timeout=120)
-    th.join(timeout=10)
-    text = err.decode(errors="replace")
+
+def _seen_for(text, seconds):
+    """``ready`` for :func:`_interrupted`: ``text`` has been on stderr for ``seconds`` (the first
+    point of a sequential sweep, 600 s long, is then inside its simulation loop)."""
+    import time
+
+    first = []
+
+    def ready(err):
+        if text in err and not first:
+            first.append(time.monotonic())
+        return bool(first) and time.monotonic() - first[0] >= seconds
+    return ready
+
+
+def test_ctrl_c_during_simulate_writes_partial_results(tmp_path):
+    """SIGINT while `drake-etnmpc simulate` runs: exit 130, summary.json with completed = false."""
+    out = tmp_path / "o"
+    # Interrupt once at least 1 s is simulated, however slow the machine.
+    rc, text = _interrupted(["simulate", "--controller", "geometric", "--duration", "600", "--out", str(out)],
+                            _simulated_at_least(1.0, 600))
     assert rc == 130, text
     assert "Traceback" not in text
     s = json.loads((out / "summary.json").read_text())
     assert s["completed"] is False and s["stopped_because"] == "interrupted"
     assert 0.5 < s["duration_s"] < 600
     assert (out / "trajectory.npz").is_file()
+
+
+def test_ctrl_c_during_compare_writes_the_runs_so_far(tmp_path):
+    """SIGINT during compare's first run: exit 130, that run written (completed = false) and the
+    comparison's files with its one row; the later runs never start."""
+    out = tmp_path / "c"
+    rc, text = _interrupted(["compare", "--solver", "osqp", "--duration", "600", "--out", str(out)],
+                            _simulated_at_least(0.5, 600))
+    assert rc == 130, text
+    assert "Traceback" not in text and "interrupted" in text
+    rows = json.loads((out / "compare.json").read_text())
+    assert [r["run"] for r in rows] == ["periodic-nmpc"]
+    assert rows[0]["completed"] is False and rows[0]["stopped_because"] == "interrupted"
+    assert json.loads((out / "periodic-nmpc" / "summary.json").read_text())["completed"] is False
+    assert (out / "compare.md").is_file() and not (out / "etnmpc-loose").exists()
+
+
+def test_ctrl_c_during_a_sequential_sweep_stops_it(tmp_path):
+    """--workers 0 (in process): SIGINT stops the sweep at the running point, which is kept as
+    interrupted; exit 130, sweep.json with completed = false and no later run."""
+    out = tmp_path / "sw"
+    rc, text = _interrupted(["sweep", "--param", "seed=0:3", "--duration", "600", "--workers", "0",
+                             "--out", str(out)], _seen_for(b"sweep", 8.0), limit_s=180)
+    assert rc == 130, text
+    assert "Traceback" not in text
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["completed"] is False and doc["runs"] == 1 and doc["runs_planned"] == 3
+    assert doc["rows"][0]["error"] == "interrupted"
 
 
 def test_sweep_command_writes_the_table(tmp_path):
@@ -282,32 +341,9 @@ def test_sweep_command_writes_the_table(tmp_path):
 def test_ctrl_c_during_a_dask_sweep_writes_the_finished_runs(tmp_path):
     """SIGINT to the whole process group (as Ctrl-C in a terminal): the workers ignore it, the
     sweep stops, writes the rows it has (completed = false) and exits 130 without a traceback."""
-    import os
-    import signal
-    import threading
-    import time
-
     out = tmp_path / "sw"
-    p = subprocess.Popen([sys.executable, "-m", "drake_etnmpc", "sweep", "--param", "seed=0:60", "--duration", "2",
-                          "--workers", "2", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         preexec_fn=lambda: (os.setsid(), signal.signal(signal.SIGINT, signal.SIG_DFL)))
-    err = bytearray()
-
-    def read():
-        while chunk := os.read(p.stderr.fileno(), 4096):
-            err.extend(chunk)
-
-    th = threading.Thread(target=read, daemon=True)
-    th.start()
-    t0 = time.time()
-    while not any(f"| {k}/60".encode() in err for k in range(2, 50)):  # a few runs are done
-        assert p.poll() is None, err.decode()
-        assert time.time() - t0 < 120, err.decode()
-        time.sleep(0.2)
-    os.killpg(p.pid, signal.SIGINT)
-    rc = p.wait(timeout=120)
-    th.join(timeout=10)
-    text = err.decode(errors="replace")
+    rc, text = _interrupted(["sweep", "--param", "seed=0:60", "--duration", "2", "--workers", "2", "--out", str(out)],
+                            lambda err: any(f"| {k}/60".encode() in err for k in range(2, 50)), group=True)
     assert rc == 130, text
     assert "Traceback" not in text, text
     doc = json.loads((out / "sweep.json").read_text())
@@ -328,3 +364,26 @@ def test_ancillary_flag_turns_the_feedback_on(tmp_path):
 def test_ancillary_flag_is_refused_with_a_radio_link(tmp_path):
     rc, out, err = run("simulate", "--scenario", "comm-loss", "--ancillary", "--out", str(tmp_path / "o"))
     assert_one_line_error(rc, err, "--ancillary", "[comm]")
+
+
+def test_sweep_without_dask_says_what_to_install(tmp_path, monkeypatch, capsys):
+    """After a plain `pip install -e .` (no [sweep] extra) a parallel sweep is one line, exit 2."""
+    import importlib.util
+
+    from drake_etnmpc.cli import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
+    rc = main(["sweep", "--param", "seed=0:2", "--duration", "0.2", "--out", str(tmp_path / "sw")])
+    err = capsys.readouterr().err
+    assert_one_line_error(rc, err, "dask.distributed", ".[sweep]", "--workers 0")
+    assert not (tmp_path / "sw").exists()
+
+
+def test_no_replay_is_not_announced(tmp_path):
+    out = tmp_path / "o"
+    rc, stdout, err = run("simulate", "--controller", "geometric", "--duration", "0.2", "--no-replay", "--quiet",
+                          "--out", str(out))
+    assert rc == 0, err
+    assert "replay.html" not in stdout and not (out / "replay.html").exists()
+    assert (out / "summary.json").is_file()
