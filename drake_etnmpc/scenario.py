@@ -24,7 +24,7 @@ Sections and keys (units SI)::
                   ancillary (bool), ancillary_q_scale, constrained_sqp_iterations
     [controller]  rate_hz, cable and attitude gains, geometric payload gains
     [[obstacles]] kind = "sphere" | "cylinder", center = [x, y, z], radius, margin
-    [simulation]  duration, accuracy
+    [simulation]  duration, accuracy (0: fixed-step RK2; > 0: error-controlled RK3)
     [disturbance] force = [Fx, Fy, Fz] (world), moment = [Mx, My, Mz] (body),
                   t_start, t_end
 
@@ -304,7 +304,10 @@ class Obstacle:
 @dataclass(frozen=True, eq=False)
 class SimulationParams:
     duration: float = 15.0
-    accuracy: float = 1e-4
+    # 0: fixed-step RK2 at the quadrotor controllers' period (the default, see
+    # simulation.make_simulator); > 0: error-controlled RK3 with this target accuracy and
+    # steps no longer than that period, to check a result's integration error.
+    accuracy: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -677,7 +680,7 @@ _SCHEMA: dict[str, dict[str, tuple]] = {
         "kr": ("float", ">0"),
         "kw": ("float", ">0"),
     },
-    "simulation": {"duration": ("float", ">0"), "accuracy": ("float", ">0")},
+    "simulation": {"duration": ("float", ">0"), "accuracy": ("float", ">=0")},
     "disturbance": {
         "force": ("vec3", None),
         "moment": ("vec3", None),

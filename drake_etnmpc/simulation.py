@@ -86,12 +86,19 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
     benchmark measured a cable length error of ~1e-6 m with it (1.7e-5 m through
     cable jerks) at 1.5x the speed of error-controlled RK3 at 1e-4. Witness
     functions (slack -> taut cables) are isolated within 1e-5 s (see
-    :func:`drake_etnmpc.plant.configure_simulator`).
+    :func:`drake_etnmpc.plant.configure_simulator`). ``[simulation] accuracy > 0``
+    selects error-controlled RK3 at that target accuracy instead, its steps no longer
+    than the controllers' period, to check a result's integration error.
     """
     from .plant import configure_simulator
 
     simulator = Simulator(diagram)
-    configure_simulator(simulator, integrator="runge_kutta2", fixed_step=1.0 / scenario.controller.rate_hz)
+    period = 1.0 / scenario.controller.rate_hz
+    if scenario.simulation.accuracy > 0:
+        configure_simulator(simulator, integrator="runge_kutta3", accuracy=scenario.simulation.accuracy,
+                            max_step=period)
+    else:
+        configure_simulator(simulator, integrator="runge_kutta2", fixed_step=period)
     context = simulator.get_mutable_context()
     plant = diagram.GetSubsystemByName("plant")
     plant.GetMyMutableContextFromRoot(context).SetContinuousState(scenario.initial_state())
