@@ -826,7 +826,13 @@ def test_agrees_with_multibody_plant_with_distance_constraints(system):
     p_ours = np.array(p_ours)
     assert t_min > 0.1  # bilateral MBP constraints are only comparable while every cable pulls
     assert np.abs(p_ours - p_ours[0]).max() > 0.2  # a real manoeuvre
-    assert np.abs(p_ours - p_mbp).max() < 1e-3
+    # The MBP (SAP, discrete) is first order in its step: max |p_ours - p_mbp| over this manoeuvre
+    # measured 2.33e-4 / 1.17e-4 / 5.83e-5 m at dt = 1e-3 / 5e-4 / 2.5e-4 s (exactly proportional to
+    # dt, ~0.233 m/s x dt), and the Richardson extrapolation 2 p(dt/2) - p(dt) agrees with our plant
+    # to 2e-8 m, so the difference is the MBP's step error, not ours. The bound, 2.5e-4 m, is just
+    # above that step error at twice the test's dt (2.33e-4 m at 1e-3 s), about 2x the 1.17e-4 m
+    # measured at the test's dt = 5e-4 s: an error of our own above ~1.3e-4 m fails.
+    assert np.abs(p_ours - p_mbp).max() < 2.5e-4
 
 
 # --------------------------------------------------------------------------- benchmark entry point
