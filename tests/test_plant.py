@@ -680,7 +680,24 @@ def test_slack_payload_falls_as_a_parabola_then_jerks(system, settings):
     tt = ctx.get_time()
     P_expected = P0 - system.payload_mass * g * tt * np.array([0, 0, 1.0])
     assert np.linalg.norm(team_momentum(system, x) - P_expected) < 1e-9 * system.total_mass * g * tt
-    assert x[9] > -np.sqrt(2 * g * height) * 0.5  # the payload lost most of its speed to the quadrotors
+    # Perfectly inelastic, symmetric jerk. The drop is vertical, the cables hang vertically and the
+    # layout is a square about the payload's centre (equal lengths, diagonal inertia), so the four
+    # cables jerk taut together at t_hit with equal vertical impulses and nothing turns. Momentum
+    # through the jerk: mL v0 = (mL + N mq) v+ with v0 = -g t_hit, so v+ = mL v0 / (mL + N mq) (the
+    # payload keeps a fifth of its speed). After it the taut team falls together under the net
+    # external force -mL g e3 (each thrust holds its own quadrotor):
+    #     v(tt) = v+ - mL g (tt - t_hit) / (mL + N mq) = -mL g tt / (mL + N mq),
+    # whenever in [t_hit, tt] the jerk was located (here v+ = -0.37303 m/s, v(tt) = -0.37321 m/s).
+    # Tolerance from the impulse model: the jerk sets every stretch rate to zero, then Baumgarte
+    # (the plant's default ω = 20 rad/s, ζ = 1) pulls the overshoot e0 <= 2e-5 m back, so after
+    # Δ <= 1e-4 s, ė = -e0 ω² Δ exp(-ω Δ), |ė| <= 2e-5 * 400 * 1e-4 = 8e-7 m/s. With vertical cables
+    # ė = vz_quad - vz_payload, and by momentum the payload is off v(tt) by N mq/(mL + N mq) |ė|.
+    # Measured: |vz_quad - vz_payload| 6.6e-7 (rk3) / 4.1e-7 (rk2), payload off v(tt) 5.4e-7 / 3.3e-7.
+    M = system.payload_mass + n * system.quad_mass
+    v_jerk = system.payload_mass * -np.sqrt(2 * g * height) / M
+    v_now = v_jerk - system.payload_mass * g * (tt - t_hit) / M
+    assert x[9] == pytest.approx(v_now, abs=8e-7)
+    np.testing.assert_allclose(x[13:].reshape(-1, 13)[:, 9], x[9], rtol=0.0, atol=8e-7)  # every quadrotor
 
 
 def test_slack_to_taut_jerk_conserves_momentum_without_gravity(system):
