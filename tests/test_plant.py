@@ -551,7 +551,9 @@ def test_swinging_with_random_commands_keeps_cables_at_length(system, settings, 
     sim.AdvanceTo(5.0)
     x = pctx.get_continuous_state_vector().CopyToVector()
     assert worst["err"] <= 1e-4, worst
-    assert worst["t_min"] >= 0.0
+    # Every cable pulls the whole time, not just stays taut with zero tension: measured minimum
+    # 0.350-0.386 N over the four cases (hover 0.569 N); 0.1 N is the scenario's tension_min.
+    assert worst["t_min"] > 0.1, worst
     assert worst["slack"] == 0 and plant.impulse_count(pctx) == 0  # this swing never slackens a cable
     assert worst["angle"] > 3.0, worst  # it did swing
     q = x[3::13]
