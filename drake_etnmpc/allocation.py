@@ -148,7 +148,12 @@ class TensionAllocator(LeafSystem):
 
     Feed-forward acceleration of attachment point i (z-up form of paper eq. 43,
     DESIGN.md 3.4): ``a_i,c = ẍ_L,des + g e3 + R_L (Ω̇_L × r_i) + R_L (Ω_L × (Ω_L × r_i))``
-    with ``ẍ_L,des = F/m_L − g e3``.
+    with ``ẍ_L,des = F/m_L − g e3``. Each quadrotor thus accelerates with the payload's
+    *commanded* acceleration; where the payload does not follow it (a force the model does
+    not know holds it), that share of the quadrotors' thrust reaches the payload through the
+    cables, so the applied wrench is not the commanded one. At rest under a 0.5 N push the
+    cables apply the 0.5 N for 0.38 N commanded (``tests/test_closed_loop_geometric.py``
+    solves that rest state from the equilibrium equations and matches the simulation).
 
     Stateless, direct feedthrough from every input. All outputs read one cache entry, so
     the N + 1 outputs cost one evaluation per context change.

@@ -36,18 +36,86 @@ def test_other_teams_and_references(name):
     assert s["payload_position_rmse_after_settle_m"] <= 0.05
 
 
-def test_lateral_disturbance_gives_bounded_steady_error():
+def static_equilibrium(sc, force):
+    """The closed loop's rest state under a constant force on the payload, solved from the
+    equilibrium equations alone (no simulation): every body at rest, each quadrotor's thrust
+    equal to its control force ``u_i`` (its attitude loop has settled), ``u_i − m g e3 + T_i ξ_i
+    = 0`` for each quadrotor, ``Σ −T_i ξ_i − m_L g e3 + force = 0`` and ``Σ (R_L r_i) × (−T_i ξ_i)
+    = 0`` for the payload, ``|a_i − x_i| = l_i``; with the payload controller's wrench, the
+    allocator's cable commands and the cable controllers' ``u_i`` evaluated at that state.
+
+    Returns ``(payload position − reference, payload rotation vector, tensions, commanded
+    wrench)``.
+    """
+    from scipy.optimize import least_squares
+
+    from drake_etnmpc.allocation import TensionAllocator
+    from drake_etnmpc.cable_controller import QuadrotorCableController
+    from drake_etnmpc.payload_controller import GeometricPayloadController
+    from drake_etnmpc.rotations import quat_from_axis_angle, quat_to_rot
+
+    sysp = sc.system
+    n, e3 = sysp.n_quads, np.array([0.0, 0.0, 1.0])
+    r, lengths = np.asarray(sysp.attachments), np.asarray(sysp.cable_lengths)
+    payload_ctrl = GeometricPayloadController(sc)
+    alloc = TensionAllocator(sysp, sc.nmpc)
+    ctx = alloc.CreateDefaultContext()
+    quads = [QuadrotorCableController(sysp, sc.controller, i, compiled=False) for i in range(n)]
+    t, x0 = 5.0, sc.initial_state()
+
+    def unpack(z):
+        return z[:3], z[3:6], z[6:6 + 3 * n].reshape(n, 3), z[6 + 3 * n:]
+
+    def residual(z):
+        xL, th, xq, T = unpack(z)
+        qL = quat_from_axis_angle(th)
+        ps = np.concatenate([xL, qL, np.zeros(6)])
+        a = xL + r @ quat_to_rot(qL).T
+        d = a - xq
+        dist = np.linalg.norm(d, axis=1)
+        xi = d / dist[:, None]
+        alloc.GetInputPort("wrench").FixValue(ctx, payload_ctrl.wrench(t, ps))
+        alloc.GetInputPort("payload_state").FixValue(ctx, ps)
+        qs = [np.concatenate([xq[i], [1.0, 0.0, 0.0, 0.0], np.zeros(6)]) for i in range(n)]
+        for i in range(n):
+            alloc.GetInputPort(f"quad_{i}_state").FixValue(ctx, qs[i])
+        rows = []
+        for i in range(n):
+            _, info = quads[i].control(alloc.GetOutputPort(f"cable_{i}_command").Eval(ctx), qs[i], ps)
+            rows.append(info["u"] - sysp.quad_mass * sysp.gravity * e3 + T[i] * xi[i])
+        on_payload = -T[:, None] * xi
+        rows.append(on_payload.sum(0) - sysp.payload_mass * sysp.gravity * e3 + force)
+        rows.append(np.cross(a - xL, on_payload).sum(0))
+        rows.append(dist - lengths)
+        return np.concatenate([np.ravel(v) for v in rows])
+
+    z0 = np.concatenate([x0[:3], np.zeros(3), x0[13:].reshape(n, 13)[:, :3].ravel(), sysp.hover_tensions()])
+    sol = least_squares(residual, z0, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    assert np.abs(sol.fun).max() < 1e-10, sol.fun
+    xL, th, _, T = unpack(sol.x)
+    wrench = payload_ctrl.wrench(t, np.concatenate([xL, quat_from_axis_angle(th), np.zeros(6)]))
+    return xL - x0[:3], th, T, wrench
+
+
+def test_lateral_disturbance_settles_at_the_static_equilibrium():
+    force = np.array([0.5, 0.0, 0.0])
     sc = load_scenario("hover")
-    sc = sc.replace(disturbance=DisturbanceParams(force=(0.5, 0.0, 0.0), t_start=1.0))
-    res = simulate(sc, "geometric", 8.0)
+    sc = sc.replace(disturbance=DisturbanceParams(force=tuple(force), t_start=1.0))
+    res = simulate(sc, "geometric", 10.0)
     s = res.summary
     check_physical(s)
     tr = res.trajectory
     e = tr["payload_state"][:, :3] - tr["payload_reference"][:, :3]
-    late = tr["t"] > 6.0
-    # A PD law without integral action settles at the offset F / (kp mL) along the push.
-    kp = sc.controller.kp
-    expected = 0.5 / (kp * sc.system.payload_mass)
-    assert np.all(np.abs(e[late, 0] - e[late, 0].mean()) < 0.01), "not settled"
-    assert 0.3 * expected < e[late, 0].mean() < 1.5 * expected, (e[late, 0].mean(), expected)
-    assert np.abs(e[late, 1:]).max() < 0.05
+    late = tr["t"] > 8.5
+    assert np.all(np.abs(e[late] - e[late].mean(0)) < 1e-3), "not settled"
+    offset, tilt, tensions, wrench = static_equilibrium(sc, force)
+    # The PD law alone would settle at F / (kp m_L) = 0.359 m. The rest state is nearer: the
+    # quadrotors feed the payload's commanded acceleration F/m_L − g e3 forward (DESIGN.md 3.4's
+    # a_i,c), and with the payload held still by the push that share of their thrust reaches it
+    # through the cables: at rest they apply 0.50 N sideways (the push) for 0.38 N commanded.
+    # Measured over 8.5-10 s: the mean offset agrees with the equilibrium equations (0.2762 m)
+    # to 1e-5 m (what is left of the transient swings by 0.3 mm about it), the tensions to 2e-5 N.
+    assert e[late].mean(0) == pytest.approx(offset, abs=2e-4)
+    assert tr["cable_tension"][late].mean(0) == pytest.approx(tensions, abs=5e-4)
+    assert -wrench[0] < 0.8 * force[0]  # the commanded force is well short of the push it balances
+    assert offset[0] < 0.8 * force[0] / (sc.controller.kp * sc.system.payload_mass)
