@@ -414,7 +414,16 @@ def test_sensor_noise_runs_and_is_seeded():
     a = simulate("sensor-noise", "geometric", 3.0)
     _check_common(a.summary)
     nz = a.summary["faults"]["noise"]
-    assert 0.5 * math.sqrt(3) * 0.01 < nz["position_error_rms_m"] < 1.5 * math.sqrt(3) * 0.01
+    # Statistical bound. Position noise: 3 independent N(0, σ²) axes, σ = 1 cm, one fresh draw per
+    # noise period (the controller's 1/256 s); the 1/64 s log sees n distinct draws (193 over 3 s).
+    # R² = mean of |n_p|² over them is σ² χ²(3n) / n: mean 3σ², variance 6σ⁴/n. So R has mean
+    # ≈ sqrt(3) σ and (delta method) standard error sqrt(6σ⁴/n) / (2 sqrt(3) σ) = σ / sqrt(2n),
+    # relative 1/sqrt(6n) = 2.9 % at n = 193. Bound: 5 standard errors (14.7 %); measured
+    # 0.017271 against 0.017321 (-0.29 %, 0.1 standard error).
+    sc = load_scenario("sensor-noise")
+    rate = sc.noise.rate_hz or sc.controller.rate_hz  # 0: the controllers' rate
+    n = np.unique(np.floor(a.trajectory["t"] * rate + 1e-6)).size
+    assert nz["position_error_rms_m"] == pytest.approx(math.sqrt(3) * 0.01, rel=5.0 / math.sqrt(6 * n)), n
     b = simulate("sensor-noise", "geometric", 3.0)
     c = simulate(load_scenario("sensor-noise").replace(seed=1), "geometric", 3.0)
     assert np.array_equal(a.trajectory["payload_state"], b.trajectory["payload_state"])
