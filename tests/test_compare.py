@@ -1,4 +1,4 @@
-"""compare: every file written with every field filled; solves ordered loose <= medium <= tight <= periodic."""
+"""compare: every file written with every field filled; solves ordered loose < medium < tight < periodic."""
 import json
 
 import numpy as np
@@ -9,11 +9,13 @@ from drake_etnmpc import load_scenario
 from drake_etnmpc.compare import COLUMNS, RUNS, run_compare
 from drake_etnmpc.simulation import prepare_scenario
 
+DURATION = 4.0
+
 
 @pytest.fixture(scope="module")
 def compare_out(tmp_path_factory):
     out = tmp_path_factory.mktemp("compare")
-    table = run_compare(prepare_scenario("paper-circle", solver="osqp"), out, duration=4.0, progress=False)
+    table = run_compare(prepare_scenario("paper-circle", solver="osqp"), out, duration=DURATION, progress=False)
     return out, table
 
 
@@ -41,6 +43,7 @@ def test_solve_count_ordering(compare_out):
     out, _ = compare_out
     rows = {r["run"]: r for r in json.loads((out / "compare.json").read_text())}
     n = [rows[k]["nmpc_solves"] for k in ("etnmpc-loose", "etnmpc-medium", "etnmpc-tight", "periodic-nmpc")]
-    assert n[0] <= n[1] <= n[2] <= n[3], n
-    assert n[3] >= 40  # periodic: one solve per dt = 0.1 s over 4 s
+    assert n[0] < n[1] < n[2] < n[3], n  # measured 8 < 12 < 24 < 40
+    # periodic: exactly one solve per dt = 0.1 s over the run (as test_closed_loop_nmpc asserts)
+    assert n[3] == round(DURATION / load_scenario("paper-circle").nmpc.dt), n
     assert rows["geometric"]["nmpc_solves"] == 0
