@@ -75,49 +75,55 @@ def _positive_int(name):
 
 def _make_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="drake-etnmpc", description="Event-triggered NMPC for cable-suspended payload transport.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def common(sp, out_default="out"):
         sp.add_argument("--scenario", default="paper-circle", help="built-in name or a .toml file")
         sp.add_argument("--solver", choices=SOLVERS, help="NMPC solver (default: the scenario's)")
-        sp.add_argument("--out", default=out_default, help="output directory")
+        sp.add_argument("--out", default=out_default, help=f"output directory (default {out_default})")
         sp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     s = sub.add_parser("simulate", help="simulate one controller on a scenario")
     common(s)
-    s.add_argument("--controller", choices=CONTROLLERS, default="etnmpc")
-    s.add_argument("--trigger", choices=TRIGGERS, help="trigger condition preset (etnmpc)")
+    s.add_argument("--controller", choices=CONTROLLERS, default="etnmpc", help="default etnmpc")
+    s.add_argument("--trigger", choices=TRIGGERS,
+                   help="trigger condition preset of --controller etnmpc (default: the scenario's, medium)")
     s.add_argument("--ancillary", action="store_const", const=True, default=None,
                    help="ancillary feedback between solves ([trigger] ancillary; see drake_etnmpc/ancillary.py)")
-    s.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds")
+    s.add_argument("--duration", type=_positive_float("--duration"),
+                   help="simulated seconds (default: the scenario's [simulation] duration, 15)")
     s.add_argument("--no-replay", dest="replay", action="store_false",
                    help="do not write the 3-D Meshcat replay (replay.html)")
 
     c = sub.add_parser("compare", help="periodic NMPC, the three trigger conditions and the geometric baseline")
     common(c, "out/compare")
-    c.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds")
+    c.add_argument("--duration", type=_positive_float("--duration"),
+                   help="simulated seconds per run (default: the scenario's [simulation] duration, 15)")
     c.add_argument("--ancillary", action="store_const", const=True, default=None,
-                   help="ancillary feedback between solves for the event-triggered runs")
+                   help="ancillary feedback between solves ([trigger] ancillary) for every NMPC run; the "
+                        "periodic NMPC uses it only after a failed solve")
 
     d = sub.add_parser("diagram", help="Graphviz of the whole diagram")
-    d.add_argument("--scenario", default="paper-circle")
-    d.add_argument("--controller", choices=CONTROLLERS, default="etnmpc")
-    d.add_argument("--out", default="diagrams")
+    d.add_argument("--scenario", default="paper-circle", help="built-in name or a .toml file")
+    d.add_argument("--controller", choices=CONTROLLERS, default="etnmpc", help="default etnmpc")
+    d.add_argument("--out", default="diagrams", help="output directory (default diagrams)")
 
     b = sub.add_parser("bench", help="NMPC solve-time benchmark (JSON on stdout)")
-    b.add_argument("--scenario", default="paper-circle")
+    b.add_argument("--scenario", default="paper-circle", help="built-in name or a .toml file (not with --plant)")
     b.add_argument("--solver", choices=SOLVERS, action="append", help="repeatable; default all three")
     b.add_argument("--horizon", type=_positive_int("--horizon"), action="append", help="repeatable")
     b.add_argument("--quads", type=_positive_int("--quads"), action="append", help="repeatable")
     b.add_argument("--repeats", type=_positive_int("--repeats"),
-                   help="timed solves per case (default 40); with --loop runs per configuration (default 3)")
+                   help="timed solves per case (default 40); with --loop runs per configuration, with --plant "
+                        "runs per team (default 3)")
     b.add_argument("--plant", action="store_true", help="benchmark the plant's simulation speed instead")
     b.add_argument("--loop", action="store_true",
                    help="the closed loop's real-time factor instead: periodic NMPC and every trigger preset per "
                         "solver, against the geometric controller (one core, medians)")
-    b.add_argument("--duration", type=_positive_float("--duration"), default=15.0,
-                   help="simulated seconds per --loop run (default 15)")
-    b.add_argument("--quiet", action="store_true")
+    b.add_argument("--duration", type=_positive_float("--duration"),
+                   help="simulated seconds per --loop run (default 15) or --plant run (default 5)")
+    b.add_argument("--quiet", action="store_true", help="no progress on stderr (--loop)")
 
     w = sub.add_parser("sweep", help="a grid of seeded runs on dask.distributed (see drake_etnmpc/sweep.py)")
     w.add_argument("--suite", help="a built-in sweep: " + ", ".join(_suite_names()))
@@ -138,6 +144,15 @@ def _make_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("drake_etnmpc")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        return "(not installed)"
+
+
 def _suite_names():
     from .sweep import SUITES
 
@@ -145,6 +160,12 @@ def _suite_names():
 
 
 def _check_out_dir(path: str) -> Path:
+    """The ``--out`` directory, created, and checked writable before any run (so no result is
+    computed only to be lost)."""
+    import tempfile
+
+    if not str(path).strip():
+        raise UsageError("--out: empty; give a directory (default out)")
     out = Path(path)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {path}: exists and is not a directory")
@@ -152,7 +173,22 @@ def _check_out_dir(path: str) -> Path:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UsageError(f"--out {path}: cannot create directory: {e.strerror}") from None
+    try:
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise UsageError(f"--out {path}: cannot write there: {e.strerror}") from None
     return out
+
+
+def _check_controller_flags(args) -> None:
+    """``--trigger`` and ``--ancillary`` act on the event-triggered NMPC only: refuse them
+    with another controller rather than ignore them."""
+    if args.trigger is not None and args.controller != "etnmpc":
+        raise UsageError(f"--trigger {args.trigger}: a trigger preset of the event-triggered NMPC; "
+                         f"--controller {args.controller} has no trigger (use --controller etnmpc)")
+    if args.ancillary and args.controller == "geometric":
+        raise UsageError("--ancillary: the feedback between NMPC solves; --controller geometric has no NMPC")
 
 
 def _check_solver(solver: str | None, scenario) -> None:
@@ -189,10 +225,11 @@ def _print_summary(summary: dict, out: Path, *, replay: bool = True) -> None:
 def cmd_simulate(args) -> int:
     from .simulation import prepare_scenario, simulate
 
-    out = _check_out_dir(args.out)
+    _check_controller_flags(args)
     scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger, ancillary=args.ancillary)
     if args.controller != "geometric":
         _check_solver(args.solver, scenario)
+    out = _check_out_dir(args.out)
     result = simulate(scenario, args.controller, args.duration, progress=not args.quiet)
     try:
         result.save(out)
@@ -212,17 +249,22 @@ def cmd_simulate(args) -> int:
         t = result.summary.get("duration_s")
         print(f"drake-etnmpc: {why} (stopped at t = {t:.3f} s; partial results in {out})", file=sys.stderr)
         return 1
+    solves, failures = result.summary.get("nmpc_solves", 0), result.summary.get("nmpc_failures", 0)
+    if solves and failures == solves:
+        print(f"drake-etnmpc: every NMPC solve failed ({failures} of {solves}): the team flew the first plan's "
+              f"fallback; see the solve statuses in {out}/summary.json", file=sys.stderr)
+        return 1
     return 0
 
 
 def cmd_compare(args) -> int:
     from .compare import CompareInterrupted, run_compare_summaries
 
-    out = _check_out_dir(args.out)
     from .simulation import prepare_scenario
 
     scenario = prepare_scenario(args.scenario, solver=args.solver, ancillary=args.ancillary)
     _check_solver(args.solver, scenario)
+    out = _check_out_dir(args.out)
     try:
         rows, table = run_compare_summaries(scenario, out, duration=args.duration, progress=not args.quiet)
     except CompareInterrupted:
@@ -241,8 +283,9 @@ def cmd_diagram(args) -> int:
     from .diagram_export import export_diagram
     from .simulation import prepare_scenario
 
+    scenario = prepare_scenario(args.scenario)
     out = _check_out_dir(args.out)
-    paths = export_diagram(prepare_scenario(args.scenario), args.controller, out)
+    paths = export_diagram(scenario, args.controller, out)
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -251,21 +294,41 @@ def cmd_diagram(args) -> int:
 def cmd_bench(args) -> int:
     from .simulation import prepare_scenario
 
+    if args.plant and args.loop:
+        raise UsageError("--plant and --loop: choose one benchmark")
+    given = {"--scenario": args.scenario != "paper-circle", "--solver": bool(args.solver),
+             "--horizon": bool(args.horizon), "--quads": bool(args.quads), "--repeats": args.repeats is not None,
+             "--duration": args.duration is not None}
+    unused = {"--plant": ("--scenario", "--solver", "--horizon"),
+              "--loop": ("--horizon", "--quads")}.get("--plant" if args.plant else "--loop" if args.loop else "",
+                                                      ("--duration",))
+    for flag in unused:
+        if given[flag]:
+            mode = ("bench --plant" if args.plant else "bench --loop" if args.loop
+                    else "the NMPC solve benchmark (bench without --loop or --plant)")
+            raise UsageError(f"{flag}: not used by {mode}; see drake-etnmpc bench --help")
+    for q in args.quads or ():
+        if not 3 <= q <= 16:
+            raise UsageError(f"--quads {q}: the team needs 3 to 16 quadrotors")
     scenario = prepare_scenario(args.scenario)
     for s in args.solver or ():
         _check_solver(s, scenario)
-    if args.plant and args.loop:
-        raise UsageError("--plant and --loop: choose one benchmark")
     if args.loop:
         from .loop_bench import realtime_benchmark
 
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
-        res = realtime_benchmark(args.scenario, tuple(args.solver or SOLVERS), args.duration,
+        res = realtime_benchmark(args.scenario, tuple(args.solver or SOLVERS), args.duration or 15.0,
                                  repeats=args.repeats or 3, progress=say)
+        print(json.dumps(res, indent=2))
+        if not res["completed"]:
+            print("interrupted: reported the runs that finished", file=sys.stderr)
+            return 130
+        return 0
     elif args.plant:
         from .plant_bench import plant_benchmark
 
-        res = plant_benchmark(n_quads_list=tuple(args.quads or (4, 16)))
+        res = plant_benchmark(n_quads_list=tuple(args.quads or (4, 16)), duration=args.duration or 5.0,
+                              repeats=args.repeats or 3)
     else:
         from .bench import nmpc_benchmark
 
@@ -310,13 +373,13 @@ def cmd_sweep(args) -> int:
         if importlib.util.find_spec("distributed") is None:
             raise UsageError("sweep: parallel runs need dask.distributed, which is not installed: "
                              "pip install -e \".[sweep]\" (or --workers 0 to run one after another here)")
-    out = _check_out_dir(args.out)
     specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver)
     controllers = {s["params"].get("controller", s["controller"]) for s in specs}
     if controllers & {"etnmpc", "periodic-nmpc"}:
         from .simulation import prepare_scenario
 
         _check_solver(args.solver, prepare_scenario(scenario))
+    out = _check_out_dir(args.out)
     if args.scheduler:
         where = args.scheduler
     else:
@@ -394,7 +457,8 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
         return COMMANDS[args.command](args)
     except UsageError as e:
-        print(str(e), file=sys.stderr)
+        msg = str(e)  # the parser's own messages already start with the program's name
+        print(msg if msg.startswith("drake-etnmpc") else f"drake-etnmpc: {msg}", file=sys.stderr)
         return 2
     except ScenarioError as e:
         print(f"drake-etnmpc: {e}", file=sys.stderr)

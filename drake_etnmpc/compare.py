@@ -70,6 +70,9 @@ def compare_table(rows: list[dict]) -> str:
         cells = []
         for col in COLUMNS:
             v = _get(s, col[1])
+            if col[1] == "run" and s.get("completed") is False:  # a partial run says so
+                cells.append(f"{v} (stopped at {s.get('duration_s', 0.0):.2f} s: {s.get('stopped_because')})")
+                continue
             if v is None:
                 cells.append("–")
                 continue
@@ -115,18 +118,22 @@ def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None
             print(f"compare: {label}", file=sys.stderr)
         res = simulate(sc, controller, duration, progress=progress, nmpc=nmpc if controller != "geometric" else None)
         res.summary["run"] = label
-        res.save(out / label)
         results.append(res)
-        if res.summary.get("stopped_because") == "interrupted":
+        try:
+            res.save(out / label)
+        except KeyboardInterrupt:  # Ctrl-C while saving: keep this run's summary and the table
+            res.save(out / label, figures=False)
+            interrupted = True
+        if interrupted or res.summary.get("stopped_because") == "interrupted":
             interrupted = True
             break
     rows = [r.summary for r in results]
     (out / "compare.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
     table = compare_table(rows)
     (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
-    save_compare_figures(results, out)
     if interrupted:
         raise CompareInterrupted()
+    save_compare_figures(results, out)
     return rows, table
 
 

@@ -142,7 +142,9 @@ def _worker(pythonpath: Path, scenario: str, controller: str, duration: float, o
     proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", job], env=env,
                           capture_output=True, text=True, check=False)
     if proc.returncode != 0:
-        raise RuntimeError(f"benchmark worker failed ({pythonpath}, {options}):\n{proc.stderr[-2000:]}")
+        lines = [line for line in proc.stderr.strip().splitlines() if line.strip()]
+        cause = lines[-1] if lines else f"exit status {proc.returncode}"
+        raise RuntimeError(f"benchmark worker failed ({controller}, {options}): {cause}\n{proc.stderr[-2000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
@@ -169,6 +171,8 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
         (medians and all samples), ``realtime_factor`` (duration / median wall),
         ``realtime_factor_cpu``, ``speedup_wall`` / ``speedup_cpu`` (baseline median over
         this median), integrator step counts and the physics metrics of the first run.
+        Ctrl-C stops the runs: ``completed`` is then false and only the configurations
+        with a finished run are reported, from the runs they have.
     """
     configs = dict(DEFAULT_CONFIGS if configs is None else configs)
     if baseline_rev is not None:
@@ -191,20 +195,26 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
                     _export_rev(here, rev, dest)
                 paths[label] = dest
         total, done = repeats * len(configs), 0
-        for _ in range(repeats):
-            for label, cfg in configs.items():
-                samples[label].append(_worker(paths[label], scenario, cfg.get("controller", controller), duration,
-                                              cfg.get("options", {})))
-                done += 1
-                if progress is not None:
-                    progress(f"[{done}/{total}] {label}: {duration / samples[label][-1]['wall_s']:.2f}x real time")
+        completed = True
+        try:
+            for _ in range(repeats):
+                for label, cfg in configs.items():
+                    samples[label].append(_worker(paths[label], scenario, cfg.get("controller", controller),
+                                                  duration, cfg.get("options", {})))
+                    done += 1
+                    if progress is not None:
+                        progress(f"[{done}/{total}] {label}: {duration / samples[label][-1]['wall_s']:.2f}x real time")
+        except KeyboardInterrupt:  # Ctrl-C: report the runs that finished
+            completed = False
 
     def med(label, key):
         return statistics.median(s[key] for s in samples[label])
 
     out = {"scenario": scenario, "controller": controller, "duration_s": duration, "repeats": repeats,
-           "baseline": baseline, "configs": {}}
+           "baseline": baseline, "completed": completed, "runs_done": done, "configs": {}}
     for label, cfg in configs.items():
+        if not samples[label]:
+            continue
         first = samples[label][0]
         wall, cpu = med(label, "wall_s"), med(label, "cpu_s")
         entry = {
@@ -217,8 +227,8 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
             "cpu_samples_s": [s["cpu_s"] for s in samples[label]],
             "realtime_factor": duration / wall,
             "realtime_factor_cpu": duration / cpu,
-            "speedup_wall": med(baseline, "wall_s") / wall,
-            "speedup_cpu": med(baseline, "cpu_s") / cpu,
+            "speedup_wall": med(baseline, "wall_s") / wall if samples[baseline] else None,
+            "speedup_cpu": med(baseline, "cpu_s") / cpu if samples[baseline] else None,
         }
         for k, v in first.items():
             if k not in ("wall_s", "cpu_s"):
@@ -260,7 +270,7 @@ def realtime_benchmark(scenario: str = "paper-circle", solvers=("snopt", "ipopt"
     res = closed_loop_benchmark(scenario, "geometric", duration, repeats=repeats, configs=configs,
                                 baseline="geometric", progress=progress)
     out = {"scenario": scenario, "duration_s": duration, "repeats": repeats, "single_core": single_core,
-           "baseline": "geometric", "runs": {}}
+           "baseline": "geometric", "completed": res["completed"], "runs": {}}
     for label, e in res["configs"].items():
         out["runs"][label] = {
             "controller": e["controller"],

@@ -27,7 +27,8 @@ Metric definitions (all on the logged samples, period ``log_period``):
   ``messages_delivered`` / ``messages_in_flight`` (see :mod:`drake_etnmpc.faults`).
 * ``faults``: ``{"active": [...]}`` and, when a fault is active, its outcome
   (see :func:`fault_metrics`).
-* ``finite``: every logged payload and quadrotor state is finite (no NaN/inf).
+* ``finite``: every logged payload and quadrotor state, cable tension and command is
+  finite (no NaN/inf).
 """
 from __future__ import annotations
 
@@ -63,6 +64,10 @@ def _stats_ms(times_s) -> dict:
     if t.size == 0:
         return {"median": None, "p95": None, "max": None}
     return {"median": float(np.median(t)), "p95": float(np.percentile(t, 95)), "max": float(t.max())}
+
+
+#: Logged arrays that ``finite`` covers: the states, the tensions and every command.
+_FINITE_KEYS = ("payload_state", "quad_state", "cable_tension", "quad_command", "quad_command_raw", "wrench")
 
 
 def _finite_or_none(v):
@@ -166,7 +171,7 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
         "slack_events": slack_events,
         "thrust_saturation_fraction": sat,
         "max_cable_length_error_m": len_err,
-        "finite": bool(np.all(np.isfinite(x)) and np.all(np.isfinite(quads))),
+        "finite": bool(all(np.all(np.isfinite(traj[k])) for k in _FINITE_KEYS if k in traj)),
         "faults": fault_metrics(scenario, traj, err, sat_mask, controller=controller),
     }
     if extra:

@@ -890,6 +890,7 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         cable_lengths=lengths,
         gravity=g,
     )
+    _check_attachments_span(attachments)
     weight = system.total_mass * (g if g > 0 else GRAVITY)
     if n * system.thrust_max < LIFT_MARGIN * weight:
         raise ScenarioError(
@@ -925,11 +926,18 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
     if nmpc.cable_lag_wn > 0.0 and nmpc.input_delay > 0.0:
         raise ScenarioError(f"[nmpc] cable_lag_wn = {nmpc.cable_lag_wn}: the lag model and input_delay = "
                             f"{nmpc.input_delay} exclude each other (set one of them to 0)")
+    if nmpc.input_delay >= nmpc.horizon_min * nmpc.dt:
+        raise ScenarioError(f"[nmpc] input_delay = {nmpc.input_delay}: must be shorter than the shortest plan, "
+                            f"horizon_min x dt = {nmpc.horizon_min * nmpc.dt:g} s (a plan's delayed inputs "
+                            "would all arrive after it ends)")
+    _check_separation_reachable(nmpc, system)
     dist = section(DisturbanceParams, "disturbance")
     if dist.t_end < dist.t_start:
         raise ScenarioError(f"[disturbance] t_end = {dist.t_end}: must not be before t_start = {dist.t_start}")
     obstacles = tuple(Obstacle(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in o.items()})
                       for o in full.get("obstacles", []))
+    reference = section(ReferenceParams, "reference")
+    _check_start_clear(obstacles, reference)
     faults = _fault_sections(full, system, section)
     trigger = section(TriggerParams, "trigger", trigger_vals)
     if trigger.ancillary:
@@ -938,7 +946,7 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         name=full.get("name", "custom"),
         description=full.get("description", ""),
         system=system,
-        reference=section(ReferenceParams, "reference"),
+        reference=reference,
         nmpc=nmpc,
         trigger=trigger,
         controller=section(ControllerParams, "controller"),
@@ -949,6 +957,56 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         raw=clean,
         **faults,
     )
+
+
+def _check_attachments_span(attachments: np.ndarray) -> None:
+    """The cables must be able to produce every payload wrench (the grasp matrix has rank 6)."""
+    from .allocation import allocation_matrices
+
+    try:
+        allocation_matrices(attachments)
+    except ValueError:
+        raise ScenarioError(f"[cables] attachments = {attachments.tolist()}: the points lie on one line, so "
+                            "the cables cannot produce every payload wrench (the allocation needs them spread "
+                            "in a plane)") from None
+
+
+def _check_separation_reachable(nmpc: "NmpcParams", system: SystemParams) -> None:
+    """``[nmpc] separation_min/max`` within what cables of these lengths can reach at all.
+
+    Quadrotors i and j are at most ``|a_i − a_j| + l_i + l_j`` and at least ``|a_i − a_j| −
+    l_i − l_j`` apart, whatever the payload's pose; a bound outside that makes every plan
+    infeasible.
+    """
+    r, lengths = system.attachments, system.cable_lengths
+    i, j = np.triu_indices(len(lengths), 1)
+    span = np.linalg.norm(r[i] - r[j], axis=1)
+    widest = span + lengths[i] + lengths[j]
+    k = int(np.argmin(widest))
+    if nmpc.separation_min > widest[k]:
+        raise ScenarioError(f"[nmpc] separation_min = {nmpc.separation_min}: quadrotors {i[k]} and {j[k]} can be "
+                            f"at most {widest[k]:.3f} m apart on these cables and attachment points")
+    nearest = np.maximum(span - lengths[i] - lengths[j], 0.0)
+    k = int(np.argmax(nearest))
+    if nmpc.separation_max < nearest[k]:
+        raise ScenarioError(f"[nmpc] separation_max = {nmpc.separation_max}: quadrotors {i[k]} and {j[k]} are at "
+                            f"least {nearest[k]:.3f} m apart on these cables and attachment points")
+
+
+def _check_start_clear(obstacles, reference: "ReferenceParams") -> None:
+    """The payload must not start inside an obstacle's keep-out (radius + margin): the NMPC's
+    clearance constraint could not hold from the first stage on."""
+    from .reference import make_reference
+
+    if not obstacles:
+        return
+    p = make_reference(reference).evaluate(0.0).position
+    for k, o in enumerate(obstacles):
+        d = p - np.asarray(o.center, dtype=float)
+        dist = float(np.linalg.norm(d[:2] if o.kind == "cylinder" else d))
+        if dist < o.radius + o.margin:
+            raise ScenarioError(f"[[obstacles]] {k + 1} ({o.kind} at {list(o.center)}, radius {o.radius}, margin "
+                                f"{o.margin}): the payload starts {dist:.3f} m from its centre, inside the keep-out")
 
 
 def check_ancillary_allowed(comm: "CommParams", where: str) -> None:
@@ -1040,16 +1098,24 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = builtin
     elif text_path.is_file():
         path = text_path
+    elif text_path.is_dir():
+        raise ScenarioError(f"scenario {str(name_or_path)!r}: is a directory, not a .toml file")
     else:
         names = ", ".join(builtin_scenarios())
         raise ScenarioError(f"scenario {str(name_or_path)!r}: no such file or built-in (built-ins: {names})")
     try:
-        with open(path, "rb") as f:
-            tree = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"scenario file {path}: not valid TOML: {e}") from None
+        raw = path.read_bytes()
     except OSError as e:
         raise ScenarioError(f"scenario file {path}: cannot be read: {e.strerror}") from None
+    try:
+        text = raw.decode("utf-8-sig")  # a leading byte-order mark is not TOML, but harmless
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"scenario file {path}: not UTF-8 text (byte {e.start}: {raw[e.start:e.start + 1]!r}); "
+                            "TOML files are UTF-8") from None
+    try:
+        tree = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"scenario file {path}: not valid TOML: {e}") from None
     try:
         scen = scenario_from_dict(tree, origin=str(path))
     except ScenarioError as e:

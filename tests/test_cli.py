@@ -40,6 +40,17 @@ def test_scenarios_lists_builtins():
         (["simulate", "--bogus"], ["--bogus"]),
         (["frobnicate"], ["frobnicate"]),
         (["bench", "--horizon", "0"], ["--horizon"]),
+        (["bench", "--quads", "2"], ["--quads 2", "3 to 16"]),
+        (["bench", "--plant", "--solver", "osqp"], ["--solver", "bench --plant"]),
+        (["bench", "--loop", "--horizon", "10"], ["--horizon", "bench --loop"]),
+        (["bench", "--duration", "3"], ["--duration", "NMPC solve benchmark"]),
+        (["simulate", "--controller", "geometric", "--trigger", "tight"], ["--trigger tight", "geometric"]),
+        (["simulate", "--controller", "periodic-nmpc", "--trigger", "loose"], ["--trigger loose", "periodic-nmpc"]),
+        (["simulate", "--controller", "geometric", "--ancillary"], ["--ancillary", "geometric"]),
+        (["simulate", "--out", ""], ["--out", "empty"]),
+        (["simulate", "--controller", "geometric", "--out", "/proc"], ["--out /proc", "cannot write"]),
+        (["sweep", "--workers", "0", "--out", "/proc"], ["--out /proc", "cannot write"]),
+        (["diagram", "--out", "/proc"], ["--out /proc", "cannot write"]),
     ],
 )
 def test_bad_flags(args, words):
@@ -52,6 +63,41 @@ def test_bad_scenario_file(tmp_path):
     bad.write_text("[payload]\nmass = -2.0\n")
     rc, out, err = run("simulate", "--scenario", str(bad), "--out", str(tmp_path / "o"))
     assert_one_line_error(rc, err, "[payload] mass", "-2.0", "bad.toml")
+
+
+@pytest.mark.parametrize("content, words", [
+    (b"[payload]\nmass = \xff\n", ["not UTF-8", "bad.toml"]),
+    ("[cables]\nattachments = [[0.3, 0, 0.2], [0, 0, 0.2], [-0.3, 0, 0.2]]\n".encode(), ["[cables] attachments", "one line"]),
+    (b"[nmpc]\nseparation_min = 5.0\nseparation_max = 6.0\n", ["[nmpc] separation_min = 5.0", "at most 2.610 m"]),
+    (b"[nmpc]\ninput_delay = 1.0\n", ["[nmpc] input_delay = 1.0", "horizon_min"]),
+    (b'[[obstacles]]\nkind = "sphere"\ncenter = [1.0, 0.0, 0.5]\nradius = 0.3\n', ["[[obstacles]] 1", "keep-out"]),
+])
+def test_impossible_scenario_files(tmp_path, content, words):
+    """Settings no run could meet are refused before any run, naming the key; the --out
+    directory is not created for them."""
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(content)
+    rc, out, err = run("simulate", "--scenario", str(bad), "--out", str(tmp_path / "o"))
+    assert_one_line_error(rc, err, *words)
+    assert not (tmp_path / "o").exists()
+
+
+def test_scenario_with_a_byte_order_mark_loads(tmp_path):
+    from drake_etnmpc import load_scenario
+
+    f = tmp_path / "bom.toml"
+    f.write_bytes(b"\xef\xbb\xbf[payload]\nmass = 0.3\n")
+    assert load_scenario(str(f)).system.payload_mass == 0.3
+
+
+def test_a_directory_is_not_a_scenario(tmp_path):
+    rc, out, err = run("simulate", "--scenario", str(tmp_path))
+    assert_one_line_error(rc, err, "is a directory")
+
+
+def test_version():
+    rc, out, err = run("--version")
+    assert rc == 0 and out.startswith("drake-etnmpc ") and out.split()[1][0].isdigit()
 
 
 def test_out_is_a_file(tmp_path):
@@ -387,3 +433,17 @@ def test_no_replay_is_not_announced(tmp_path):
     assert rc == 0, err
     assert "replay.html" not in stdout and not (out / "replay.html").exists()
     assert (out / "summary.json").is_file()
+
+
+def test_a_run_whose_every_solve_failed_exits_1_with_its_results(tmp_path):
+    """Every NMPC solve fails (injected, [solver_faults] with probability 1): the results are
+    written, and the exit status and one stderr line say so."""
+    scen = tmp_path / "fail.toml"
+    scen.write_text("[solver_faults]\nfailure_probability = 1.0\n")
+    out = tmp_path / "o"
+    rc, stdout, err = run("simulate", "--scenario", str(scen), "--solver", "osqp", "--duration", "0.35",
+                          "--no-replay", "--quiet", "--out", str(out))
+    assert rc == 1, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "every NMPC solve failed" in err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["nmpc_solves"] >= 1 and s["nmpc_failures"] == s["nmpc_solves"]
