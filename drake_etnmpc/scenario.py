@@ -13,22 +13,26 @@ Sections and keys (units SI)::
     [payload]     mass, box = [lx, ly, lz]  or  inertia = [Ixx, Iyy, Izz]
     [quadrotor]   mass, inertia = [Ixx, Iyy, Izz], thrust_min, thrust_max
     [cables]      attachments = [[x, y, z], ...] (payload frame), lengths = [...]
+    [physics]     gravity (m/s², >= 0)
     [reference]   kind = "circle" | "rectangle" | "hover", radius, period,
                   height, center = [x, y], size = [a, b] (rectangle), yaw
     [nmpc]        dt, horizon, horizon_min, solver, tension_min, tension_max,
-                  separation_min, separation_max, weights..., input_delay,
-                  cable_lag_wn, cable_lag_zeta, cable_lag_tau, terminal_scale,
-                  max_iterations, sqp_iterations
+                  separation_min, separation_max, obstacle_margin,
+                  q_position, q_attitude, q_velocity, q_angular_velocity,
+                  r_force, r_moment, r_lambda, r_force_rate, r_moment_rate,
+                  r_lambda_rate, input_delay, cable_lag_wn, cable_lag_zeta,
+                  cable_lag_tau, terminal_scale, max_iterations, sqp_iterations
     [trigger]     preset = "loose" | "medium" | "tight", alpha, beta, sigma,
                   epsilon, weights = [w_p, w_q, w_v, w_w], period,
                   ancillary (bool), ancillary_q_scale, constrained_sqp_iterations
-    [controller]  rate_hz, cable and attitude gains, geometric payload gains
+    [controller]  rate_hz, k_xi, k_omega (cable), k_R, k_Omega (attitude),
+                  kp, kd, ki, kr, kw (geometric payload controller)
     [[obstacles]] kind = "sphere" | "cylinder", center = [x, y, z], radius, margin
     [simulation]  duration, accuracy (0: fixed-step RK2; > 0: error-controlled RK3)
     [disturbance] force = [Fx, Fy, Fz] (world), moment = [Mx, My, Mz] (body),
                   t_start, t_end
 
-Faults and uncertainty (issue #7; every default means "no fault", see
+Faults and uncertainty (every default means "no fault", see
 :mod:`drake_etnmpc.faults` for the systems that realise them)::
 
     seed = 0                                  # drives noise, message loss, injected failures
