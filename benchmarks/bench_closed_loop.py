@@ -1,4 +1,4 @@
-"""Benchmark of the closed loop (issue #3's speed target); JSON on stdout.
+"""Benchmark of the closed loop (the geometric controller's speed target); JSON on stdout.
 
     python benchmarks/bench_closed_loop.py [--scenario paper-circle] [--controller geometric]
                                            [--duration 15] [--repeats 3] [--baseline-rev REV]

@@ -1,4 +1,4 @@
-"""Fault and uncertainty systems (issue #7): what the scenario's fault sections do to the loop.
+"""Fault and uncertainty systems: what the scenario's fault sections do to the loop.
 
 Every fault is a scenario section (see :mod:`drake_etnmpc.scenario`) whose defaults
 mean "no fault"; :func:`~drake_etnmpc.diagram.build_diagram` inserts the systems

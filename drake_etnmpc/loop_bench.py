@@ -1,7 +1,7 @@
 """Closed-loop speed benchmark: the full diagram under Drake's Simulator, several configurations.
 
 ``closed_loop_benchmark()`` runs the closed loop of one scenario (default: the 15 s
-geometric run on ``paper-circle``, issue #3's speed target) for several
+geometric run on ``paper-circle``, the geometric controller's speed target) for several
 configurations, interleaved repeat by repeat so that the other users' load on the
 shared machine hits every configuration alike, and returns for each the median
 wall and CPU time of the simulation loop, the real-time factors, the speed-up
@@ -22,7 +22,7 @@ construction and result collection are not timed. ``realtime_factor`` is
 ``duration / wall`` as in ``summary.json``; ``realtime_factor_cpu`` uses the
 process CPU time of the loop (less sensitive to other processes on the machine).
 
-:func:`realtime_benchmark` (``drake-etnmpc bench --loop``) is issue #5's speed report:
+:func:`realtime_benchmark` (``drake-etnmpc bench --loop``) is the event-triggered NMPC's speed report:
 the 15 s real-time factor of the periodic NMPC and of every trigger preset per solver,
 each run pinned to one CPU, against the geometric controller measured in the same call.
 
@@ -242,7 +242,7 @@ def realtime_benchmark(scenario: str = "paper-circle", solvers=("snopt", "ipopt"
                        single_core: bool = True, progress=None) -> dict:
     """The closed loop's real-time factor per solver: periodic NMPC and every trigger preset.
 
-    Issue #5's speed report, measured by :func:`closed_loop_benchmark`: every run is a fresh
+    The event-triggered NMPC's speed report, measured by :func:`closed_loop_benchmark`: every run is a fresh
     worker process, pinned to one CPU when ``single_core``; per repeat the runs alternate
     (the geometric controller, then per solver the periodic NMPC and the presets), so that
     load from other processes hits them alike. Reported per run: the

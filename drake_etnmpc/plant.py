@@ -468,7 +468,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     slack-to-taut event count, taut-to-slack event count]`` (read with
     :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
 
-    Fault hook (issue #7): ``mass_change`` (a
+    Fault hook: ``mass_change`` (a
     :class:`~drake_etnmpc.scenario.MassChangeParams`) scales the payload's mass
     and inertia from ``mass_change.time`` on. It is a scheduled parameter, a
     function of the context time (no state, no event): both parameter sets are

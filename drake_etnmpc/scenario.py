@@ -326,7 +326,7 @@ class DisturbanceParams:
         return bool(np.any(np.asarray(self.force)) or np.any(np.asarray(self.moment)))
 
 
-# ----------------------------------------------------------------- faults (issue #7)
+# ----------------------------------------------------------------- faults
 # Each section's defaults mean "no fault"; ``active`` says whether it changes anything.
 
 
