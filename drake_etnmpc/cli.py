@@ -291,22 +291,23 @@ def cmd_diagram(args) -> int:
     return 0
 
 
+#: The flags each bench mode does not use (refused rather than ignored).
+_BENCH_UNUSED = {"--plant": ("--scenario", "--solver", "--horizon"), "--loop": ("--horizon", "--quads"),
+                 "solves": ("--duration",)}
+
+
 def cmd_bench(args) -> int:
     from .simulation import prepare_scenario
 
     if args.plant and args.loop:
         raise UsageError("--plant and --loop: choose one benchmark")
+    mode = "--plant" if args.plant else "--loop" if args.loop else "solves"
     given = {"--scenario": args.scenario != "paper-circle", "--solver": bool(args.solver),
-             "--horizon": bool(args.horizon), "--quads": bool(args.quads), "--repeats": args.repeats is not None,
-             "--duration": args.duration is not None}
-    unused = {"--plant": ("--scenario", "--solver", "--horizon"),
-              "--loop": ("--horizon", "--quads")}.get("--plant" if args.plant else "--loop" if args.loop else "",
-                                                      ("--duration",))
-    for flag in unused:
+             "--horizon": bool(args.horizon), "--quads": bool(args.quads), "--duration": args.duration is not None}
+    for flag in _BENCH_UNUSED[mode]:
         if given[flag]:
-            mode = ("bench --plant" if args.plant else "bench --loop" if args.loop
-                    else "the NMPC solve benchmark (bench without --loop or --plant)")
-            raise UsageError(f"{flag}: not used by {mode}; see drake-etnmpc bench --help")
+            what = f"bench {mode}" if mode != "solves" else "the NMPC solve benchmark (bench without --loop or --plant)"
+            raise UsageError(f"{flag}: not used by {what}; see drake-etnmpc bench --help")
     for q in args.quads or ():
         if not 3 <= q <= 16:
             raise UsageError(f"--quads {q}: the team needs 3 to 16 quadrotors")
