@@ -447,3 +447,96 @@ def test_a_run_whose_every_solve_failed_exits_1_with_its_results(tmp_path):
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1 and "every NMPC solve failed" in err
     s = json.loads((out / "summary.json").read_text())
     assert s["nmpc_solves"] >= 1 and s["nmpc_failures"] == s["nmpc_solves"]
+
+
+# --------------------------------------------------------------------------- success paths
+
+
+def test_diagram_command_writes_the_graph(tmp_path):
+    """`diagram --controller geometric --out DIR`: geometric.dot (and geometric.svg where
+    Graphviz's `dot` is installed) naming the plant, the allocator and the quadrotor controllers."""
+    import shutil
+
+    out = tmp_path / "d"
+    rc, stdout, err = run("diagram", "--controller", "geometric", "--out", str(out))
+    assert rc == 0, err
+    dot = (out / "geometric.dot").read_text()
+    assert dot.lstrip().startswith("digraph")
+    for name in ("plant", "allocator", "quad_0_controller", "quad_3_controller", "payload_controller"):
+        assert name in dot, name
+    assert "quad_4_controller" not in dot  # paper-circle has four quadrotors
+    written = [out / "geometric.dot"]
+    if shutil.which("dot"):
+        svg = (out / "geometric.svg").read_text()
+        assert "<svg" in svg and "quad_0_controller" in svg and "allocator" in svg
+        written.append(out / "geometric.svg")
+    else:
+        assert not (out / "geometric.svg").exists()
+    assert sorted(out.iterdir()) == sorted(written)
+    assert stdout.split() == [w for p in written for w in ("wrote", str(p))]
+
+
+def test_bench_plant_prints_the_teams_json():
+    """`bench --plant --quads 3 --duration 0.2 --repeats 1`: one team of 3, every case and
+    setting; the fixed-step runs take ceil(0.2 s x rate) steps of RK2, two derivatives each;
+    the hover case is an equilibrium (exact hover commands from the hover state) and with 3
+    quadrotors no cable jerks."""
+    import math
+
+    rc, out, err = run("bench", "--plant", "--quads", "3", "--duration", "0.2", "--repeats", "1")
+    assert rc == 0, err
+    res = json.loads(out)
+    assert res["duration_s"] == 0.2 and res["repeats"] == 1
+    assert list(res["teams"]) == ["3"]
+    runs = res["teams"]["3"]["runs"]
+    assert set(runs) == {"hover", "swing", "swing_zoh256"}
+    assert set(runs["hover"]) == {"rk3_1e-4", "rk2_fixed_256"}
+    for case in ("swing", "swing_zoh256"):
+        assert set(runs[case]) == {"rk3_1e-4", "rk3_1e-3", "rk2_fixed_256", "rk2_fixed_512"}
+    for case, settings in runs.items():
+        for setting, r in settings.items():
+            assert r["impulses"] == 0, (case, setting)
+            if setting.startswith("rk2_fixed_"):
+                rate = int(setting.rsplit("_", 1)[1])
+                assert r["steps"] == math.ceil(0.2 * rate), (case, setting, r["steps"])
+                assert r["derivative_evaluations"] == 2 * r["steps"], (case, setting)
+    for setting in ("rk3_1e-4", "rk2_fixed_256"):
+        assert runs["hover"][setting]["max_cable_length_error_m"] <= 1e-12
+
+
+def test_simulate_a_scenario_file_with_a_trigger_preset(tmp_path):
+    """`simulate --scenario FILE.toml --trigger tight`: the file's payload mass (0.3 kg instead
+    of 0.232 kg) reaches the plant, the file's name (its stem, no `name` key) and its
+    `[trigger] epsilon` are kept, and --trigger tight replaces the file's preset (loose) with
+    tight's alpha, beta, sigma."""
+    import numpy as np
+
+    from drake_etnmpc import load_scenario
+    from drake_etnmpc.scenario import TRIGGER_PRESETS
+
+    scen = tmp_path / "heavy.toml"
+    scen.write_text('[payload]\nmass = 0.3\n\n[trigger]\npreset = "loose"\nepsilon = 0.03\n')
+    out = tmp_path / "o"
+    rc, stdout, err = run("simulate", "--scenario", str(scen), "--controller", "etnmpc", "--trigger", "tight",
+                          "--solver", "osqp", "--duration", "0.5", "--no-replay", "--quiet", "--out", str(out))
+    assert rc == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert (s["scenario"], s["controller"], s["solver"], s["n_quads"]) == ("heavy", "etnmpc", "osqp", 4)
+    assert s["completed"] is True and s["duration_s"] == pytest.approx(0.5)
+    tight = TRIGGER_PRESETS["tight"]
+    assert s["trigger"]["mode"] == "event" and s["trigger"]["preset"] == "tight"
+    assert (s["trigger"]["alpha"], s["trigger"]["beta"], s["trigger"]["sigma"]) == (
+        tight["alpha"], tight["beta"], tight["sigma"])
+    assert s["trigger"]["epsilon"] == 0.03
+    assert s["nmpc_solves"] >= 1 and s["nmpc_failures"] == 0
+    # The scenario as run: the file's mass, the flag's preset.
+    ran = load_scenario(str(out / "scenario.toml"))
+    assert ran.system.payload_mass == 0.3 and ran.trigger.preset == "tight" and ran.name == "heavy"
+    # The sample at t = 0 is the initial state with the controllers' initial (hover) commands:
+    # the team hangs at rest with vertical cables, each cable holds a quarter of the payload's
+    # weight, 0.3 x 9.81 / 4 N, and each quadrotor's thrust is (0.25 + 0.3/4) x 9.81 N.
+    tr = np.load(out / "trajectory.npz")
+    assert tr["t"][0] == 0.0
+    np.testing.assert_allclose(tr["cable_tension"][0], 0.3 * 9.81 / 4, rtol=1e-9)
+    np.testing.assert_allclose(tr["quad_command"][0, :, 0], (0.25 + 0.3 / 4) * 9.81, rtol=1e-9)
+    assert "heavy etnmpc:" in stdout and "replay.html" not in stdout
