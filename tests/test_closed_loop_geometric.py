@@ -119,3 +119,36 @@ def test_lateral_disturbance_settles_at_the_static_equilibrium():
     assert tr["cable_tension"][late].mean(0) == pytest.approx(tensions, abs=5e-4)
     assert -wrench[0] < 0.8 * force[0]  # the commanded force is well short of the push it balances
     assert offset[0] < 0.8 * force[0] / (sc.controller.kp * sc.system.payload_mass)
+
+
+def test_hover_with_a_yawed_reference_stays_at_the_fixed_point():
+    """``hover`` with ``[reference] yaw = 0.7``: the initial state (payload turned 0.7 rad about z,
+    each quadrotor above its turned attachment point, all at rest) is the closed loop's fixed
+    point: zero position and attitude error give the wrench (0, 0, m_L g, 0, 0, 0), the allocator
+    the hover tensions m_L g / 4 along the vertical cables, the cable controllers hover thrust.
+    A controller that read the yaw wrongly (an unturned reference or attachment) would push or
+    twist the payload away from it.
+
+    Measured over 1 s: the payload moves 7e-18 m and turns 4e-17 rad, the quadrotors do not
+    move, the tensions equal m_L g / 4 to 5e-15 N: only rounding, ~1e-16 N of force imbalance
+    on 0.232 kg for 1 s is ~1e-15 m. The bounds (1e-12 m, 1e-12 rad, 1e-12 N) allow 1000x that.
+    """
+    from drake_etnmpc.rotations import quat_error_vector
+
+    base = load_scenario("hover")
+    sc = base.replace(reference=dataclasses.replace(base.reference, yaw=0.7))
+    x0 = sc.initial_state()
+    res = simulate(sc, "geometric", 1.0)
+    s, tr = res.summary, res.trajectory
+    assert s["completed"] and s["finite"] and s["slack_events"] == 0
+    assert tr["t"][-1] == pytest.approx(1.0)
+    x = tr["payload_state"]
+    assert np.abs(x[:, :3] - x0[:3]).max() <= 1e-12
+    assert (2.0 * np.linalg.norm(quat_error_vector(x[:, 3:7], x0[3:7], exact=True), axis=1)).max() <= 1e-12
+    assert np.abs(x[:, 7:]).max() <= 1e-12
+    quads0 = x0[13:].reshape(-1, 13)[:, :3]
+    assert np.abs(tr["quad_state"][..., :3] - quads0).max() <= 1e-12
+    mLg = sc.system.payload_mass * sc.system.gravity
+    np.testing.assert_allclose(tr["cable_tension"], mLg / 4, atol=1e-12)
+    np.testing.assert_allclose(tr["wrench"], np.broadcast_to([0.0, 0.0, mLg, 0.0, 0.0, 0.0], tr["wrench"].shape),
+                               atol=1e-12)

@@ -38,3 +38,47 @@ def test_rectangle_follows_the_sides():
     assert dist.max() < 0.12
     assert np.abs(x).max() < 1.05 and np.abs(y).max() < 0.55
     assert np.abs(x).max() > 0.95 and np.abs(y).max() > 0.45
+
+
+@pytest.mark.parametrize("kind", ["hover", "circle", "rectangle"])
+def test_yaw_is_a_rotation_about_z(kind):
+    """``[reference] yaw = 0.7``: the attitude at every time is the rotation by 0.7 rad about
+    world z, as pydrake builds it (RotationMatrix.MakeZRotation and RollPitchYaw(0, 0, 0.7)),
+    in the [w, x, y, z] order; the translation does not depend on the yaw, the body rates are 0."""
+    from pydrake.math import RollPitchYaw, RotationMatrix
+
+    from drake_etnmpc.rotations import quat_to_rot
+
+    R = RotationMatrix.MakeZRotation(0.7)
+    q = R.ToQuaternion()
+    expect = np.array([q.w(), q.x(), q.y(), q.z()])
+    if expect[0] < 0:
+        expect = -expect
+    np.testing.assert_allclose(RotationMatrix(RollPitchYaw(0.0, 0.0, 0.7)).matrix(), R.matrix(), atol=1e-15)
+    ref = make_reference(ReferenceParams(kind=kind, yaw=0.7, period=15.0))
+    level = make_reference(ReferenceParams(kind=kind, period=15.0))
+    ts = np.linspace(0.0, 15.0, 31)
+    s = ref.evaluate_many(ts)
+    np.testing.assert_allclose(s.quaternion, np.broadcast_to(expect, (31, 4)), atol=1e-15)
+    np.testing.assert_allclose(quat_to_rot(s.quaternion[0]), R.matrix(), atol=1e-15)
+    np.testing.assert_array_equal(s.position, level.evaluate_many(ts).position)
+    assert np.all(s.omega == 0.0) and np.all(s.alpha == 0.0)
+    for t in (0.0, 3.3, 7.5):
+        np.testing.assert_allclose(ref.evaluate(t).quaternion, expect, atol=1e-15)
+        np.testing.assert_allclose(ref.state(t)[3:7], expect, atol=1e-15)
+
+
+def test_yaw_from_a_scenario_turns_the_initial_state():
+    """The scenario's ``[reference] yaw = 0.7`` turns the payload's initial attitude, and every
+    quadrotor starts straight above its attachment point turned by 0.7 rad about z."""
+    from pydrake.math import RotationMatrix
+
+    from drake_etnmpc.scenario import scenario_from_dict
+
+    sc = scenario_from_dict({"reference": {"kind": "hover", "center": [1.0, 0.0], "yaw": 0.7}})
+    x0 = sc.initial_state()
+    R = RotationMatrix.MakeZRotation(0.7)
+    np.testing.assert_allclose(x0[3:7], [np.cos(0.35), 0.0, 0.0, np.sin(0.35)], atol=1e-15)
+    for i, (a, length) in enumerate(zip(sc.system.attachments, sc.system.cable_lengths)):
+        np.testing.assert_allclose(x0[13 * (i + 1):13 * (i + 1) + 3], x0[:3] + R.multiply(a) + [0.0, 0.0, length],
+                                   atol=1e-15)
