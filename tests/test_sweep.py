@@ -177,12 +177,58 @@ def test_small_robustness_suite_through_the_cli(tmp_path, capsys):
     n = math.prod(len(v) for _, v in SUITES["robustness-small"]["params"])
     assert doc["runs"] == doc["runs_planned"] == n == 6
     assert doc["crashes"] == 0 and doc["nans"] == 0
-    assert doc["worst_rmse_m"] is not None and doc["worst_rmse_m"] < 0.5
     assert sorted({r["n_quads"] for r in doc["rows"]}) == [3, 4, 6]
+    assert doc["worst_rmse_m"] == max(r["payload_position_rmse_m"] for r in doc["rows"])
+    _check_rows_against_nominal_plus_linear_response(doc["rows"])
     with open(out / "worst_cases.csv") as f:
         worst = list(csv.DictReader(f))
     assert float(worst[0]["payload_position_rmse_m"]) == pytest.approx(doc["worst_rmse_m"])
     assert "worst cases" in capsys.readouterr().out
+
+
+def _linear_response_rms(scen, duration):
+    """RMS over the run of the payload error that the drawn perturbations cause in the payload PD
+    loop's linear model: ``ë + k_d ė + k_p e = F(t) / m_L`` per axis for the constant force and
+    the gust (the lateral loop, stiffness ``k_p m_L``; the vertical loop is stiffer, so this
+    over-estimates the vertical part), plus the unknown mass's sag ``Δm g`` on the vertical loop
+    ``(m_L + N m_q)(ë + k_d ė + k_p e) = −Δm g`` (as in test_faults' mass-change bound). The
+    attachment offsets are not modelled."""
+    from scipy.signal import lsim
+
+    c, sysp = scen.controller, scen.system
+    t = np.arange(0.0, duration + 1e-9, 1.0 / 1024.0)
+    force = np.array([np.asarray(scen.disturbance.force, dtype=float) + scen.wind.force(ti) for ti in t])
+    dm = (scen.mismatch.payload_mass_factor - 1.0) * sysp.payload_mass
+    accel = force / sysp.payload_mass
+    accel[:, 2] -= dm * sysp.gravity / (sysp.payload_mass + sysp.n_quads * sysp.quad_mass)
+    loop = ([1.0], [1.0, c.kd, c.kp])
+    e = np.stack([lsim(loop, accel[:, k], t)[1] for k in range(3)], axis=1)
+    return float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+
+
+def _check_rows_against_nominal_plus_linear_response(rows):
+    """Each run's position RMSE is at most the unperturbed run's (same team, same 3 s) plus 1.25x
+    the RMS of the linear model's response to that run's drawn perturbations
+    (:func:`_linear_response_rms`). RMSE is a norm, so RMSE(e) <= RMSE(e_nominal) +
+    RMSE(e − e_nominal) (Minkowski); the model stands for the second term. Measured: nominal
+    RMSE 0.0578 / 0.0580 / 0.0584 m for N = 3 / 4 / 6 (the start transient); the perturbed runs
+    0.064-0.116 m; the model's RMS 0.035-0.146 m against the simulated RMSE(e − e_nominal)
+    0.034-0.102 m, i.e. 1.02-1.6x it (1.02-1.04 on the seed with small forces, where the
+    unmodelled 2.5 cm attachment offsets weigh most): hence the 1.25 for what the model leaves
+    out. The bounds come out 0.10-0.24 m per run (the old single bound was 0.5 m)."""
+    suite = SUITES["robustness-small"]
+    duration = suite["duration"]
+    specs = make_run_specs(suite["scenario"], suite["params"], controller=suite["controller"], duration=duration)
+    nominal = {s["params"]["n_quads"]: run_one(s)["payload_position_rmse_m"] for s in make_run_specs(
+        suite["scenario"], [("n_quads", [3, 4, 6])], controller=suite["controller"], duration=duration)}
+    assert len(rows) == len(specs)
+    for row, spec in zip(rows, specs):
+        scen, drawn = make_scenario(spec["base_tree"], spec["params"], duration=duration)
+        assert row["n_quads"] == scen.n_quads and row["gust_amplitude_n"] == drawn["gust_amplitude_n"]
+        assert row["payload_mass_factor"] == drawn["payload_mass_factor"]
+        bound = nominal[scen.n_quads] + 1.25 * _linear_response_rms(scen, duration)
+        assert row["payload_position_rmse_m"] <= bound, (
+            row["index"], row["payload_position_rmse_m"], nominal[scen.n_quads], bound)
 
 
 def test_existing_scheduler_address():
