@@ -6,8 +6,9 @@ few minutes on the project's 2-core machines. Runs are module-scoped fixtures sh
 assertions.
 
 * Nominal tracking, 15 s, every trigger preset and the periodic baseline: RMSE after 2 s
-  (``payload_position_rmse_after_settle_m``) at most 5 cm, every cable taut, no commanded
-  thrust outside the limits, no failed solve.
+  (``payload_position_rmse_after_settle_m``) at most 5 cm, every cable taut with its tension
+  within the NMPC's bounds (down to tension_min − 0.05 N), no commanded thrust outside the
+  limits, no failed solve.
 * Fewer solves: each preset at most a third of the periodic solves (every preset, every
   variant, never xfailed) and, as a separate test, an RMSE at most 1.25x the periodic one;
   presets ordered loose < medium < tight in solves (the paper's 25, 33, 49).
@@ -25,7 +26,8 @@ assertions.
   ``RECOVERY_S`` after the disturbance stops the error is back inside the undisturbed band
   (the largest error of the undisturbed run after 2 s) for good.
 * Obstacle (6 s, a cylinder on the circle): no failed solve, the payload and every quadrotor
-  clear of the cylinder, every cable taut, for the periodic NMPC and every preset with OSQP
+  clear of the cylinder by at least half the NMPC's 10 cm margin, every cable taut and below
+  tension_max, for the periodic NMPC and every preset with OSQP
   (with and without the feedback) and with SNOPT; while the reference ahead runs through the
   cylinder the ET-NMPC keeps the full horizon.
 """
@@ -50,6 +52,14 @@ HOLD = 0.5  # s, the random signal's sample-and-hold period
 SEED = 7
 ISS_GAIN = 2.0  # m/N: bound on the error per newton of disturbance (measured ~1.25 m/N)
 RECOVERY_S = 3.0
+
+# The NMPC's cable tension bounds ([nmpc] tension_min, tension_max: 0.1 and 1.6 N on
+# paper-circle, paper-circle-ancillary and obstacle). The realised tensions (the plant's) may
+# dip a little below tension_min: the quadrotors' cable loops follow the commanded cable forces
+# with a lag; TENSION_TOL is that allowance on the lower bound.
+_NMPC = load_scenario("paper-circle").nmpc
+TENSION_MIN, TENSION_MAX = _NMPC.tension_min, _NMPC.tension_max
+TENSION_TOL = 0.05
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +90,9 @@ def nominal(circle):
 @pytest.fixture(scope="module")
 def ancillary():
     """The same four runs on paper-circle-ancillary."""
-    return _runs(load_scenario("paper-circle-ancillary"))
+    scen = load_scenario("paper-circle-ancillary")
+    assert (scen.nmpc.tension_min, scen.nmpc.tension_max) == (TENSION_MIN, TENSION_MAX)
+    return _runs(scen)
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +109,11 @@ def _check_nominal(s):
     assert s["nmpc_failures"] == 0
     assert s["payload_position_rmse_after_settle_m"] <= 0.05
     assert s["min_cable_tension_n"] > 0.0  # every cable taut all the time
+    # ... and within the NMPC's tension bounds. Measured (15 s, OSQP): smallest tension 0.39-0.42 N
+    # on paper-circle, 0.37 N on paper-circle-ancillary, 0.24 N (loose) / 0.41 N with the feedback
+    # on the delay model; largest 0.70-0.73 N.
+    assert TENSION_MIN - TENSION_TOL <= s["min_cable_tension_n"] and s["max_cable_tension_n"] <= TENSION_MAX, (
+        s["min_cable_tension_n"], s["max_cable_tension_n"])
     assert s["slack_events"] == 0
     assert s["thrust_saturation_fraction"] == 0.0  # commands inside [thrust_min, thrust_max]
 
@@ -285,6 +302,9 @@ def test_iss_bounded_error_growing_with_the_disturbance(iss, kind):
         assert r["finite"] and r["t"][-1] >= T_END - 0.05
         assert r["stats"]["nmpc_failures"] == 0
         assert r["tension"].min() > 0.0  # the cables stay taut even at 0.4 N
+        # and within the NMPC's bounds: measured 0.29-0.42 N smallest, 0.70-0.79 N largest
+        assert TENSION_MIN - TENSION_TOL <= r["tension"].min() and r["tension"].max() <= TENSION_MAX, (
+            kind, f, r["tension"].min(), r["tension"].max())
         worst = float(r["error"][r["t"] >= T_ON].max())
         assert worst <= ISS_GAIN * f + band, (kind, f, worst)
         bounds.append(_ultimate(r))
@@ -325,8 +345,20 @@ def obstacle_runs():
 
 def _clear_and_taut(s):
     assert s["completed"] and s["nmpc_failures"] == 0, (s["stopped_because"], s["nmpc_failures"])
-    assert s["min_obstacle_clearance_m"] > 0.0, s["min_obstacle_clearance_m"]  # payload CoM and every quad
+    # The NMPC keeps the payload CoM and every quadrotor radius + margin from the cylinder's axis
+    # (margin = max of the obstacle's and [nmpc] obstacle_margin, 0.1 m); the realised clearance
+    # from its surface must keep at least half of that margin. Measured (every run below): 6.4 cm
+    # (loose + feedback) to 9.2 cm, so every run is inside the 10 cm margin, by up to 3.6 cm.
+    scen = load_scenario("obstacle")
+    (obstacle,) = scen.obstacles
+    margin = max(obstacle.margin, scen.nmpc.obstacle_margin)
+    assert margin == 0.1
+    assert s["min_obstacle_clearance_m"] >= 0.5 * margin, s["min_obstacle_clearance_m"]  # payload CoM and every quad
     assert s["slack_events"] == 0 and s["min_cable_tension_n"] > 0.0, (s["slack_events"], s["min_cable_tension_n"])
+    # Tensions: at most tension_max (measured largest 0.73-0.87 N). tension_min (0.1 N) is not
+    # asserted here: medium + feedback dips to 0.074 N next to the cylinder (measured; the others'
+    # smallest are 0.15-0.30 N), below the NMPC's bound.
+    assert s["max_cable_tension_n"] <= scen.nmpc.tension_max, s["max_cable_tension_n"]
 
 
 @pytest.mark.parametrize("run", [
