@@ -1,4 +1,4 @@
-"""Closed loop of the NMPC on the full cable plant (issue #5): paper-circle, the whole diagram.
+"""Closed loop of the NMPC on the full cable plant: paper-circle, the whole diagram.
 
 Every run goes through the real stack (plant, tension allocator, four quadrotor cable
 controllers, the ET-NMPC or the periodic NMPC) with OSQP, so that the module stays within a
@@ -10,10 +10,11 @@ assertions.
   within the NMPC's bounds (down to tension_min − 0.05 N), no commanded thrust outside the
   limits, no failed solve.
 * Fewer solves: each preset at most a third of the periodic solves (every preset, every
-  variant, never xfailed) and, as a separate test, an RMSE at most 1.25x the periodic one;
-  presets ordered loose < medium < tight in solves (the paper's 25, 33, 49).
-  With the paper's open-loop scheme (paper-circle) loose and medium miss the 1.25x (strict
-  xfails of the ratio test only); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
+  variant, never xfailed) and, as separate tests, an RMSE at most 1.25x the periodic one;
+  presets ordered loose < medium < tight in solves (the paper's 25, 33, 49). With the
+  summary's RMSE over the whole run (``payload_position_rmse_m``) every preset meets the
+  1.25x. With the RMSE after 2 s, the paper's open-loop scheme (paper-circle) misses it for
+  loose and medium (strict xfails of that ratio test only); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
   ancillary feedback between solves, drake_etnmpc/ancillary.py), where all three meet it, and
   on paper-circle with only the feedback (input-delay model), where medium and tight meet it
   and loose does not (strict xfail).
@@ -149,13 +150,27 @@ def test_etnmpc_needs_a_third_of_the_solves(nominal, preset):
 
 @pytest.mark.parametrize("preset", [
     pytest.param("loose", marks=pytest.mark.xfail(
-        strict=True, reason="open-loop drift between solves: 26 solves, RMSE 1.63 mm = 5.8x periodic 0.28 mm")),
+        strict=True, reason="open-loop drift between solves: 26 solves, RMSE after 2 s 1.63 mm = 5.8x periodic 0.28 mm")),
     pytest.param("medium", marks=pytest.mark.xfail(
-        strict=True, reason="open-loop drift between solves: 30 solves, RMSE 0.63 mm = 2.2x periodic 0.28 mm")),
+        strict=True, reason="open-loop drift between solves: 30 solves, RMSE after 2 s 0.63 mm = 2.2x periodic 0.28 mm")),
     "tight",
 ])
 def test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(nominal, preset):
     _check_comparable_tracking(nominal, preset)
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_etnmpc_whole_run_rmse_is_within_1_25x_periodic(nominal, preset):
+    """The same criterion with the summary's RMSE, ``payload_position_rmse_m`` (DESIGN.md 5: over
+    the whole run). Every preset meets it (measured 1.17x, 1.11x, 1.00x: 32.2, 30.4, 27.4 mm
+    against 27.4 mm); its start transient from rest, which every run shares, dominates it,
+    which is why the test above also asks for the RMSE after 2 s."""
+    s, p = nominal[preset], nominal["periodic"]
+    ratio = s["payload_position_rmse_m"] / p["payload_position_rmse_m"]
+    assert ratio <= 1.25, (preset, s["payload_position_rmse_m"], ratio)
+    # The ordering of the paper's figures: fewer solves, slower convergence.
+    order = [nominal[k]["payload_position_rmse_m"] for k in PRESETS]
+    assert order[0] > order[1] > order[2] >= p["payload_position_rmse_m"] - 1e-4, order
 
 
 @pytest.mark.parametrize("preset", ("periodic",) + PRESETS)
