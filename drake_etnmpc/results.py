@@ -16,6 +16,9 @@ Metric definitions (all on the logged samples, period ``log_period``):
   nothing else — the margin is not subtracted; ``null`` without obstacles.
   ``obstacle_collision``: that clearance is negative (``null`` without obstacles).
 * ``slack_events``: count of taut→slack transitions of any cable in the log.
+* ``cable_slack_events_exact``, ``cable_jerks``: the plant's own counts of taut→slack and
+  slack→taut events (its witness functions), which also see episodes shorter than a log
+  sample (set by :func:`~drake_etnmpc.simulation.simulate`).
 * ``thrust_saturation_fraction``: share of (sample, quadrotor) pairs whose
   commanded thrust lay outside ``[thrust_min, thrust_max]`` before the plant
   clipped it; the upper limit is the *effective* one, so a ``[thrust_loss]``

@@ -184,8 +184,13 @@ def simulate(
 
     traj = collect_trajectory(diagram, context, scenario)
     ctrl = payload_controller_of(diagram)
+    plant = diagram.GetSubsystemByName("plant")
+    plant_context = plant.GetMyContextFromRoot(context)
+    # The plant's own event counters, exact (the log's slack_events sees only its 64 Hz samples).
     extra = {"completed": stopped_because is None, "stopped_because": stopped_because,
-             "internal_error": bool(stopped_because and stopped_because.startswith("internal error"))}
+             "internal_error": bool(stopped_because and stopped_because.startswith("internal error")),
+             "cable_slack_events_exact": plant.slack_count(plant_context),
+             "cable_jerks": plant.impulse_count(plant_context)}
     solves = []
     solver_name = None
     if controller in NMPC_CONTROLLERS:

@@ -12,6 +12,7 @@ def check_physical(s):
     assert s["finite"] and s["completed"]
     assert s["min_cable_tension_n"] > 0.0, "a cable went slack"
     assert s["slack_events"] == 0
+    assert s["cable_slack_events_exact"] == 0 and s["cable_jerks"] == 0  # not even between log samples
     assert s["thrust_saturation_fraction"] == 0.0
     assert s["max_cable_length_error_m"] <= 1e-4
 

@@ -116,6 +116,7 @@ def _check_nominal(s):
     assert TENSION_MIN - TENSION_TOL <= s["min_cable_tension_n"] and s["max_cable_tension_n"] <= TENSION_MAX, (
         s["min_cable_tension_n"], s["max_cable_tension_n"])
     assert s["slack_events"] == 0
+    assert s["cable_slack_events_exact"] == 0 and s["cable_jerks"] == 0  # not even between log samples
     assert s["thrust_saturation_fraction"] == 0.0  # commands inside [thrust_min, thrust_max]
 
 
@@ -370,6 +371,7 @@ def _clear_and_taut(s):
     assert margin == 0.1
     assert s["min_obstacle_clearance_m"] >= 0.5 * margin, s["min_obstacle_clearance_m"]  # payload CoM and every quad
     assert s["slack_events"] == 0 and s["min_cable_tension_n"] > 0.0, (s["slack_events"], s["min_cable_tension_n"])
+    assert s["cable_slack_events_exact"] == 0 and s["cable_jerks"] == 0  # not even between log samples
     # Tensions: at most tension_max (measured largest 0.73-0.87 N). tension_min (0.1 N) is not
     # asserted here: medium + feedback dips to 0.074 N next to the cylinder (measured; the others'
     # smallest are 0.15-0.30 N), below the NMPC's bound.

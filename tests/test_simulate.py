@@ -116,3 +116,18 @@ def test_sigint_deferred_flags_once_and_raises_on_the_second():
     th.start()
     th.join()
     assert seen == [(False, True)]
+
+
+def test_the_plants_exact_slack_and_jerk_counts_reach_the_summary():
+    """thrust-loss (quadrotor 0 at 60 % of thrust_max from 5 s): a cable goes slack. The plant's
+    own counters (its witness functions) see every event, the 64 Hz log's ``slack_events`` at
+    most as many; starting all taut, every jerk ends a slack episode, so the jerks are the slack
+    events less the cables still slack at the end."""
+    from drake_etnmpc.results import SLACK_TOL_N
+
+    res = simulate(load_scenario("thrust-loss"), "geometric", 9.0)
+    s = res.summary
+    assert s["cable_slack_events_exact"] >= s["slack_events"] >= 1
+    slack_at_end = int(np.sum(res.trajectory["cable_tension"][-1] <= SLACK_TOL_N))
+    assert s["cable_jerks"] == s["cable_slack_events_exact"] - slack_at_end
+    json.dumps(s)  # plain ints in summary.json
