@@ -828,9 +828,15 @@ class _ManoeuvreCommands(LeafSystem):
                 f"command_{i}", 4, lambda c, o, i=i: o.SetFromVector(_manoeuvre(system, c.get_time())[i]))
 
 
-def test_agrees_with_multibody_plant_with_distance_constraints(system):
+@pytest.mark.parametrize("team", ["paper-circle", "triangle-3", "hexagon-6"])
+def test_agrees_with_multibody_plant_with_distance_constraints(team):
+    system = load_scenario(team).system
     x0 = hover_state(system, (0.0, 0.0, 0.5))
-    ts, p_mbp = _simulate_multibody(system, x0, 1.0, 5e-4)
+    # The MBP (SAP, discrete) is first order in its step, so it runs at two steps and the
+    # Richardson extrapolation 2 p(dt/2) - p(dt) removes its leading error.
+    ts, p_coarse = _simulate_multibody(system, x0, 1.0, 1e-3)
+    _, p_fine = _simulate_multibody(system, x0, 1.0, 5e-4)
+    p_fine = p_fine[::2]
     diagram, plant = _diagram(system, _ManoeuvreCommands(system))
     sim = Simulator(diagram)
     root = sim.get_mutable_context()
@@ -845,13 +851,14 @@ def test_agrees_with_multibody_plant_with_distance_constraints(system):
     p_ours = np.array(p_ours)
     assert t_min > 0.1  # bilateral MBP constraints are only comparable while every cable pulls
     assert np.abs(p_ours - p_ours[0]).max() > 0.2  # a real manoeuvre
-    # The MBP (SAP, discrete) is first order in its step: max |p_ours - p_mbp| over this manoeuvre
-    # measured 2.33e-4 / 1.17e-4 / 5.83e-5 m at dt = 1e-3 / 5e-4 / 2.5e-4 s (exactly proportional to
-    # dt, ~0.233 m/s x dt), and the Richardson extrapolation 2 p(dt/2) - p(dt) agrees with our plant
-    # to 2e-8 m, so the difference is the MBP's step error, not ours. The bound, 2.5e-4 m, is just
-    # above that step error at twice the test's dt (2.33e-4 m at 1e-3 s), about 2x the 1.17e-4 m
-    # measured at the test's dt = 5e-4 s: an error of our own above ~1.3e-4 m fails.
-    assert np.abs(p_ours - p_mbp).max() < 2.5e-4
+    d_coarse, d_fine = np.abs(p_ours - p_coarse).max(), np.abs(p_ours - p_fine).max()
+    # Measured (N = 4 / 3 / 6): 2.33e-4 / 2.70e-4 / 2.67e-4 m at 1e-3 s and 1.17e-4 / 1.35e-4 /
+    # 1.34e-4 m at 5e-4 s: halving the MBP's step halves the difference, so it is the MBP's
+    # step error ...
+    assert d_fine < 2.5e-4 and d_coarse / d_fine == pytest.approx(2.0, rel=0.05), (d_coarse, d_fine)
+    # ... and with that error extrapolated away the two models agree to 1.2e-7 / 1.2e-7 /
+    # 1.4e-7 m over a 0.27 m manoeuvre: an error of our own above 1e-6 m fails.
+    assert np.abs(p_ours - (2.0 * p_fine - p_coarse)).max() < 1e-6
 
 
 # --------------------------------------------------------------------------- benchmark entry point
