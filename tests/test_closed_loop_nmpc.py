@@ -160,6 +160,15 @@ def test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(nominal, pre
     _check_comparable_tracking(nominal, preset)
 
 
+@pytest.mark.parametrize("preset, cap", [("loose", 7.0), ("medium", 3.0)])
+def test_the_open_loop_shortfall_after_2_s_does_not_grow(nominal, preset, cap):
+    """The strict xfails above only say that loose and medium miss 1.25x; this bounds by how
+    much (measured 5.74x and 2.23x; caps about a quarter above), so a regression there fails."""
+    s, p = nominal[preset], nominal["periodic"]
+    ratio = s["payload_position_rmse_after_settle_m"] / p["payload_position_rmse_after_settle_m"]
+    assert ratio <= cap, (preset, ratio)
+
+
 @pytest.mark.parametrize("preset", PRESETS)
 def test_etnmpc_whole_run_rmse_is_within_1_25x_periodic(nominal, preset):
     """The same criterion with the summary's RMSE, ``payload_position_rmse_m`` (DESIGN.md 5: over
