@@ -124,8 +124,8 @@ def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None
         except KeyboardInterrupt:  # Ctrl-C while saving: keep this run's summary and the table
             res.save(out / label, figures=False)
             interrupted = True
-        if interrupted or res.summary.get("stopped_because") == "interrupted":
-            interrupted = True
+        interrupted = interrupted or res.summary.get("stopped_because") == "interrupted"
+        if interrupted:
             break
     rows = [r.summary for r in results]
     (out / "compare.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")

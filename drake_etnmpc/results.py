@@ -109,15 +109,7 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
     clearance = None
     if scenario.obstacles and T:
         pts = np.concatenate([x[:, None, :3], p], axis=1)
-        c = []
-        for o in scenario.obstacles:
-            ctr = np.asarray(o.center, float)
-            if o.kind == "cylinder":
-                d = np.linalg.norm(pts[..., :2] - ctr[:2], axis=-1)
-            else:
-                d = np.linalg.norm(pts - ctr, axis=-1)
-            c.append((d - o.radius).min())
-        clearance = float(min(c))
+        clearance = float(min(o.surface_distance(pts).min() for o in scenario.obstacles))
 
     # Cable lengths.
     if T:

@@ -304,6 +304,13 @@ class Obstacle:
     radius: float = 0.2
     margin: float = 0.1
 
+    def surface_distance(self, points) -> np.ndarray:
+        """Distance (m) of points (..., 3) from the obstacle's surface, negative inside:
+        from the axis (horizontal distance) for the vertical cylinder, from the centre for
+        the sphere, less the radius."""
+        d = np.asarray(points, dtype=float) - np.asarray(self.center, dtype=float)
+        return np.linalg.norm(d[..., :2] if self.kind == "cylinder" else d, axis=-1) - self.radius
+
 
 @dataclass(frozen=True, eq=False)
 class SimulationParams:
@@ -1006,11 +1013,11 @@ def _check_start_clear(obstacles, reference: "ReferenceParams") -> None:
         return
     p = make_reference(reference).evaluate(0.0).position
     for k, o in enumerate(obstacles):
-        d = p - np.asarray(o.center, dtype=float)
-        dist = float(np.linalg.norm(d[:2] if o.kind == "cylinder" else d))
-        if dist < o.radius + o.margin:
+        clearance = float(o.surface_distance(p))
+        if clearance < o.margin:
             raise ScenarioError(f"[[obstacles]] {k + 1} ({o.kind} at {list(o.center)}, radius {o.radius}, margin "
-                                f"{o.margin}): the payload starts {dist:.3f} m from its centre, inside the keep-out")
+                                f"{o.margin}): the payload starts {clearance + o.radius:.3f} m from its centre, "
+                                "inside the keep-out")
 
 
 def check_ancillary_allowed(comm: "CommParams", where: str) -> None:
