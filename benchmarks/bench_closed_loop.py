@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per configuration (median reported)")
     parser.add_argument("--baseline-rev", default=None, help="git revision to compare against (becomes the baseline)")
     args = parser.parse_args(argv)
-    from drake_etnmpc.loop_bench import closed_loop_benchmark
+    from drake_etnmpc.analysis.loop_bench import closed_loop_benchmark
 
     result = closed_loop_benchmark(args.scenario, args.controller, args.duration, repeats=args.repeats,
                                    baseline_rev=args.baseline_rev)

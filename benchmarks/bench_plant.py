@@ -17,7 +17,7 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per case (median reported)")
     args = parser.parse_args(argv)
-    from drake_etnmpc.plant_bench import plant_benchmark
+    from drake_etnmpc.analysis.plant_bench import plant_benchmark
 
     result = plant_benchmark(tuple(args.n), args.duration, repeats=args.repeats)
     json.dump(result, sys.stdout, indent=2)

@@ -7,7 +7,7 @@ Public interface (DESIGN.md section 5)::
     result = simulate(scenario, controller="etnmpc", duration=15.0)
     result.summary; result.save("out/")
 """
-from .scenario import Scenario, ScenarioError, load_scenario
+from drake_etnmpc.config.scenario import Scenario, ScenarioError, load_scenario
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "build_diagram", "simulate"]
 __version__ = "0.1.0"
@@ -16,11 +16,11 @@ __version__ = "0.1.0"
 def __getattr__(name):
     # Drake-heavy modules load on first use so `import drake_etnmpc` stays cheap.
     if name == "build_diagram":
-        from .diagram import build_diagram
+        from drake_etnmpc.diagram import build_diagram
 
         return build_diagram
     if name == "simulate":
-        from .simulation import simulate
+        from drake_etnmpc.simulation import simulate
 
         return simulate
     raise AttributeError(f"module 'drake_etnmpc' has no attribute {name!r}")

@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from .scenario import ScenarioError
+from drake_etnmpc.config.scenario import ScenarioError
 
 __all__ = ["main"]
 
@@ -154,7 +154,7 @@ def _version() -> str:
 
 
 def _suite_names():
-    from .sweep import SUITES
+    from drake_etnmpc.analysis.sweep import SUITES
 
     return tuple(SUITES)
 
@@ -223,7 +223,7 @@ def _print_summary(summary: dict, out: Path, *, replay: bool = True) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from .simulation import prepare_scenario, simulate
+    from drake_etnmpc.simulation import prepare_scenario, simulate
 
     _check_controller_flags(args)
     scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger, ancillary=args.ancillary)
@@ -234,7 +234,7 @@ def cmd_simulate(args) -> int:
     try:
         result.save(out)
         if args.replay:
-            from .replay import save_replay_html
+            from drake_etnmpc.analysis.replay import save_replay_html
 
             save_replay_html(result, out / "replay.html")
     except KeyboardInterrupt:  # a second Ctrl-C while saving: keep at least the summary
@@ -258,9 +258,9 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .compare import CompareInterrupted, run_compare_summaries
+    from drake_etnmpc.analysis.compare import CompareInterrupted, run_compare_summaries
 
-    from .simulation import prepare_scenario
+    from drake_etnmpc.simulation import prepare_scenario
 
     scenario = prepare_scenario(args.scenario, solver=args.solver, ancillary=args.ancillary)
     _check_solver(args.solver, scenario)
@@ -280,8 +280,8 @@ def cmd_compare(args) -> int:
 
 
 def cmd_diagram(args) -> int:
-    from .diagram_export import export_diagram
-    from .simulation import prepare_scenario
+    from drake_etnmpc.analysis.diagram_export import export_diagram
+    from drake_etnmpc.simulation import prepare_scenario
 
     scenario = prepare_scenario(args.scenario)
     out = _check_out_dir(args.out)
@@ -297,7 +297,7 @@ _BENCH_UNUSED = {"--plant": ("--scenario", "--solver", "--horizon"), "--loop": (
 
 
 def cmd_bench(args) -> int:
-    from .simulation import prepare_scenario
+    from drake_etnmpc.simulation import prepare_scenario
 
     if args.plant and args.loop:
         raise UsageError("--plant and --loop: choose one benchmark")
@@ -315,7 +315,7 @@ def cmd_bench(args) -> int:
     for s in args.solver or ():
         _check_solver(s, scenario)
     if args.loop:
-        from .loop_bench import realtime_benchmark
+        from drake_etnmpc.analysis.loop_bench import realtime_benchmark
 
         say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
         res = realtime_benchmark(args.scenario, tuple(args.solver or SOLVERS), args.duration or 15.0,
@@ -326,12 +326,12 @@ def cmd_bench(args) -> int:
             return 130
         return 0
     elif args.plant:
-        from .plant_bench import plant_benchmark
+        from drake_etnmpc.analysis.plant_bench import plant_benchmark
 
         res = plant_benchmark(n_quads_list=tuple(args.quads or (4, 16)), duration=args.duration or 5.0,
                               repeats=args.repeats or 3)
     else:
-        from .bench import nmpc_benchmark
+        from drake_etnmpc.analysis.bench import nmpc_benchmark
 
         runs = [
             nmpc_benchmark(scenario, list(args.solver or SOLVERS), h, n, args.repeats or 40)
@@ -344,7 +344,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .sweep import SUITES, SchedulerError, make_run_specs, parse_param, run_sweep, write_sweep
+    from drake_etnmpc.analysis.sweep import SUITES, SchedulerError, make_run_specs, parse_param, run_sweep, write_sweep
 
     suite = {}
     if args.suite is not None:
@@ -377,7 +377,7 @@ def cmd_sweep(args) -> int:
     specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver)
     controllers = {s["params"].get("controller", s["controller"]) for s in specs}
     if controllers & {"etnmpc", "periodic-nmpc"}:
-        from .simulation import prepare_scenario
+        from drake_etnmpc.simulation import prepare_scenario
 
         _check_solver(args.solver, prepare_scenario(scenario))
     out = _check_out_dir(args.out)
@@ -438,7 +438,7 @@ def _fmt(v) -> str:
 
 
 def cmd_scenarios(args) -> int:
-    from .scenario import builtin_scenarios
+    from drake_etnmpc.config.scenario import builtin_scenarios
 
     scenarios = builtin_scenarios()
     width = max(map(len, scenarios), default=0)

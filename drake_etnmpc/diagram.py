@@ -17,7 +17,7 @@ added to the scenario's own ``[disturbance]``) and the outputs
 
 Rates: the quadrotor controllers update at ``controller.rate_hz`` (256 Hz). With
 the geometric payload controller a ``cable_command_hold``
-(:class:`~drake_etnmpc.allocation.CableCommandHold`) samples the allocator's cable
+(:class:`~drake_etnmpc.control.allocation.CableCommandHold`) samples the allocator's cable
 commands at ``allocation_rate_hz`` (64 Hz), so the allocator and the payload
 controller are evaluated 64 times a second instead of 256 (the payload loop's
 bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s); the NMPC diagrams have no
@@ -42,8 +42,8 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
-from .reference import make_reference
-from .scenario import Scenario, ScenarioError
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.config.scenario import Scenario, ScenarioError
 
 __all__ = [
     "CONTROLLERS",
@@ -143,7 +143,7 @@ def build_diagram(
     """Build the closed-loop diagram for ``scenario``.
 
     Args:
-        scenario: a loaded :class:`~drake_etnmpc.scenario.Scenario`.
+        scenario: a loaded :class:`~drake_etnmpc.config.scenario.Scenario`.
         controller: ``"etnmpc"`` (event-triggered NMPC, the paper's method),
             ``"periodic-nmpc"`` (NMPC solved every step, the baseline) or
             ``"geometric"`` (PD + feed-forward payload controller).
@@ -164,10 +164,10 @@ def build_diagram(
     Returns:
         The built ``Diagram``, named ``"<scenario>-<controller>"``.
     """
-    from .allocation import CableCommandHold, TensionAllocator
-    from . import faults
-    from .cable_controller import QuadrotorCableController
-    from .plant import CableSuspendedPayloadPlant
+    from drake_etnmpc.control.allocation import CableCommandHold, TensionAllocator
+    from drake_etnmpc import faults
+    from drake_etnmpc.control.cable_controller import QuadrotorCableController
+    from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
 
     if controller not in CONTROLLERS:
         raise ScenarioError(f"controller {controller!r}: must be one of {', '.join(CONTROLLERS)}")
@@ -182,11 +182,11 @@ def build_diagram(
     builder.Connect(disturbance_port, plant.GetInputPort("payload_disturbance"))
 
     if controller == "geometric":
-        from .payload_controller import GeometricPayloadController
+        from drake_etnmpc.control.payload_controller import GeometricPayloadController
 
         payload_ctrl = builder.AddNamedSystem("payload_controller", GeometricPayloadController(scenario))
     else:
-        from .et_nmpc import EventTriggeredNmpc
+        from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
 
         nmpc = faults.nmpc_for(scenario, solver=solver, nmpc=nmpc)
 

@@ -1,6 +1,6 @@
 """Fault and uncertainty systems: what the scenario's fault sections do to the loop.
 
-Every fault is a scenario section (see :mod:`drake_etnmpc.scenario`) whose defaults
+Every fault is a scenario section (see :mod:`drake_etnmpc.config.scenario`) whose defaults
 mean "no fault"; :func:`~drake_etnmpc.diagram.build_diagram` inserts the systems
 below only for the active ones, so a fault-free diagram is unchanged. All
 randomness is a pure function of the scenario's ``seed`` and of time (or of the
@@ -39,9 +39,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from .rotations import quat_multiply
-from .shared_value import SharedWhenCopied
-from .scenario import (
+from drake_etnmpc.core.rotations import quat_multiply
+from drake_etnmpc.core.shared_value import SharedWhenCopied
+from drake_etnmpc.config.scenario import (
     CommParams,
     NoiseParams,
     Scenario,
@@ -97,7 +97,7 @@ class WindGust(LeafSystem):
     Ports:
         disturbance_in (6): ``[F world (N), M body (N m)]`` upstream (zero when unconnected).
         payload_disturbance (6): the same plus ``[F_gust(t), 0]``, F_gust of
-            :meth:`~drake_etnmpc.scenario.WindParams.force`.
+            :meth:`~drake_etnmpc.config.scenario.WindParams.force`.
     """
 
     def __init__(self, wind: WindParams):
@@ -238,7 +238,7 @@ class PayloadStateNoise(LeafSystem):
 class FaultInjectingNmpc:
     """A ``PayloadNmpc`` whose solves fail on purpose (``[solver_faults]``).
 
-    Has the interface :class:`~drake_etnmpc.et_nmpc.EventTriggeredNmpc` uses
+    Has the interface :class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` uses
     (``solve``, ``dt``, ``n_lambda``, ``max_horizon``; everything else is
     forwarded). A solve at time ``t`` inside ``[t_start, t_end)`` is marked
     failed (``success = False``, status ``"injected failure: ..."``) when
@@ -488,7 +488,7 @@ def nmpc_for(scenario: Scenario, *, solver: str | None, nmpc=None):
     active, else ``nmpc`` unchanged."""
     if scenario.solver_faults.active:
         if nmpc is None:
-            from .nmpc import PayloadNmpc
+            from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 
             nmpc = PayloadNmpc(scenario, solver=solver)
         nmpc = FaultInjectingNmpc(nmpc, scenario.solver_faults, seed=scenario.seed)

@@ -25,9 +25,9 @@ import time
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from .diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
-from .results import SimulationResult, compute_summary
-from .scenario import Scenario, ScenarioError, check_ancillary_allowed, load_scenario
+from drake_etnmpc.diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
+from drake_etnmpc.analysis.results import SimulationResult, compute_summary
+from drake_etnmpc.config.scenario import Scenario, ScenarioError, check_ancillary_allowed, load_scenario
 
 __all__ = ["simulate", "prepare_scenario", "make_simulator"]
 
@@ -86,11 +86,11 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
     benchmark measured a cable length error of ~1e-6 m with it (1.7e-5 m through
     cable jerks) at 1.5x the speed of error-controlled RK3 at 1e-4. Witness
     functions (slack -> taut cables) are isolated within 1e-5 s (see
-    :func:`drake_etnmpc.plant.configure_simulator`). ``[simulation] accuracy > 0``
+    :func:`drake_etnmpc.plant.cable_plant.configure_simulator`). ``[simulation] accuracy > 0``
     selects error-controlled RK3 at that target accuracy instead, its steps no longer
     than the controllers' period, to check a result's integration error.
     """
-    from .plant import configure_simulator
+    from drake_etnmpc.plant.cable_plant import configure_simulator
 
     simulator = Simulator(diagram)
     period = 1.0 / scenario.controller.rate_hz
@@ -126,14 +126,14 @@ def simulate(
         solver: NMPC solver override (``snopt``, ``ipopt``, ``osqp``).
         trigger: trigger preset override (``loose``, ``medium``, ``tight``).
         ancillary: override of ``[trigger] ancillary`` (the ancillary feedback between
-            solves, :mod:`drake_etnmpc.ancillary`).
+            solves, :mod:`drake_etnmpc.nmpc.ancillary`).
         progress: show a progress bar on stderr.
         log_period: logger sample period (s); a multiple of the controllers'
             period, so logging adds no integration steps.
         nmpc: a ``PayloadNmpc`` to reuse across runs (saves build time).
 
     Returns:
-        :class:`~drake_etnmpc.results.SimulationResult`.
+        :class:`~drake_etnmpc.analysis.results.SimulationResult`.
     """
     scenario = prepare_scenario(scenario, solver=solver, trigger=trigger, ancillary=ancillary)
     if duration is None:

@@ -1,10 +1,10 @@
-"""Tests of drake_etnmpc.allocation: the grasp matrix and the TensionAllocator system."""
+"""Tests of drake_etnmpc.control.allocation: the grasp matrix and the TensionAllocator system."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from drake_etnmpc.allocation import (
+from drake_etnmpc.control.allocation import (
     ACCEL_SLICE,
     CABLE_COMMAND_SIZE,
     MU_SLICE,
@@ -14,9 +14,9 @@ from drake_etnmpc.allocation import (
     TensionAllocator,
     allocation_matrices,
 )
-from drake_etnmpc.plant import PayloadWrenchPlant
-from drake_etnmpc.rotations import exp_so3, quat_from_axis_angle, quat_to_rot, rot_to_quat
-from drake_etnmpc.scenario import load_scenario
+from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.core.rotations import exp_so3, quat_from_axis_angle, quat_to_rot, rot_to_quat
+from drake_etnmpc.config.scenario import load_scenario
 
 SCENARIOS = ["triangle-3", "paper-circle", "hexagon-6"]
 
@@ -319,7 +319,7 @@ def test_compiled_allocation_is_the_python_source(scenario):
     """The allocator runs ``_allocation_core`` compiled (numba); the same source in Python
     gives the same outputs, with λ given and with the default λ (minimum-norm forces inside
     and outside the tension bounds)."""
-    from drake_etnmpc import allocation
+    from drake_etnmpc.control import allocation
 
     allocator = TensionAllocator(scenario.system, scenario.nmpc)
     assert allocator._core is allocation._allocation_core_compiled is not None

@@ -13,12 +13,12 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from drake_etnmpc import load_scenario, simulate
-from drake_etnmpc.ancillary import AncillaryFeedback, delay_matrices
-from drake_etnmpc.et_nmpc import EventTriggeredNmpc
-from drake_etnmpc.nmpc import CableLag, PayloadNmpc
-from drake_etnmpc.reference import make_reference
-from drake_etnmpc.rotations import quat_to_rot
-from drake_etnmpc.scenario import ScenarioError, scenario_from_dict
+from drake_etnmpc.nmpc.ancillary import AncillaryFeedback, delay_matrices
+from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
+from drake_etnmpc.nmpc.payload_nmpc import CableLag, PayloadNmpc
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.core.rotations import quat_to_rot
+from drake_etnmpc.config.scenario import ScenarioError, scenario_from_dict
 
 LAG = {"input_delay": 0.0, "cable_lag_wn": 9.8, "cable_lag_zeta": 0.785, "cable_lag_tau": 0.067}
 
@@ -101,7 +101,7 @@ def test_delay_gain_is_the_lqr_of_the_delay_model(scen, delay):
 
 
 def test_limited_keeps_the_commanded_tensions_within_bounds(scen):
-    from drake_etnmpc.allocation import allocation_matrices
+    from drake_etnmpc.control.allocation import allocation_matrices
 
     alloc = allocation_matrices(scen.system.attachments)
     fb = AncillaryFeedback(scen.system.payload_mass, scen.nmpc, 0.1, 3.0, delay=0.23)

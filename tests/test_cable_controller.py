@@ -1,4 +1,4 @@
-"""Tests of drake_etnmpc.cable_controller (Lee 2014 on S² × SO(3), DESIGN.md 3.4).
+"""Tests of drake_etnmpc.control.cable_controller (Lee 2014 on S² × SO(3), DESIGN.md 3.4).
 
 The closed-loop tests fly one quadrotor on one taut cable tied to a FIXED point (the
 payload's attachment point held still), with the test-only plant below.
@@ -13,10 +13,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_etnmpc.allocation import CABLE_COMMAND_SIZE
-from drake_etnmpc.cable_controller import QuadrotorCableController
-from drake_etnmpc.rotations import cross, exp_so3, quat_derivative, quat_from_axis_angle, quat_to_rot
-from drake_etnmpc.scenario import load_scenario
+from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE
+from drake_etnmpc.control.cable_controller import QuadrotorCableController
+from drake_etnmpc.core.rotations import cross, exp_so3, quat_derivative, quat_from_axis_angle, quat_to_rot
+from drake_etnmpc.config.scenario import load_scenario
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -282,7 +282,7 @@ def test_compiled_update_is_the_law_of_control(scenario):
     """The 256 Hz update runs the law compiled with numba (cable_controller._command_compiled,
     the same source as control()): equal commands on seeded inputs, through the system's own
     update; compiled=False runs the Python law."""
-    from drake_etnmpc import cable_controller as cc
+    from drake_etnmpc.control import cable_controller as cc
 
     assert cc._command_compiled is not None
     rng = np.random.default_rng(3)

@@ -230,7 +230,7 @@ def test_solver_not_available_in_this_build(monkeypatch, capsys, tmp_path):
 def test_unexpected_error_is_one_line_exit_1_and_partial_results_are_written(monkeypatch, capsys, tmp_path):
     """A bug inside the loop (here: the payload controller raises at t > 0.3 s) ends the run,
     writes what was computed and reports one 'internal error' line, exit status 1."""
-    from drake_etnmpc import payload_controller
+    from drake_etnmpc.control import payload_controller
     from drake_etnmpc.cli import main
 
     original = payload_controller.GeometricPayloadController.CalcWrench
@@ -512,7 +512,7 @@ def test_simulate_a_scenario_file_with_a_trigger_preset(tmp_path):
     import numpy as np
 
     from drake_etnmpc import load_scenario
-    from drake_etnmpc.scenario import TRIGGER_PRESETS
+    from drake_etnmpc.config.scenario import TRIGGER_PRESETS
 
     scen = tmp_path / "heavy.toml"
     scen.write_text('[payload]\nmass = 0.3\n\n[trigger]\npreset = "loose"\nepsilon = 0.03\n')

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import load_scenario, simulate
-from drake_etnmpc.scenario import DisturbanceParams
+from drake_etnmpc.config.scenario import DisturbanceParams
 
 
 def check_physical(s):
@@ -50,10 +50,10 @@ def static_equilibrium(sc, force):
     """
     from scipy.optimize import least_squares
 
-    from drake_etnmpc.allocation import TensionAllocator
-    from drake_etnmpc.cable_controller import QuadrotorCableController
-    from drake_etnmpc.payload_controller import GeometricPayloadController
-    from drake_etnmpc.rotations import quat_from_axis_angle, quat_to_rot
+    from drake_etnmpc.control.allocation import TensionAllocator
+    from drake_etnmpc.control.cable_controller import QuadrotorCableController
+    from drake_etnmpc.control.payload_controller import GeometricPayloadController
+    from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_to_rot
 
     sysp = sc.system
     n, e3 = sysp.n_quads, np.array([0.0, 0.0, 1.0])
@@ -134,7 +134,7 @@ def test_hover_with_a_yawed_reference_stays_at_the_fixed_point():
     move, the tensions equal m_L g / 4 to 5e-15 N: only rounding, ~1e-16 N of force imbalance
     on 0.232 kg for 1 s is ~1e-15 m. The bounds (1e-12 m, 1e-12 rad, 1e-12 N) allow 1000x that.
     """
-    from drake_etnmpc.rotations import quat_error_vector
+    from drake_etnmpc.core.rotations import quat_error_vector
 
     base = load_scenario("hover")
     sc = base.replace(reference=dataclasses.replace(base.reference, yaw=0.7))

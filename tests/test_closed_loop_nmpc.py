@@ -39,7 +39,7 @@ import pytest
 
 from drake_etnmpc import build_diagram, load_scenario, simulate
 from drake_etnmpc.diagram import diagram_loggers, payload_controller_of
-from drake_etnmpc.scenario import TRIGGER_PRESETS, scenario_from_dict
+from drake_etnmpc.config.scenario import TRIGGER_PRESETS, scenario_from_dict
 from drake_etnmpc.simulation import make_simulator
 
 DURATION = 15.0
@@ -408,7 +408,7 @@ def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
 def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cylinder(obstacle_runs):
     """Solves whose look-ahead meets the cylinder keep the full horizon and are marked
     ``constrained`` (they get ``constrained_sqp_iterations``); the others are not."""
-    from drake_etnmpc.nmpc import PayloadNmpc
+    from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 
     scen = load_scenario("obstacle")
     nmpc = PayloadNmpc(scen, solver=SOLVER)

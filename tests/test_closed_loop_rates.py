@@ -7,10 +7,10 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_etnmpc import build_diagram, load_scenario
-from drake_etnmpc.allocation import CABLE_COMMAND_SIZE, CableCommandHold
+from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE, CableCommandHold
 from drake_etnmpc.diagram import DisturbanceSource
-from drake_etnmpc.reference import make_reference
-from drake_etnmpc.scenario import DisturbanceParams, ReferenceParams
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.config.scenario import DisturbanceParams, ReferenceParams
 
 
 class _Clock(LeafSystem):
@@ -112,7 +112,7 @@ def test_disturbance_source_in_time_and_with_external(params, expected):
 
 
 def test_closed_loop_benchmark_reports_medians_and_ratios():
-    from drake_etnmpc.loop_bench import closed_loop_benchmark
+    from drake_etnmpc.analysis.loop_bench import closed_loop_benchmark
 
     configs = {"baseline": {"options": {"allocation_rate_hz": None}}, "default": {"options": {}}}
     r = closed_loop_benchmark("hover", "geometric", 0.25, repeats=1, configs=configs)

@@ -6,7 +6,7 @@ import pytest
 from PIL import Image
 
 from drake_etnmpc import load_scenario
-from drake_etnmpc.compare import COLUMNS, RUNS, run_compare
+from drake_etnmpc.analysis.compare import COLUMNS, RUNS, run_compare
 from drake_etnmpc.simulation import prepare_scenario
 
 DURATION = 4.0

@@ -6,7 +6,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from drake_etnmpc import build_diagram, load_scenario
-from drake_etnmpc.diagram_export import diagram_dot
+from drake_etnmpc.analysis.diagram_export import diagram_dot
 from drake_etnmpc.simulation import make_simulator
 
 ROOT = Path(__file__).resolve().parents[1]

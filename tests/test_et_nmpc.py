@@ -11,11 +11,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_etnmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
-from drake_etnmpc.nmpc import Plan
-from drake_etnmpc.plant import PayloadWrenchPlant
-from drake_etnmpc.reference import make_reference
-from drake_etnmpc.scenario import load_scenario
+from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
+from drake_etnmpc.nmpc.payload_nmpc import Plan
+from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.config.scenario import load_scenario
 
 
 class FakeNmpc:

@@ -37,8 +37,8 @@ from drake_etnmpc.faults import (
     message_lost,
     thrust_limits,
 )
-from drake_etnmpc.plant import CableSuspendedPayloadPlant, hover_commands, hover_state, team_momentum
-from drake_etnmpc.scenario import (
+from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant, hover_commands, hover_state, team_momentum
+from drake_etnmpc.config.scenario import (
     FAULT_SECTIONS,
     CommParams,
     MassChangeParams,

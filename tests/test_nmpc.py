@@ -1,4 +1,4 @@
-"""Tests of drake_etnmpc.nmpc (PayloadNmpc, Plan) and drake_etnmpc.bench.
+"""Tests of drake_etnmpc.nmpc.payload_nmpc (PayloadNmpc, Plan) and drake_etnmpc.analysis.bench.
 
 Constraint checks are independent of the NMPC's own code: the dynamics are
 re-integrated here with a plain 13-state RK4 of DESIGN.md section 3.1, cable
@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_etnmpc.allocation import allocation_matrices, cable_forces_world
-from drake_etnmpc.bench import nmpc_benchmark
-from drake_etnmpc.nmpc import Plan, PayloadNmpc
-from drake_etnmpc.plant import PayloadWrenchPlant
-from drake_etnmpc.rotations import quat_derivative, quat_error_vector, quat_from_axis_angle, quat_to_rot
-from drake_etnmpc.scenario import load_scenario, scenario_from_dict
+from drake_etnmpc.control.allocation import allocation_matrices, cable_forces_world
+from drake_etnmpc.analysis.bench import nmpc_benchmark
+from drake_etnmpc.nmpc.payload_nmpc import Plan, PayloadNmpc
+from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.core.rotations import quat_derivative, quat_error_vector, quat_from_axis_angle, quat_to_rot
+from drake_etnmpc.config.scenario import load_scenario, scenario_from_dict
 
 SOLVERS = ["snopt", "ipopt", "osqp"]
 

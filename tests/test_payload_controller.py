@@ -1,4 +1,4 @@
-"""Tests of drake_etnmpc.payload_controller (geometric PD + feed-forward baseline)."""
+"""Tests of drake_etnmpc.control.payload_controller (geometric PD + feed-forward baseline)."""
 from __future__ import annotations
 
 import dataclasses
@@ -10,11 +10,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_etnmpc.diagram import build_diagram, diagram_loggers
-from drake_etnmpc.payload_controller import GeometricPayloadController
-from drake_etnmpc.plant import PayloadWrenchPlant
-from drake_etnmpc.reference import make_reference
-from drake_etnmpc.rotations import quat_from_axis_angle, quat_to_rot, so3_error
-from drake_etnmpc.scenario import load_scenario
+from drake_etnmpc.control.payload_controller import GeometricPayloadController
+from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_to_rot, so3_error
+from drake_etnmpc.config.scenario import load_scenario
 from drake_etnmpc.simulation import make_simulator
 
 E3 = np.array([0.0, 0.0, 1.0])

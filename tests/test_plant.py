@@ -1,4 +1,4 @@
-"""Tests of drake_etnmpc.plant (DESIGN.md section 2).
+"""Tests of drake_etnmpc.plant.cable_plant (DESIGN.md section 2).
 
 Physics checks with tolerances: hover as an exact fixed point, derivatives
 against an independent loop-based implementation, cable length kept within
@@ -16,8 +16,8 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_etnmpc import plant as plant_module
-from drake_etnmpc.plant import (
+from drake_etnmpc.plant import cable_plant as plant_module
+from drake_etnmpc.plant.cable_plant import (
     PAYLOAD_SLICE,
     CableSuspendedPayloadPlant,
     PayloadWrenchPlant,
@@ -32,9 +32,9 @@ from drake_etnmpc.plant import (
     team_energy,
     team_momentum,
 )
-from drake_etnmpc.plant_bench import plant_benchmark, team_system
-from drake_etnmpc.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
-from drake_etnmpc.scenario import load_scenario
+from drake_etnmpc.analysis.plant_bench import plant_benchmark, team_system
+from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
+from drake_etnmpc.config.scenario import load_scenario
 
 BAUMGARTE_OMEGA = 20.0  # the plant's default, passed explicitly where a test depends on it
 
@@ -415,8 +415,8 @@ def test_compiled_derivative_agrees_with_numpy(name):
     seeded swinging states with every cable pulling, before and after a payload mass change;
     and it declines (the numpy path runs) for a slack flag, a cable out of its taut band and
     a negative tension."""
-    from drake_etnmpc import plant_kernel
-    from drake_etnmpc.scenario import MassChangeParams
+    from drake_etnmpc.plant import kernel as plant_kernel
+    from drake_etnmpc.config.scenario import MassChangeParams
 
     assert plant_kernel.AVAILABLE
     system = load_scenario(name).system

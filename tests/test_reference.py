@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from drake_etnmpc.reference import make_reference
-from drake_etnmpc.scenario import ReferenceParams
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.config.scenario import ReferenceParams
 
 
 @pytest.mark.parametrize("kind", ["circle", "rectangle", "hover"])
@@ -47,7 +47,7 @@ def test_yaw_is_a_rotation_about_z(kind):
     in the [w, x, y, z] order; the translation does not depend on the yaw, the body rates are 0."""
     from pydrake.math import RollPitchYaw, RotationMatrix
 
-    from drake_etnmpc.rotations import quat_to_rot
+    from drake_etnmpc.core.rotations import quat_to_rot
 
     R = RotationMatrix.MakeZRotation(0.7)
     q = R.ToQuaternion()
@@ -73,7 +73,7 @@ def test_yaw_from_a_scenario_turns_the_initial_state():
     quadrotor starts straight above its attachment point turned by 0.7 rad about z."""
     from pydrake.math import RotationMatrix
 
-    from drake_etnmpc.scenario import scenario_from_dict
+    from drake_etnmpc.config.scenario import scenario_from_dict
 
     sc = scenario_from_dict({"reference": {"kind": "hover", "center": [1.0, 0.0], "yaw": 0.7}})
     x0 = sc.initial_state()

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import load_scenario
-from drake_etnmpc.reference import make_reference
-from drake_etnmpc.replay import save_replay_html
-from drake_etnmpc.results import SimulationResult
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.analysis.replay import save_replay_html
+from drake_etnmpc.analysis.results import SimulationResult
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

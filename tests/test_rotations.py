@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from drake_etnmpc import rotations as rot
+from drake_etnmpc.core import rotations as rot
 
 
 def random_quats(n, seed=0):

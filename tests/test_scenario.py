@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import ScenarioError, load_scenario
-from drake_etnmpc.scenario import builtin_scenarios, scenario_from_dict
+from drake_etnmpc.config.scenario import builtin_scenarios, scenario_from_dict
 
 
 def write(tmp_path, text, name="s.toml"):
@@ -109,7 +109,7 @@ def test_bad_toml_and_missing_file(tmp_path):
 
 @pytest.mark.parametrize("n", [3, 6, 16])
 def test_any_team_size(n):
-    from drake_etnmpc.scenario import polygon_attachments
+    from drake_etnmpc.config.scenario import polygon_attachments
 
     r = polygon_attachments(n, 0.4, 0.05)
     s = scenario_from_dict({"cables": {"attachments": r.tolist()}, "payload": {"mass": 0.2}})

@@ -8,8 +8,8 @@ import pytest
 from PIL import Image
 
 from drake_etnmpc import load_scenario, simulate
-from drake_etnmpc.plots import FIGURE_NAMES
-from drake_etnmpc.results import SUMMARY_KEYS
+from drake_etnmpc.analysis.plots import FIGURE_NAMES
+from drake_etnmpc.analysis.results import SUMMARY_KEYS
 
 
 @pytest.mark.parametrize("controller", ["geometric", "etnmpc"])
@@ -73,7 +73,7 @@ def test_ctrl_c_inside_a_system_callback_stops_at_a_chunk_boundary(monkeypatch):
     import os
     import signal
 
-    from drake_etnmpc.plant import CableSuspendedPayloadPlant
+    from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
 
     dynamics = CableSuspendedPayloadPlant._dynamics
     calls = []
@@ -123,7 +123,7 @@ def test_the_plants_exact_slack_and_jerk_counts_reach_the_summary():
     own counters (its witness functions) see every event, the 64 Hz log's ``slack_events`` at
     most as many; starting all taut, every jerk ends a slack episode, so the jerks are the slack
     events less the cables still slack at the end."""
-    from drake_etnmpc.results import SLACK_TOL_N
+    from drake_etnmpc.analysis.results import SLACK_TOL_N
 
     res = simulate(load_scenario("thrust-loss"), "geometric", 9.0)
     s = res.summary

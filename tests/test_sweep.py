@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import ScenarioError, load_scenario
-from drake_etnmpc.sweep import (
+from drake_etnmpc.analysis.sweep import (
     SUITES,
     expand_grid,
     make_run_specs,

@@ -1,12 +1,12 @@
-"""Trigger rule and horizon shrink (drake_etnmpc.trigger) on hand-made sequences."""
+"""Trigger rule and horizon shrink (drake_etnmpc.nmpc.trigger) on hand-made sequences."""
 import dataclasses
 
 import numpy as np
 import pytest
 
-from drake_etnmpc.rotations import quat_from_axis_angle
-from drake_etnmpc.scenario import TriggerParams
-from drake_etnmpc.trigger import (
+from drake_etnmpc.core.rotations import quat_from_axis_angle
+from drake_etnmpc.config.scenario import TriggerParams
+from drake_etnmpc.nmpc.trigger import (
     next_horizon,
     predicted_errors,
     shrink_horizon,

@@ -15,7 +15,7 @@ parameters give the same row on any worker (wall times aside).
 
 Parameter paths (``--param PATH=VALUES``):
 
-* ``section.key``: any scenario key (:mod:`drake_etnmpc.scenario`), e.g.
+* ``section.key``: any scenario key (:mod:`drake_etnmpc.config.scenario`), e.g.
   ``trigger.alpha``, ``payload.mass``, ``wind.amplitude``, ``nmpc.solver``;
 * ``seed``: the scenario's ``seed`` (measurement noise, message loss, injected
   solver failures) and the seed of the random perturbations below;
@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import _SCHEMA, Scenario, ScenarioError, load_scenario, polygon_attachments, scenario_from_dict
+from drake_etnmpc.config.scenario import _SCHEMA, Scenario, ScenarioError, load_scenario, polygon_attachments, scenario_from_dict
 
 __all__ = [
     "SPECIAL_PARAMS",
@@ -343,7 +343,7 @@ def run_one(spec: dict) -> dict:
     row.update(index=spec["index"], controller=controller, crashed=False, has_nan=False, error="")
     row.update({f"param:{k}": v for k, v in params.items()})
     try:
-        from .simulation import simulate
+        from drake_etnmpc.simulation import simulate
 
         scen, drawn = make_scenario(spec["base_tree"], params, duration=spec["duration"])
         row.update(drawn, scenario=scen.name, n_quads=scen.n_quads)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .rotations import quat_to_rot
+from drake_etnmpc.core.rotations import quat_to_rot
 
 __all__ = ["save_replay_html"]
 
@@ -31,7 +31,7 @@ def save_replay_html(result, path, *, fps: float = 25.0, meshcat=None) -> Path:
     """Record ``result``'s trajectory in Meshcat and write the standalone HTML to ``path``.
 
     Args:
-        result: a :class:`~drake_etnmpc.results.SimulationResult`.
+        result: a :class:`~drake_etnmpc.analysis.results.SimulationResult`.
         path: the ``.html`` file to write.
         fps: frames per second of the recording.
         meshcat: a ``pydrake.geometry.Meshcat`` to use (default: a new one on localhost).

@@ -19,7 +19,7 @@ part of the prediction model that is linear. Per horizontal axis the model is
 the NMPC's own:
 
 * cable lag (``[nmpc] cable_lag_wn > 0``): the state ``(p, v, lag)`` of
-  :class:`~drake_etnmpc.nmpc.CableLag`, the lag part being the difference
+  :class:`~drake_etnmpc.nmpc.payload_nmpc.CableLag`, the lag part being the difference
   between the lag state under what was sent (corrections included) and the
   one under the plan alone;
 * input delay ``L`` (the default): the correction reaches the payload ``L``
@@ -93,12 +93,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
-from .allocation import cable_forces_body
-from .plant import P_SLICE, V_SLICE
+from drake_etnmpc.control.allocation import cable_forces_body
+from drake_etnmpc.plant.cable_plant import P_SLICE, V_SLICE
 
 if TYPE_CHECKING:
-    from .nmpc import CableLag
-    from .scenario import NmpcParams
+    from drake_etnmpc.nmpc.payload_nmpc import CableLag
+    from drake_etnmpc.config.scenario import NmpcParams
 
 __all__ = ["AncillaryFeedback", "delay_matrices"]
 
@@ -193,7 +193,7 @@ class AncillaryFeedback:
 
         The forces are those of DESIGN.md 3.1 for the wrench sent plus ``s Δ``: ``P⁺ [Rᵀ(F +
         s ΔF); M] + Nₚ λ`` (``u_sent = [F, M, λ]``, ``R`` the payload attitude, ``alloc`` the
-        :class:`~drake_etnmpc.allocation.AllocationMatrices`). A cable already outside the
+        :class:`~drake_etnmpc.control.allocation.AllocationMatrices`). A cable already outside the
         bounds without the correction only has to get no further outside.
         """
         u = np.asarray(u_sent, dtype=float)

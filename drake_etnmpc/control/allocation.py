@@ -17,8 +17,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from .rotations import hat, quat_to_rot
-from .scenario import NmpcParams, SystemParams
+from drake_etnmpc.core.rotations import hat, quat_to_rot
+from drake_etnmpc.config.scenario import NmpcParams, SystemParams
 
 __all__ = [
     "AllocationMatrices",

@@ -89,8 +89,11 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
     import numpy as np
 
     from drake_etnmpc.diagram import build_diagram, payload_controller_of
-    from drake_etnmpc.results import compute_summary
     from drake_etnmpc.simulation import collect_trajectory, make_simulator, prepare_scenario
+    try:
+        from drake_etnmpc.analysis.results import compute_summary
+    except ImportError:  # a baseline revision from before the sub-package layout
+        from drake_etnmpc.results import compute_summary
 
     options = dict(options or {})
     trigger = options.pop("trigger", None)

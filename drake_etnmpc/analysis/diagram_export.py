@@ -11,8 +11,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from .diagram import build_diagram
-from .scenario import Scenario
+from drake_etnmpc.diagram import build_diagram
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = ["diagram_dot", "export_diagram"]
 

@@ -40,8 +40,8 @@ from math import sqrt
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from .allocation import CABLE_COMMAND_SIZE
-from .scenario import ControllerParams, SystemParams
+from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE
+from drake_etnmpc.config.scenario import ControllerParams, SystemParams
 
 __all__ = ["QuadrotorCableController", "COMMAND_SIZE"]
 
@@ -78,7 +78,7 @@ class QuadrotorCableController(LeafSystem):
     Ports:
         cable_command (15): ``[μ_i (N), ξ_i,des, ω_i,des (rad/s), ω̇_i,des (rad/s²),
             a_i,c (m/s²)]``, world frame; layout of
-            :class:`drake_etnmpc.allocation.TensionAllocator`.
+            :class:`drake_etnmpc.control.allocation.TensionAllocator`.
         quad_state (13): ``[p, q, v, Ω]`` of quadrotor i.
         payload_state (13): ``[p, q, v, Ω]`` of the payload.
         command (4): ``[f (N), Mx, My, Mz (N m, body)]``, before the plant's thrust

@@ -2,7 +2,7 @@
 
 The system holds the current plan in abstract state. A periodic unrestricted
 update every ``h`` seconds (``h = scenario.trigger.period``, or ``nmpc.dt``
-when that is 0; offset 0) evaluates the trigger of :mod:`drake_etnmpc.trigger`
+when that is 0; offset 0) evaluates the trigger of :mod:`drake_etnmpc.nmpc.trigger`
 and, when it fires, solves the NMPC from the measured payload state. Between
 solves the stored plan is applied open loop: the outputs are the plan's
 zero-order-hold input and its predicted state at the context time, computed
@@ -30,7 +30,7 @@ over the step) and hands it to the solve as ``lag_state``; it starts at rest
 under the hover wrench.
 
 Ancillary feedback (``[trigger] ancillary``, opt-in; see
-:mod:`drake_etnmpc.ancillary`). At every check that does not end in a new
+:mod:`drake_etnmpc.nmpc.ancillary`). At every check that does not end in a new
 plan, the update also computes the correction ``ΔF = −K (ξ − ξ*)`` of the
 translational deviation from the plan (scaled down if the commanded cable
 forces would leave the tension bounds) and stores it; the ``wrench`` output
@@ -60,15 +60,15 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from .plant import RIGID_BODY_STATE_SIZE
-from .reference import make_reference
-from .rotations import quat_to_rot
-from .scenario import Scenario
-from .shared_value import SharedWhenCopied
-from .trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
+from drake_etnmpc.plant.cable_plant import RIGID_BODY_STATE_SIZE
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.core.rotations import quat_to_rot
+from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.core.shared_value import SharedWhenCopied
+from drake_etnmpc.nmpc.trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
 
 if TYPE_CHECKING:  # the Plan / PayloadNmpc interface of docs/INTERFACES.md
-    from .nmpc import PayloadNmpc, Plan
+    from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc, Plan
 
 __all__ = ["EventTriggeredNmpc", "SolveRecord", "NmpcRunState", "LeadPlan", "MODES"]
 
@@ -246,13 +246,13 @@ class EventTriggeredNmpc(LeafSystem):
     (``scenario.trigger.period``, or ``nmpc.dt`` when that is 0; offset 0)
     does, at step ``k = t / h``:
 
-    * ``mode="event"``: :func:`~drake_etnmpc.trigger.should_trigger` with the
+    * ``mode="event"``: :func:`~drake_etnmpc.nmpc.trigger.should_trigger` with the
       measured state and ``plan.state_at(t)``; the plan is used up after
       ``max(1, floor((N dt − L) / h))`` trigger steps, ``N`` its horizon in
       stages and ``L`` the input delay (its delayed channels run out ``L``
       before the end of the horizon; ``floor(N dt / h)`` with ``L = 0``, ``N``
       when also ``h = dt``). When it fires, the horizon of the new solve is
-      :func:`~drake_etnmpc.trigger.next_horizon` (paper eqs. 29–31 plus the
+      :func:`~drake_etnmpc.nmpc.trigger.next_horizon` (paper eqs. 29–31 plus the
       grow-back rules, one of them ``nmpc.reference_admissible(t)`` when the
       NMPC has it) of the previous plan, or ``nmpc.max_horizon`` for the
       first solve. Where the reference ahead is not admissible (it runs
@@ -285,12 +285,12 @@ class EventTriggeredNmpc(LeafSystem):
         scenario: the scenario (trigger parameters, ``[nmpc]`` horizon bounds,
             reference for the predicted tracking errors, payload mass).
         mode: ``"event"`` or ``"periodic"``.
-        solver: solver name for the :class:`~drake_etnmpc.nmpc.PayloadNmpc`
+        solver: solver name for the :class:`~drake_etnmpc.nmpc.payload_nmpc.PayloadNmpc`
             built when ``nmpc`` is not given (default: the scenario's).
         nmpc: an object with the ``PayloadNmpc`` interface (``solve(t, x0,
             horizon) -> Plan``, ``max_horizon``, ``n_lambda``, ``dt``).
         grow_factor: drift ratio above which a threshold trigger resets the
-            horizon to ``nmpc.max_horizon`` (see :mod:`drake_etnmpc.trigger`).
+            horizon to ``nmpc.max_horizon`` (see :mod:`drake_etnmpc.nmpc.trigger`).
     """
 
     def __init__(self, scenario: Scenario, *, mode: str = "event", solver: str | None = None,
@@ -299,7 +299,7 @@ class EventTriggeredNmpc(LeafSystem):
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}: must be one of {MODES}")
         if nmpc is None:
-            from .nmpc import PayloadNmpc
+            from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 
             nmpc = PayloadNmpc(scenario, solver=solver)
         self._scenario = scenario
@@ -346,8 +346,8 @@ class EventTriggeredNmpc(LeafSystem):
             if self._lead and not (self._lead_mask[0] and self._lead_mask[1] and not self._lead_mask[2]):
                 raise ValueError("[trigger] ancillary = true: the NMPC's delayed channels must be F_x and "
                                  "F_y, not F_z")
-            from .allocation import allocation_matrices
-            from .ancillary import AncillaryFeedback
+            from drake_etnmpc.control.allocation import allocation_matrices
+            from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
 
             self._ancillary = AncillaryFeedback(scenario.system.payload_mass, scenario.nmpc, self._period,
                                                 scenario.trigger.ancillary_q_scale, lag=self._lag,

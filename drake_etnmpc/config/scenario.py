@@ -539,8 +539,8 @@ class Scenario:
         Layout ``[payload (13), quad_0 (13), ...]``, each ``[p, q, v, Ω]``;
         quadrotors level, at ``a_i + l_i e3``.
         """
-        from .reference import make_reference
-        from .rotations import quat_to_rot
+        from drake_etnmpc.control.reference import make_reference
+        from drake_etnmpc.core.rotations import quat_to_rot
 
         ref = make_reference(self.reference)
         s = ref.evaluate(0.0)
@@ -972,7 +972,7 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
 
 def _check_attachments_span(attachments: np.ndarray) -> None:
     """The cables must be able to produce every payload wrench (the grasp matrix has rank 6)."""
-    from .allocation import allocation_matrices
+    from drake_etnmpc.control.allocation import allocation_matrices
 
     try:
         allocation_matrices(attachments)
@@ -1007,7 +1007,7 @@ def _check_separation_reachable(nmpc: "NmpcParams", system: SystemParams) -> Non
 def _check_start_clear(obstacles, reference: "ReferenceParams") -> None:
     """The payload must not start inside an obstacle's keep-out (radius + margin): the NMPC's
     clearance constraint could not hold from the first stage on."""
-    from .reference import make_reference
+    from drake_etnmpc.control.reference import make_reference
 
     if not obstacles:
         return

@@ -58,7 +58,7 @@ horizon resets to ``N_max`` when any of
   payload (a disturbance, a model change); or
 * the reference over the next ``N_max`` stages is not admissible
   (``admissible=False``: it violates the NMPC's constraints, e.g. it runs
-  through an obstacle, :meth:`~drake_etnmpc.nmpc.PayloadNmpc.reference_admissible`).
+  through an obstacle, :meth:`~drake_etnmpc.nmpc.payload_nmpc.PayloadNmpc.reference_admissible`).
   The shrink rule rests on a terminal region ``Ω_ε`` around the reference that
   lies inside the constraint set; where the reference leaves that set there is
   no such region, and a short horizon sees the constraint too late. Measured on
@@ -72,7 +72,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rotations import quat_error_vector, quat_normalize
+from drake_etnmpc.core.rotations import quat_error_vector, quat_normalize
 
 __all__ = [
     "CAUSES",
@@ -90,7 +90,7 @@ __all__ = [
 
 #: The causes :func:`should_trigger` returns. A solve record's ``cause`` (and summary.json's
 #: ``trigger_causes``) can also be ``"periodic"``: every solve after the first in the
-#: periodic NMPC (:class:`~drake_etnmpc.et_nmpc.EventTriggeredNmpc` ``mode="periodic"``),
+#: periodic NMPC (:class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` ``mode="periodic"``),
 #: which does not use this rule.
 CAUSES = ("first", "forced", "threshold")
 GROW_BACK_FACTOR = 3.0
@@ -163,7 +163,7 @@ def trigger_error(x_meas: np.ndarray, x_pred: np.ndarray, params) -> tuple[float
         x_meas: measured payload state ξ(k) (13,).
         x_pred: the plan's prediction ξ*(k|k_j) (13,).
         params: an object with ``alpha``, ``beta`` and ``weights``
-            (:class:`~drake_etnmpc.scenario.TriggerParams`).
+            (:class:`~drake_etnmpc.config.scenario.TriggerParams`).
 
     Returns:
         ``(error, bound)`` with ``error = ‖ξ ⊖ ξ*‖_W`` and
@@ -186,7 +186,7 @@ def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pre
         x_meas: measured payload state (13,).
         x_pred: the plan's prediction for step ``k`` (13,); unused without a plan.
         params: ``alpha``, ``beta``, ``sigma`` (steps), ``weights``
-            (:class:`~drake_etnmpc.scenario.TriggerParams`).
+            (:class:`~drake_etnmpc.config.scenario.TriggerParams`).
 
     Returns:
         ``(fire, cause)``, cause one of ``"first"``, ``"forced"``,

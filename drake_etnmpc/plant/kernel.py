@@ -1,6 +1,6 @@
 """Compiled fast path of the cable plant's derivative (numba), for the all-cables-pulling case.
 
-:meth:`~drake_etnmpc.plant.CableSuspendedPayloadPlant._dynamics` is a short sequence of
+:meth:`~drake_etnmpc.plant.cable_plant.CableSuspendedPayloadPlant._dynamics` is a short sequence of
 batched numpy calls; at N = 4 it costs ≈ 95 µs a call. Nearly all of that is the
 overhead of ~75 small numpy calls, not arithmetic (DESIGN.md section 6), and the
 closed loop spends ~45 % of its time there. :func:`taut_dynamics` computes the

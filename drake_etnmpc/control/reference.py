@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotations import quat_from_yaw
-from .scenario import ReferenceParams
+from drake_etnmpc.core.rotations import quat_from_yaw
+from drake_etnmpc.config.scenario import ReferenceParams
 
 __all__ = ["RefSample", "Reference", "make_reference"]
 

@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .results import _jsonable  # noqa: E402
-from .scenario import Scenario  # noqa: E402
+from drake_etnmpc.analysis.results import _jsonable  # noqa: E402
+from drake_etnmpc.config.scenario import Scenario  # noqa: E402
 
 __all__ = ["RUNS", "CompareInterrupted", "run_compare", "run_compare_summaries", "compare_table"]
 
@@ -102,8 +102,8 @@ class CompareInterrupted(KeyboardInterrupt):
 def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None = None, progress: bool = True,
                           runs=RUNS) -> tuple[list[dict], str]:
     """:func:`run_compare`, returning ``(summaries, table)``."""
-    from .nmpc import PayloadNmpc
-    from .simulation import prepare_scenario, simulate
+    from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
+    from drake_etnmpc.simulation import prepare_scenario, simulate
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

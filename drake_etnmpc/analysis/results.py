@@ -42,8 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .rotations import quat_error_vector, quat_to_rot
-from .scenario import Scenario
+from drake_etnmpc.core.rotations import quat_error_vector, quat_to_rot
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = ["SimulationResult", "compute_summary", "fault_metrics", "SUMMARY_KEYS"]
 
@@ -126,7 +126,7 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
     raw = traj.get("quad_command_raw")
     sat_mask = None
     if raw is not None and raw.size:
-        from .faults import thrust_limits
+        from drake_etnmpc.faults import thrust_limits
 
         f = raw[..., 0]
         sat_mask = (f > thrust_limits(sys, scenario.thrust_loss, t) + 1e-9) | (f < sys.thrust_min - 1e-9)
@@ -284,14 +284,14 @@ class SimulationResult:
 
     def save(self, out_dir, *, figures: bool = True) -> Path:
         """Write ``summary.json``, ``trajectory.npz``, ``scenario.toml`` (the scenario as run) and
-        (optionally) the figures of :mod:`drake_etnmpc.plots` to ``out_dir``."""
+        (optionally) the figures of :mod:`drake_etnmpc.analysis.plots` to ``out_dir``."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").write_text(json.dumps(_jsonable(self.summary), indent=2) + "\n")
         np.savez_compressed(out / "trajectory.npz", **self.trajectory)
         (out / "scenario.toml").write_text(self.scenario.to_toml())
         if figures:
-            from .plots import save_run_figures
+            from drake_etnmpc.analysis.plots import save_run_figures
 
             save_run_figures(self, out)
         return out

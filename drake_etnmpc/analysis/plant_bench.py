@@ -1,4 +1,4 @@
-"""Speed and accuracy benchmark of :class:`~drake_etnmpc.plant.CableSuspendedPayloadPlant`.
+"""Speed and accuracy benchmark of :class:`~drake_etnmpc.plant.cable_plant.CableSuspendedPayloadPlant`.
 
 :func:`plant_benchmark` simulates the plant alone (no controllers) for a few
 team sizes, command patterns and integrator settings and reports the
@@ -23,7 +23,7 @@ Cases:
 Settings: ``rk3_1e-4`` / ``rk3_1e-3`` (error-controlled RK3, max step
 0.05 s), ``rk2_fixed_256`` / ``rk2_fixed_512`` (fixed-step RK2, 1/256 s and
 1/512 s). Witness isolation window 1e-5 s in every case (see
-:func:`~drake_etnmpc.plant.configure_simulator`).
+:func:`~drake_etnmpc.plant.cable_plant.configure_simulator`).
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from .plant import (
+from drake_etnmpc.plant.cable_plant import (
     CableSuspendedPayloadPlant,
     cable_geometry,
     configure_simulator,
@@ -41,7 +41,7 @@ from .plant import (
     hover_state,
     solve_lcp,
 )
-from .scenario import SystemParams, load_scenario, polygon_attachments, scenario_from_dict
+from drake_etnmpc.config.scenario import SystemParams, load_scenario, polygon_attachments, scenario_from_dict
 
 __all__ = ["plant_benchmark", "team_system", "SETTINGS", "CASES"]
 

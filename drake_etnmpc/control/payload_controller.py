@@ -17,9 +17,9 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from .allocation import allocation_matrices
-from .reference import make_reference
-from .scenario import Scenario
+from drake_etnmpc.control.allocation import allocation_matrices
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = ["GeometricPayloadController"]
 
@@ -83,7 +83,7 @@ class GeometricPayloadController(LeafSystem):
         """The control law at time ``t``.
 
         Written with plain Python floats on 3-tuples (the reference from
-        :meth:`~drake_etnmpc.reference.Reference.sample`): ≈ 10 µs against ≈ 75 µs for
+        :meth:`~drake_etnmpc.control.reference.Reference.sample`): ≈ 10 µs against ≈ 75 µs for
         the same law in small numpy calls (≈ 1 µs each on these machines).
 
         Args:
@@ -138,7 +138,7 @@ class GeometricPayloadController(LeafSystem):
 
 def _rot(q) -> tuple:
     """Rows of the rotation matrix of quaternion ``q`` (any norm; normalised like
-    :func:`~drake_etnmpc.rotations.quat_to_rot`), plain floats."""
+    :func:`~drake_etnmpc.core.rotations.quat_to_rot`), plain floats."""
     w, x, y, z = q
     k = 2.0 / (w * w + x * x + y * y + z * z)
     return (

@@ -45,12 +45,12 @@ from pydrake.systems.framework import (
     WitnessFunctionDirection,
 )
 
-from . import plant_kernel
-from .rotations import cross, hat, quat_derivative, quat_to_rot
-from .scenario import SystemParams
+from drake_etnmpc.plant import kernel as plant_kernel
+from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_to_rot
+from drake_etnmpc.config.scenario import SystemParams
 
 if TYPE_CHECKING:
-    from .scenario import MassChangeParams
+    from drake_etnmpc.config.scenario import MassChangeParams
 
 __all__ = [
     "RIGID_BODY_STATE_SIZE",
@@ -431,7 +431,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     ``1e-5 m``.
 
     Speed: with every cable taut and pulling (the common case) the derivative is
-    :func:`~drake_etnmpc.plant_kernel.taut_dynamics`, the same equations compiled
+    :func:`~drake_etnmpc.plant.kernel.taut_dynamics`, the same equations compiled
     with numba (≈ 4 µs a call against ≈ 95 µs for the numpy code at N = 4; the 15 s
     geometric closed loop went from 8.7× to about 14× real time); anything else
     takes the numpy code, which stays the reference. ``compiled=False``: numpy only.
@@ -469,7 +469,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
 
     Fault hook: ``mass_change`` (a
-    :class:`~drake_etnmpc.scenario.MassChangeParams`) scales the payload's mass
+    :class:`~drake_etnmpc.config.scenario.MassChangeParams`) scales the payload's mass
     and inertia from ``mass_change.time`` on. It is a scheduled parameter, a
     function of the context time (no state, no event): both parameter sets are
     precomputed and the derivative picks one, velocities stay continuous (the
@@ -667,7 +667,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         """``(ẋ, tensions, saturated thrusts)`` of state x, commands U (N,4), disturbance (6), taut flags (N).
 
         ``phase`` selects the payload parameters (see :meth:`payload_phase`). With
-        every cable taut and pulling, the compiled :func:`~drake_etnmpc.plant_kernel.taut_dynamics`
+        every cable taut and pulling, the compiled :func:`~drake_etnmpc.plant.kernel.taut_dynamics`
         (unless the plant was built with ``compiled=False``); otherwise, and as the
         reference, :meth:`_dynamics_numpy`.
         """

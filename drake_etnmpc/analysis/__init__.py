@@ -1,0 +1,1 @@
+"""What comes after a run: summary metrics, figures, replay, compare, sweeps, benchmarks."""

@@ -1,0 +1,1 @@
+"""Scenarios: the parameter dataclasses, their validation, TOML in and out, the built-ins."""

@@ -1,0 +1,1 @@
+"""Shared numerics: rotations and quaternions, state layouts, context-shared values."""
