@@ -7,7 +7,9 @@ Public interface (DESIGN.md section 5)::
     result = simulate(scenario, controller="etnmpc", duration=15.0)
     result.summary; result.save("out/")
 """
-from drake_etnmpc.config.scenario import Scenario, ScenarioError, load_scenario
+from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.config.loading import load_scenario
 
 __all__ = ["Scenario", "ScenarioError", "load_scenario", "build_diagram", "simulate"]
 __version__ = "0.1.0"

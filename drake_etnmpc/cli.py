@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from drake_etnmpc.config.scenario import ScenarioError
+from drake_etnmpc.config.params import ScenarioError
 
 __all__ = ["main"]
 
@@ -438,7 +438,7 @@ def _fmt(v) -> str:
 
 
 def cmd_scenarios(args) -> int:
-    from drake_etnmpc.config.scenario import builtin_scenarios
+    from drake_etnmpc.config.loading import builtin_scenarios
 
     scenarios = builtin_scenarios()
     width = max(map(len, scenarios), default=0)

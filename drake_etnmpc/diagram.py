@@ -43,13 +43,16 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from drake_etnmpc.control.reference import make_reference
-from drake_etnmpc.config.scenario import Scenario, ScenarioError
+from drake_etnmpc.core.rotations import quat_to_rot
+from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = [
     "CONTROLLERS",
     "ReferenceSource",
     "DisturbanceSource",
     "build_diagram",
+    "initial_state",
     "diagram_loggers",
     "payload_controller_of",
 ]
@@ -131,6 +134,28 @@ class DisturbanceSource(LeafSystem):
         output.SetFromVector(w)
 
 
+def initial_state(scenario: Scenario) -> np.ndarray:
+    """The plant's state at the start of a run: payload at rest at the reference start,
+    cables vertical and taut, quadrotors level at ``a_i + l_i e3``.
+
+    Layout ``[payload (13), quad_0 (13), ...]``, each ``[p, q, v, Ω]``. The attachment
+    points are the plant's true ones (``scenario.plant_system()``), so every cable starts
+    exactly taut under a ``[mismatch]``.
+    """
+    s = make_reference(scenario.reference).evaluate(0.0)
+    team = scenario.plant_system()
+    RL = quat_to_rot(s.quaternion)
+    x = np.zeros(13 * (1 + team.n_quads))
+    x[0:3] = s.position
+    x[3:7] = s.quaternion
+    a = s.position + team.attachments @ RL.T
+    for i in range(team.n_quads):
+        b = 13 * (1 + i)
+        x[b: b + 3] = a[i] + team.cable_lengths[i] * np.array([0.0, 0.0, 1.0])
+        x[b + 3: b + 7] = [1.0, 0.0, 0.0, 0.0]
+    return x
+
+
 def build_diagram(
     scenario: Scenario,
     controller: str = "etnmpc",
@@ -143,7 +168,7 @@ def build_diagram(
     """Build the closed-loop diagram for ``scenario``.
 
     Args:
-        scenario: a loaded :class:`~drake_etnmpc.config.scenario.Scenario`.
+        scenario: a loaded :class:`~drake_etnmpc.config.params.Scenario`.
         controller: ``"etnmpc"`` (event-triggered NMPC, the paper's method),
             ``"periodic-nmpc"`` (NMPC solved every step, the baseline) or
             ``"geometric"`` (PD + feed-forward payload controller).

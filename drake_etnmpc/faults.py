@@ -41,15 +41,15 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_etnmpc.core.rotations import quat_multiply
 from drake_etnmpc.core.shared_value import SharedWhenCopied
-from drake_etnmpc.config.scenario import (
+from drake_etnmpc.config.params import (
     CommParams,
     NoiseParams,
-    Scenario,
     SolverFaultParams,
     SystemParams,
     ThrustLossParams,
     WindParams,
 )
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = [
     "WindGust",
@@ -97,7 +97,7 @@ class WindGust(LeafSystem):
     Ports:
         disturbance_in (6): ``[F world (N), M body (N m)]`` upstream (zero when unconnected).
         payload_disturbance (6): the same plus ``[F_gust(t), 0]``, F_gust of
-            :meth:`~drake_etnmpc.config.scenario.WindParams.force`.
+            :meth:`~drake_etnmpc.config.params.WindParams.force`.
     """
 
     def __init__(self, wind: WindParams):

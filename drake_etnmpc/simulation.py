@@ -25,9 +25,11 @@ import time
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from drake_etnmpc.diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
+from drake_etnmpc.diagram import NMPC_CONTROLLERS, build_diagram, initial_state, diagram_loggers, payload_controller_of
 from drake_etnmpc.analysis.results import SimulationResult, compute_summary
-from drake_etnmpc.config.scenario import Scenario, ScenarioError, check_ancillary_allowed, load_scenario
+from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.config.loading import check_ancillary_allowed, load_scenario
 
 __all__ = ["simulate", "prepare_scenario", "make_simulator"]
 
@@ -101,7 +103,7 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
         configure_simulator(simulator, integrator="runge_kutta2", fixed_step=period)
     context = simulator.get_mutable_context()
     plant = diagram.GetSubsystemByName("plant")
-    plant.GetMyMutableContextFromRoot(context).SetContinuousState(scenario.initial_state())
+    plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(scenario))
     return simulator
 
 

@@ -16,7 +16,8 @@ from drake_etnmpc.control.allocation import (
 )
 from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
 from drake_etnmpc.core.rotations import exp_so3, quat_from_axis_angle, quat_to_rot, rot_to_quat
-from drake_etnmpc.config.scenario import load_scenario
+from drake_etnmpc.config.loading import load_scenario
+from drake_etnmpc.diagram import initial_state
 
 SCENARIOS = ["triangle-3", "paper-circle", "hexagon-6"]
 
@@ -148,7 +149,7 @@ def test_null_space_forces_have_zero_net_wrench(scenario, allocator):
 
 def test_hover_gives_the_hover_tensions(scenario, allocator):
     sys = scenario.system
-    x = scenario.initial_state()[:13]
+    x = initial_state(scenario)[:13]
     ctx = make_context(allocator, sys, x, np.r_[0.0, 0.0, sys.payload_mass * sys.gravity, 0.0, 0.0, 0.0])
     mu = desired_forces(allocator, ctx, sys.n_quads)
     np.testing.assert_allclose(mu[:, 2], sys.hover_tensions(), rtol=1e-9)
@@ -217,7 +218,7 @@ def test_default_lambda_falls_back_to_minimum_norm_when_infeasible():
     sc = load_scenario("paper-circle")
     sys = sc.system
     alloc = TensionAllocator(sys, sc.nmpc)
-    x = sc.initial_state()[:13]
+    x = initial_state(sc)[:13]
     # Ten times the payload's weight: no distribution stays below tension_max.
     wrench = np.r_[0.0, 0.0, 10 * sys.payload_mass * sys.gravity, 0.0, 0.0, 0.0]
     mu = desired_forces(alloc, make_context(alloc, sys, x, wrench), sys.n_quads)
@@ -307,7 +308,7 @@ def test_zero_desired_force_is_finite():
     sc = load_scenario("paper-circle")
     sys = sc.system
     alloc = TensionAllocator(sys, sc.nmpc)
-    x = sc.initial_state()[:13]
+    x = initial_state(sc)[:13]
     x[10:13] = [0.3, -0.2, 0.1]
     cmd = commands(alloc, make_context(alloc, sys, x, np.zeros(6), np.zeros(3 * sys.n_quads - 6)), sys.n_quads)
     assert np.all(np.isfinite(cmd))

@@ -18,7 +18,8 @@ from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
 from drake_etnmpc.nmpc.payload_nmpc import CableLag, PayloadNmpc
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
-from drake_etnmpc.config.scenario import ScenarioError, scenario_from_dict
+from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.loading import scenario_from_dict
 
 LAG = {"input_delay": 0.0, "cable_lag_wn": 9.8, "cable_lag_zeta": 0.785, "cable_lag_tau": 0.067}
 

@@ -16,7 +16,8 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE
 from drake_etnmpc.control.cable_controller import QuadrotorCableController
 from drake_etnmpc.core.rotations import cross, exp_so3, quat_derivative, quat_from_axis_angle, quat_to_rot
-from drake_etnmpc.config.scenario import load_scenario
+from drake_etnmpc.config.loading import load_scenario
+from drake_etnmpc.diagram import initial_state
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -111,7 +112,7 @@ def fly(scenario, source, x0, duration, index=0):
     """Closed loop of the tethered quadrotor; returns time, quad states, tensions, commands, plant."""
     sys = scenario.system
     b = DiagramBuilder()
-    plant = b.AddSystem(TetheredQuadrotor(sys, index, scenario.initial_state()[:13]))
+    plant = b.AddSystem(TetheredQuadrotor(sys, index, initial_state(scenario)[:13]))
     ctrl = b.AddSystem(QuadrotorCableController(sys, scenario.controller, index))
     src = b.AddSystem(source)
     b.Connect(src.get_output_port(), ctrl.GetInputPort("cable_command"))
@@ -124,7 +125,7 @@ def fly(scenario, source, x0, duration, index=0):
     diagram = b.Build()
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
-    x0 = scenario.initial_state()[13 * (index + 1):13 * (index + 2)] if x0 is None else x0
+    x0 = initial_state(scenario)[13 * (index + 1):13 * (index + 2)] if x0 is None else x0
     plant.GetMyMutableContextFromRoot(ctx).SetContinuousState(x0)
     sim.get_mutable_integrator().set_target_accuracy(1e-6)
     sim.AdvanceTo(duration)
@@ -168,7 +169,7 @@ def test_ports_state_and_period(scenario):
 def test_hover_is_a_fixed_point_of_the_law(name):
     sc = load_scenario(name)
     sys = sc.system
-    x = sc.initial_state()
+    x = initial_state(sc)
     pay = x[:13]
     for i in range(sys.n_quads):
         ctrl = QuadrotorCableController(sys, sc.controller, i)
@@ -181,9 +182,9 @@ def test_hover_is_a_fixed_point_of_the_law(name):
 
 def test_hover_is_an_equilibrium_of_the_closed_loop(scenario):
     sys = scenario.system
-    plant = TetheredQuadrotor(sys, 0, scenario.initial_state()[:13])
+    plant = TetheredQuadrotor(sys, 0, initial_state(scenario)[:13])
     pctx = plant.CreateDefaultContext()
-    x0 = scenario.initial_state()[13:26]
+    x0 = initial_state(scenario)[13:26]
     pctx.SetContinuousState(x0)
     plant.GetInputPort("command").FixValue(pctx, QuadrotorCableController(sys, scenario.controller, 0).hover_command)
     np.testing.assert_allclose(plant.EvalTimeDerivatives(pctx).CopyToVector(), 0.0, atol=1e-12)
@@ -225,7 +226,7 @@ def test_feed_forward_terms_track_a_cone(scenario):
         xi_ddot = np.array([-s * w * w * np.cos(w * t), -s * w * w * np.sin(w * t), 0.0])
         return xi, cross(xi, xi_dot), cross(xi, xi_ddot)
 
-    anchor = TetheredQuadrotor(sys, 0, scenario.initial_state()[:13]).anchor
+    anchor = TetheredQuadrotor(sys, 0, initial_state(scenario)[:13]).anchor
     xi0, om0, _ = desired(0.0)
     x0 = np.zeros(13)
     x0[:3] = anchor - sys.cable_lengths[0] * xi0
@@ -250,7 +251,7 @@ def test_thrust_follows_tilted_quadrotor(scenario):
     """f = uᵀ R e3: a tilted quadrotor gets the projection of the same control force."""
     sys = scenario.system
     ctrl = QuadrotorCableController(sys, scenario.controller, 0)
-    x = scenario.initial_state()
+    x = initial_state(scenario)
     quad = x[13:26].copy()
     cmd_level, info = ctrl.control(cable_command(sys, -E3), quad, x[:13])
     quad[3:7] = quat_from_axis_angle(np.array([0.3, 0.0, 0.0]))
@@ -266,7 +267,7 @@ def test_thrust_follows_tilted_quadrotor(scenario):
 def test_gains_scale_the_cable_loop(scenario):
     """Linearised cable loop θ̈ + k_ω θ̇ + k_ξ θ = 0: the perpendicular force is m l k_ξ θ."""
     sys = scenario.system
-    x = scenario.initial_state()
+    x = initial_state(scenario)
     eps = 1e-4
     xi_des = exp_so3(np.array([eps, 0.0, 0.0])) @ -E3
     for k_xi in (10.0, 40.0):

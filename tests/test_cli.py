@@ -512,7 +512,7 @@ def test_simulate_a_scenario_file_with_a_trigger_preset(tmp_path):
     import numpy as np
 
     from drake_etnmpc import load_scenario
-    from drake_etnmpc.config.scenario import TRIGGER_PRESETS
+    from drake_etnmpc.config.params import TRIGGER_PRESETS
 
     scen = tmp_path / "heavy.toml"
     scen.write_text('[payload]\nmass = 0.3\n\n[trigger]\npreset = "loose"\nepsilon = 0.03\n')

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import load_scenario, simulate
-from drake_etnmpc.config.scenario import DisturbanceParams
+from drake_etnmpc.config.params import DisturbanceParams
+from drake_etnmpc.diagram import initial_state
 
 
 def check_physical(s):
@@ -62,7 +63,7 @@ def static_equilibrium(sc, force):
     alloc = TensionAllocator(sysp, sc.nmpc)
     ctx = alloc.CreateDefaultContext()
     quads = [QuadrotorCableController(sysp, sc.controller, i, compiled=False) for i in range(n)]
-    t, x0 = 5.0, sc.initial_state()
+    t, x0 = 5.0, initial_state(sc)
 
     def unpack(z):
         return z[:3], z[3:6], z[6:6 + 3 * n].reshape(n, 3), z[6 + 3 * n:]
@@ -138,7 +139,7 @@ def test_hover_with_a_yawed_reference_stays_at_the_fixed_point():
 
     base = load_scenario("hover")
     sc = base.replace(reference=dataclasses.replace(base.reference, yaw=0.7))
-    x0 = sc.initial_state()
+    x0 = initial_state(sc)
     res = simulate(sc, "geometric", 1.0)
     s, tr = res.summary, res.trajectory
     assert s["completed"] and s["finite"] and s["slack_events"] == 0

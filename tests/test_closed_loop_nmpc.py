@@ -39,7 +39,8 @@ import pytest
 
 from drake_etnmpc import build_diagram, load_scenario, simulate
 from drake_etnmpc.diagram import diagram_loggers, payload_controller_of
-from drake_etnmpc.config.scenario import TRIGGER_PRESETS, scenario_from_dict
+from drake_etnmpc.config.params import TRIGGER_PRESETS
+from drake_etnmpc.config.loading import scenario_from_dict
 from drake_etnmpc.simulation import make_simulator
 
 DURATION = 15.0

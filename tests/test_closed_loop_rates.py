@@ -10,7 +10,7 @@ from drake_etnmpc import build_diagram, load_scenario
 from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE, CableCommandHold
 from drake_etnmpc.diagram import DisturbanceSource
 from drake_etnmpc.control.reference import make_reference
-from drake_etnmpc.config.scenario import DisturbanceParams, ReferenceParams
+from drake_etnmpc.config.params import DisturbanceParams, ReferenceParams
 
 
 class _Clock(LeafSystem):

@@ -15,7 +15,7 @@ from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
 from drake_etnmpc.nmpc.payload_nmpc import Plan
 from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
-from drake_etnmpc.config.scenario import load_scenario
+from drake_etnmpc.config.loading import load_scenario
 
 
 class FakeNmpc:

@@ -38,16 +38,17 @@ from drake_etnmpc.faults import (
     thrust_limits,
 )
 from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant, hover_commands, hover_state, team_momentum
-from drake_etnmpc.config.scenario import (
-    FAULT_SECTIONS,
+from drake_etnmpc.config.params import (
     CommParams,
+    FAULT_SECTIONS,
     MassChangeParams,
     NoiseParams,
     SolverFaultParams,
     ThrustLossParams,
     WindParams,
-    scenario_from_dict,
 )
+from drake_etnmpc.config.loading import scenario_from_dict
+from drake_etnmpc.diagram import initial_state
 
 FAULT_BUILTINS = ("wind-gust", "mass-change", "thrust-loss", "sensor-noise", "comm-loss", "comm-delay",
                   "solver-faults")
@@ -101,7 +102,7 @@ def test_fault_keys_parse():
     assert np.allclose(p.attachments - s.system.attachments, [[0.01, 0, 0]] * 4)
     assert s.system.payload_mass == 0.232  # the controllers' model is unchanged
     # the initial state puts the quadrotors above the *true* attachment points
-    x = s.initial_state().reshape(5, 13)
+    x = initial_state(s).reshape(5, 13)
     assert np.allclose(x[1:, :3] - x[0, :3] - p.attachments, [0, 0, 1.0])
 
 
@@ -190,7 +191,7 @@ def test_thrust_limiter_clips_in_window_only():
 
 def test_measurement_noise_is_seeded_and_has_the_stated_spread():
     p = NoiseParams(position_std=0.01, attitude_std=0.02, velocity_std=0.03, angular_velocity_std=0.04)
-    x = load_scenario("paper-circle").initial_state()[:13]
+    x = initial_state(load_scenario("paper-circle"))[:13]
     a, b, c = (PayloadStateNoise(p, seed=s, rate_hz=256.0) for s in (3, 3, 4))
     ts = np.arange(3000) / 256.0
     ya = np.array([a.measure(t, x) for t in ts])

@@ -10,7 +10,8 @@ import pytest
 
 from drake_etnmpc import load_scenario, simulate
 from drake_etnmpc.diagram import build_diagram
-from drake_etnmpc.config.scenario import ScenarioError, scenario_from_dict
+from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.loading import scenario_from_dict
 from drake_etnmpc.simulation import make_simulator
 
 

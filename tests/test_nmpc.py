@@ -18,7 +18,7 @@ from drake_etnmpc.analysis.bench import nmpc_benchmark
 from drake_etnmpc.nmpc.payload_nmpc import Plan, PayloadNmpc
 from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
 from drake_etnmpc.core.rotations import quat_derivative, quat_error_vector, quat_from_axis_angle, quat_to_rot
-from drake_etnmpc.config.scenario import load_scenario, scenario_from_dict
+from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 
 SOLVERS = ["snopt", "ipopt", "osqp"]
 

@@ -14,7 +14,7 @@ from drake_etnmpc.control.payload_controller import GeometricPayloadController
 from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_to_rot, so3_error
-from drake_etnmpc.config.scenario import load_scenario
+from drake_etnmpc.config.loading import load_scenario
 from drake_etnmpc.simulation import make_simulator
 
 E3 = np.array([0.0, 0.0, 1.0])

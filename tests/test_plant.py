@@ -34,7 +34,7 @@ from drake_etnmpc.plant.cable_plant import (
 )
 from drake_etnmpc.analysis.plant_bench import plant_benchmark, team_system
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
-from drake_etnmpc.config.scenario import load_scenario
+from drake_etnmpc.config.loading import load_scenario
 
 BAUMGARTE_OMEGA = 20.0  # the plant's default, passed explicitly where a test depends on it
 
@@ -416,7 +416,7 @@ def test_compiled_derivative_agrees_with_numpy(name):
     and it declines (the numpy path runs) for a slack flag, a cable out of its taut band and
     a negative tension."""
     from drake_etnmpc.plant import kernel as plant_kernel
-    from drake_etnmpc.config.scenario import MassChangeParams
+    from drake_etnmpc.config.params import MassChangeParams
 
     assert plant_kernel.AVAILABLE
     system = load_scenario(name).system

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from drake_etnmpc.control.reference import make_reference
-from drake_etnmpc.config.scenario import ReferenceParams
+from drake_etnmpc.config.params import ReferenceParams
+from drake_etnmpc.diagram import initial_state
 
 
 @pytest.mark.parametrize("kind", ["circle", "rectangle", "hover"])
@@ -73,10 +74,10 @@ def test_yaw_from_a_scenario_turns_the_initial_state():
     quadrotor starts straight above its attachment point turned by 0.7 rad about z."""
     from pydrake.math import RotationMatrix
 
-    from drake_etnmpc.config.scenario import scenario_from_dict
+    from drake_etnmpc.config.loading import scenario_from_dict
 
     sc = scenario_from_dict({"reference": {"kind": "hover", "center": [1.0, 0.0], "yaw": 0.7}})
-    x0 = sc.initial_state()
+    x0 = initial_state(sc)
     R = RotationMatrix.MakeZRotation(0.7)
     np.testing.assert_allclose(x0[3:7], [np.cos(0.35), 0.0, 0.0, np.sin(0.35)], atol=1e-15)
     for i, (a, length) in enumerate(zip(sc.system.attachments, sc.system.cable_lengths)):

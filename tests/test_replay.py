@@ -13,6 +13,7 @@ from drake_etnmpc import load_scenario
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.analysis.replay import save_replay_html
 from drake_etnmpc.analysis.results import SimulationResult
+from drake_etnmpc.diagram import initial_state
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -22,7 +23,7 @@ def synthetic_result():
     sc = load_scenario("paper-circle")
     t = np.linspace(0.0, 2.0, 201)
     ref = make_reference(sc.reference).evaluate_many(t).state()
-    x0 = sc.initial_state().reshape(1 + sc.n_quads, 13)
+    x0 = initial_state(sc).reshape(1 + sc.n_quads, 13)
     quads = np.repeat(x0[None, 1:], t.size, axis=0)
     quads[:, :, :3] += ref[:, None, :3] - x0[0, :3]
     return SimulationResult(sc, {}, dict(t=t, payload_state=ref, payload_reference=ref, quad_state=quads))

@@ -17,7 +17,7 @@ import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
 
 from drake_etnmpc.analysis.results import compute_summary
-from drake_etnmpc.config.scenario import scenario_from_dict
+from drake_etnmpc.config.loading import scenario_from_dict
 
 DT = 1.0 / 64.0
 P0 = np.array([1.0, 0.0, 0.5])  # paper-circle's reference start

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import ScenarioError, load_scenario
-from drake_etnmpc.config.scenario import builtin_scenarios, scenario_from_dict
+from drake_etnmpc.config.loading import builtin_scenarios, scenario_from_dict
+from drake_etnmpc.diagram import initial_state
 
 
 def write(tmp_path, text, name="s.toml"):
@@ -28,7 +29,7 @@ def test_paper_circle_defaults():
 
 def test_initial_state_is_vertical_taut_and_at_rest():
     s = load_scenario("paper-circle")
-    x = s.initial_state().reshape(5, 13)
+    x = initial_state(s).reshape(5, 13)
     assert np.allclose(x[0, :3], [1.0, 0.0, 0.5])
     assert np.allclose(x[:, 7:], 0.0)
     quads = x[1:, :3]
@@ -50,7 +51,7 @@ def test_round_trip_through_toml(tmp_path):
     p = write(tmp_path, s.to_toml())
     s2 = load_scenario(p)
     assert s2.to_dict() == s.to_dict()
-    assert np.array_equal(s2.initial_state(), s.initial_state())
+    assert np.array_equal(initial_state(s2), initial_state(s))
     s3 = load_scenario("obstacle")
     assert load_scenario(write(tmp_path, s3.to_toml(), "o.toml")).to_dict() == s3.to_dict()
 
@@ -109,7 +110,7 @@ def test_bad_toml_and_missing_file(tmp_path):
 
 @pytest.mark.parametrize("n", [3, 6, 16])
 def test_any_team_size(n):
-    from drake_etnmpc.config.scenario import polygon_attachments
+    from drake_etnmpc.config.params import polygon_attachments
 
     r = polygon_attachments(n, 0.4, 0.05)
     s = scenario_from_dict({"cables": {"attachments": r.tolist()}, "payload": {"mass": 0.2}})

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from drake_etnmpc.core.rotations import quat_from_axis_angle
-from drake_etnmpc.config.scenario import TriggerParams
+from drake_etnmpc.config.params import TriggerParams
 from drake_etnmpc.nmpc.trigger import (
     next_horizon,
     predicted_errors,

@@ -21,7 +21,9 @@ import numpy as np
 
 from drake_etnmpc.nmpc.payload_nmpc import SOLVERS, PayloadNmpc
 from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_multiply, quat_normalize
-from drake_etnmpc.config.scenario import Scenario, load_scenario, polygon_attachments, scenario_from_dict
+from drake_etnmpc.config.params import polygon_attachments
+from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 
 __all__ = ["nmpc_benchmark", "team_variant", "DEFAULT_PERTURBATION"]
 

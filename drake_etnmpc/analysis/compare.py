@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from drake_etnmpc.analysis.results import _jsonable  # noqa: E402
-from drake_etnmpc.config.scenario import Scenario  # noqa: E402
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = ["RUNS", "CompareInterrupted", "run_compare", "run_compare_summaries", "compare_table"]
 

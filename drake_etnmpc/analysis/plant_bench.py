@@ -41,7 +41,8 @@ from drake_etnmpc.plant.cable_plant import (
     hover_state,
     solve_lcp,
 )
-from drake_etnmpc.config.scenario import SystemParams, load_scenario, polygon_attachments, scenario_from_dict
+from drake_etnmpc.config.params import polygon_attachments, SystemParams
+from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 
 __all__ = ["plant_benchmark", "team_system", "SETTINGS", "CASES"]
 

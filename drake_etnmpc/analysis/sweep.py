@@ -59,7 +59,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_etnmpc.config.scenario import _SCHEMA, Scenario, ScenarioError, load_scenario, polygon_attachments, scenario_from_dict
+from drake_etnmpc.config.params import polygon_attachments, ScenarioError
+from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.config.loading import _SCHEMA, load_scenario, scenario_from_dict
 
 __all__ = [
     "SPECIAL_PARAMS",

@@ -18,7 +18,7 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_etnmpc.core.rotations import hat, quat_to_rot
-from drake_etnmpc.config.scenario import NmpcParams, SystemParams
+from drake_etnmpc.config.params import NmpcParams, SystemParams
 
 __all__ = [
     "AllocationMatrices",

@@ -41,7 +41,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE
-from drake_etnmpc.config.scenario import ControllerParams, SystemParams
+from drake_etnmpc.config.params import ControllerParams, SystemParams
 
 __all__ = ["QuadrotorCableController", "COMMAND_SIZE"]
 

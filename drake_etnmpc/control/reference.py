@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drake_etnmpc.core.rotations import quat_from_yaw
-from drake_etnmpc.config.scenario import ReferenceParams
+from drake_etnmpc.config.params import ReferenceParams
 
 __all__ = ["RefSample", "Reference", "make_reference"]
 

@@ -94,11 +94,11 @@ import numpy as np
 from pydrake.systems.controllers import DiscreteTimeLinearQuadraticRegulator
 
 from drake_etnmpc.control.allocation import cable_forces_body
-from drake_etnmpc.plant.cable_plant import P_SLICE, V_SLICE
+from drake_etnmpc.core.state import P_SLICE, V_SLICE
 
 if TYPE_CHECKING:
     from drake_etnmpc.nmpc.payload_nmpc import CableLag
-    from drake_etnmpc.config.scenario import NmpcParams
+    from drake_etnmpc.config.params import NmpcParams
 
 __all__ = ["AncillaryFeedback", "delay_matrices"]
 

@@ -60,7 +60,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_etnmpc.plant.cable_plant import RIGID_BODY_STATE_SIZE
+from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.config.scenario import Scenario

@@ -25,7 +25,7 @@ ignored that (see "Closed loop on the cable plant" below).
 
 * ``eX`` stacks ``p - p_ref``, the attitude error, ``v - v_ref`` and
   ``Ω - Ω_ref`` with the weights ``q_position ... q_angular_velocity`` of
-  :class:`~drake_etnmpc.config.scenario.NmpcParams`; ``QN = terminal_scale · Q``.
+  :class:`~drake_etnmpc.config.params.NmpcParams`; ``QN = terminal_scale · Q``.
   ``eU = [F - mL(a_ref + g e3), M - (JL α_ref + Ω_ref × JL Ω_ref)]`` with
   weights ``r_force, r_moment``; ``λ`` is weighted by ``r_lambda``.
 * Attitude error: the vector part of ``q_refᵀ ⊗ q`` (``rotations.quat_error_vector``),
@@ -75,7 +75,7 @@ magnitudes along near-vertical cables and arrive at once. Two consequences:
   follow, the measured state left the plan, the real-time iterations
   diverged and the run with it (11 m error in 4 s). The weights now keep the
   payload loop below the cable loop (see the defaults of
-  :class:`~drake_etnmpc.config.scenario.NmpcParams`).
+  :class:`~drake_etnmpc.config.params.NmpcParams`).
 * Input delay ``L = NmpcParams.input_delay`` (s). The caller (the ET-NMPC)
   sends the delayed channels ``delayed_channels`` (F_x, F_y, M_z, λ) of the
   plan ``L`` early, so that the payload receives them when planned, and
@@ -216,10 +216,11 @@ from pydrake.solvers import (
 )
 
 from drake_etnmpc.control.allocation import allocation_matrices
-from drake_etnmpc.plant.cable_plant import P_SLICE, Q_SLICE, RIGID_BODY_STATE_SIZE, V_SLICE, W_SLICE
+from drake_etnmpc.core.state import P_SLICE, Q_SLICE, RIGID_BODY_STATE_SIZE, V_SLICE, W_SLICE
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import cross, quat_derivative, quat_normalize
-from drake_etnmpc.config.scenario import NmpcParams, Scenario
+from drake_etnmpc.config.params import NmpcParams
+from drake_etnmpc.config.scenario import Scenario
 
 __all__ = ["Plan", "PayloadNmpc", "SOLVERS", "wrench_reference"]
 
@@ -1306,7 +1307,7 @@ class PayloadNmpc:
 
     Args:
         scenario: the scenario; uses ``system``, ``reference``, ``nmpc``
-            (:class:`~drake_etnmpc.config.scenario.NmpcParams`) and ``obstacles``.
+            (:class:`~drake_etnmpc.config.params.NmpcParams`) and ``obstacles``.
         solver: ``"snopt"``, ``"ipopt"`` or ``"osqp"`` (SQP); default
             ``scenario.nmpc.solver``.
         horizon: the largest horizon (steps); default ``scenario.nmpc.horizon``.

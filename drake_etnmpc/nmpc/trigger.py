@@ -163,7 +163,7 @@ def trigger_error(x_meas: np.ndarray, x_pred: np.ndarray, params) -> tuple[float
         x_meas: measured payload state ξ(k) (13,).
         x_pred: the plan's prediction ξ*(k|k_j) (13,).
         params: an object with ``alpha``, ``beta`` and ``weights``
-            (:class:`~drake_etnmpc.config.scenario.TriggerParams`).
+            (:class:`~drake_etnmpc.config.params.TriggerParams`).
 
     Returns:
         ``(error, bound)`` with ``error = ‖ξ ⊖ ξ*‖_W`` and
@@ -186,7 +186,7 @@ def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pre
         x_meas: measured payload state (13,).
         x_pred: the plan's prediction for step ``k`` (13,); unused without a plan.
         params: ``alpha``, ``beta``, ``sigma`` (steps), ``weights``
-            (:class:`~drake_etnmpc.config.scenario.TriggerParams`).
+            (:class:`~drake_etnmpc.config.params.TriggerParams`).
 
     Returns:
         ``(fire, cause)``, cause one of ``"first"``, ``"forced"``,

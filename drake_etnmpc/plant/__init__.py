@@ -2,7 +2,7 @@
 
 ``CableSuspendedPayloadPlant`` and ``configure_simulator`` are public names (DESIGN.md section 5).
 """
-from drake_etnmpc.plant.cable_plant import (  # noqa: F401
+from drake_etnmpc.core.state import (  # noqa: F401
     RIGID_BODY_STATE_SIZE,
     P_SLICE,
     Q_SLICE,
@@ -13,6 +13,8 @@ from drake_etnmpc.plant.cable_plant import (  # noqa: F401
     quad_slice,
     split_state,
     plant_state_size,
+)
+from drake_etnmpc.plant.cable_plant import (  # noqa: F401
     CableGeometry,
     cable_geometry,
     solve_lcp,

@@ -45,12 +45,24 @@ from pydrake.systems.framework import (
     WitnessFunctionDirection,
 )
 
+from drake_etnmpc.core.state import (
+    P_SLICE,
+    PAYLOAD_SLICE,
+    Q_SLICE,
+    RIGID_BODY_STATE_SIZE,
+    V_SLICE,
+    W_SLICE,
+    body_slice,
+    plant_state_size,
+    quad_slice,
+    split_state,
+)
 from drake_etnmpc.plant import kernel as plant_kernel
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_to_rot
-from drake_etnmpc.config.scenario import SystemParams
+from drake_etnmpc.config.params import SystemParams
 
 if TYPE_CHECKING:
-    from drake_etnmpc.config.scenario import MassChangeParams
+    from drake_etnmpc.config.params import MassChangeParams
 
 __all__ = [
     "RIGID_BODY_STATE_SIZE",
@@ -74,38 +86,6 @@ __all__ = [
     "CableSuspendedPayloadPlant",
     "PayloadWrenchPlant",
 ]
-
-#: Size of one rigid-body state block.
-RIGID_BODY_STATE_SIZE = 13
-#: Slices of the blocks inside one rigid-body state ``[p, q, v, Ω]``.
-P_SLICE = slice(0, 3)
-Q_SLICE = slice(3, 7)
-V_SLICE = slice(7, 10)
-W_SLICE = slice(10, 13)
-#: The payload block of the team's state.
-PAYLOAD_SLICE = slice(0, 13)
-
-
-def body_slice(k: int) -> slice:
-    """Slice of rigid body ``k`` in the team state (0 = payload, 1 + i = quad i)."""
-    return slice(RIGID_BODY_STATE_SIZE * k, RIGID_BODY_STATE_SIZE * (k + 1))
-
-
-def quad_slice(i: int) -> slice:
-    """Slice of quadrotor ``i``'s 13-vector in the team state."""
-    return body_slice(1 + i)
-
-
-def plant_state_size(n_quads: int) -> int:
-    """Length of the team state, ``13 (1 + N)``."""
-    return RIGID_BODY_STATE_SIZE * (1 + n_quads)
-
-
-def split_state(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Views ``(payload (13,), quads (N, 13))`` of a team state (no copy)."""
-    x = np.asarray(x)
-    return x[:RIGID_BODY_STATE_SIZE], x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)
-
 
 # ----------------------------------------------------------------- constant tensors
 # The plant's derivative is dominated by the count of small numpy calls
@@ -469,7 +449,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
     :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
 
     Fault hook: ``mass_change`` (a
-    :class:`~drake_etnmpc.config.scenario.MassChangeParams`) scales the payload's mass
+    :class:`~drake_etnmpc.config.params.MassChangeParams`) scales the payload's mass
     and inertia from ``mass_change.time`` on. It is a scheduled parameter, a
     function of the context time (no state, no event): both parameter sets are
     precomputed and the derivative picks one, velocities stay continuous (the
