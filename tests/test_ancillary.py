@@ -15,7 +15,7 @@ from pydrake.systems.analysis import Simulator
 from drake_etnmpc import load_scenario, simulate
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback, delay_matrices
 from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
-from drake_etnmpc.nmpc.payload_nmpc import CableLag, PayloadNmpc
+from drake_etnmpc.nmpc import CableLag, PayloadNmpc
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.config.params import ScenarioError

@@ -12,7 +12,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from drake_etnmpc import simulate
-from drake_etnmpc.nmpc.payload_nmpc import CableLag, PayloadNmpc, wrench_reference
+from drake_etnmpc.nmpc import CableLag, PayloadNmpc, wrench_reference
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.config.params import ScenarioError
 from drake_etnmpc.config.loading import scenario_from_dict

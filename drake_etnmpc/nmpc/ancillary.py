@@ -19,7 +19,7 @@ part of the prediction model that is linear. Per horizontal axis the model is
 the NMPC's own:
 
 * cable lag (``[nmpc] cable_lag_wn > 0``): the state ``(p, v, lag)`` of
-  :class:`~drake_etnmpc.nmpc.payload_nmpc.CableLag`, the lag part being the difference
+  :class:`~drake_etnmpc.nmpc.cable_lag.CableLag`, the lag part being the difference
   between the lag state under what was sent (corrections included) and the
   one under the plan alone;
 * input delay ``L`` (the default): the correction reaches the payload ``L``
@@ -97,7 +97,7 @@ from drake_etnmpc.control.allocation import cable_forces_body
 from drake_etnmpc.core.state import P_SLICE, V_SLICE
 
 if TYPE_CHECKING:
-    from drake_etnmpc.nmpc.payload_nmpc import CableLag
+    from drake_etnmpc.nmpc.cable_lag import CableLag
     from drake_etnmpc.config.params import NmpcParams
 
 __all__ = ["AncillaryFeedback", "delay_matrices"]

@@ -1,0 +1,82 @@
+"""The interface between :class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` and an NMPC.
+
+The event-triggered system asks for a plan with a :class:`SolveRequest` and relies on the
+attributes of :class:`NmpcInterface` and nothing else: ``PayloadNmpc``, the fault-injecting
+wrapper and the stand-ins of the tests all derive from it. An NMPC declares its lower-layer model
+here (an input delay with committed stages, or a cable lag); the system then sends the delayed
+channels early and fills in ``u_committed``, or propagates the lag state and fills in
+``lag_state`` (docs/nmpc.md, "Input delay and committed stages" and "Cable lag").
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from drake_etnmpc.nmpc.cable_lag import CableLag
+from drake_etnmpc.nmpc.plan import Plan
+
+__all__ = ["SolveRequest", "NmpcInterface"]
+
+
+@dataclass(frozen=True, eq=False)
+class SolveRequest:
+    """One solve the event-triggered system asks of its NMPC.
+
+    Attributes:
+        t: time of the solve (s); the plan starts here.
+        x0: payload state (13,) ``[p, q, v, Ω]`` the plan starts from (the measurement).
+        horizon: stages of the plan, ``1 ≤ horizon ≤ max_horizon``.
+        u_prev: the input ``[F, M, λ]`` (6 + n_lambda,) the payload received over the last
+            step, the reference of the input-rate term of ``U_0``.
+        u_committed: with an input delay, the inputs (committed_stages, 6 + n_lambda) the
+            payload receives over the first stages, already sent; None otherwise.
+        lag_state: with a cable lag, the lag state (``cable_lag.size``,) of the horizontal
+            force the payload receives at ``t``; None otherwise.
+        sqp_iterations: real-time QPs of this solve where the reference ahead is not
+            admissible (OSQP; other solvers ignore it); None: the NMPC's own number.
+    """
+
+    t: float
+    x0: np.ndarray
+    horizon: int
+    u_prev: np.ndarray | None = None
+    u_committed: np.ndarray | None = None
+    lag_state: np.ndarray | None = None
+    sqp_iterations: int | None = None
+
+
+class NmpcInterface:
+    """What :class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` uses of an NMPC.
+
+    A subclass sets ``dt``, ``max_horizon`` and ``n_lambda`` and implements
+    :meth:`solve_request`; the other members default to the paper's scheme (no input delay,
+    no cable lag, every reference admissible).
+
+    Attributes:
+        dt: stage length (s) of the plans.
+        max_horizon: the longest horizon (stages).
+        n_lambda: null-space coefficients per stage, ``3N - 6``.
+        input_delay: delay ``L`` (s) with which the lower layer realises the delayed channels
+            (0: none).
+        committed_stages: whole stages of ``L`` a request fills in as ``u_committed``.
+        delayed_channels: (6 + n_lambda,) bool, the channels sent ``L`` early; None: all.
+        cable_lag: the cable-lag model of F_x, F_y (exclusive with the delay), or None.
+    """
+
+    dt: float
+    max_horizon: int
+    n_lambda: int
+    input_delay: float = 0.0
+    committed_stages: int = 0
+    delayed_channels: np.ndarray | None = None
+    cable_lag: CableLag | None = None
+
+    def reference_admissible(self, t: float, horizon: int) -> bool:
+        """Whether the reference over ``[t, t + horizon dt]`` satisfies the NMPC's constraints
+        (the horizon must not shrink where it does not)."""
+        return True
+
+    def solve_request(self, request: SolveRequest) -> Plan:
+        """The plan for ``request``; never raises because of the solver (``success`` False)."""
+        raise NotImplementedError(f"{type(self).__name__}.solve_request")
