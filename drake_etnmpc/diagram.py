@@ -211,13 +211,13 @@ def build_diagram(
 
         payload_ctrl = builder.AddNamedSystem("payload_controller", GeometricPayloadController(scenario))
     else:
-        from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
+        from drake_etnmpc.nmpc.et_nmpc import EtNmpcParams, EventTriggeredNmpc
 
         nmpc = faults.nmpc_for(scenario, solver=solver, nmpc=nmpc)
 
         mode = "event" if controller == "etnmpc" else "periodic"
         payload_ctrl = builder.AddNamedSystem(
-            "nmpc", EventTriggeredNmpc(scenario, mode=mode, solver=solver, nmpc=nmpc)
+            "nmpc", EventTriggeredNmpc(EtNmpcParams.from_scenario(scenario), nmpc, mode=mode)
         )
     allocator = builder.AddNamedSystem("allocator", TensionAllocator(sys, scenario.nmpc))
 

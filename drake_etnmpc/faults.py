@@ -50,6 +50,7 @@ from drake_etnmpc.config.params import (
     WindParams,
 )
 from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 
 __all__ = [
     "WindGust",
@@ -235,12 +236,12 @@ class PayloadStateNoise(LeafSystem):
 # --------------------------------------------------------------------------- solver faults
 
 
-class FaultInjectingNmpc:
+class FaultInjectingNmpc(NmpcInterface):
     """A ``PayloadNmpc`` whose solves fail on purpose (``[solver_faults]``).
 
-    Has the interface :class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` uses
-    (``solve``, ``dt``, ``n_lambda``, ``max_horizon``; everything else is
-    forwarded). A solve at time ``t`` inside ``[t_start, t_end)`` is marked
+    Implements :class:`~drake_etnmpc.nmpc.interface.NmpcInterface` by forwarding to the
+    wrapped NMPC (everything else is forwarded too). A solve at time ``t`` inside
+    ``[t_start, t_end)`` is marked
     failed (``success = False``, status ``"injected failure: ..."``) when
     ``U(seed, 3, round(t / dt)) < failure_probability``, and, with
     ``time_limit > 0``, when its ``solve_time_s`` exceeds the limit (status
@@ -251,21 +252,37 @@ class FaultInjectingNmpc:
     solution as its warm start (its ``_warm_plan``); a real failure would not.
     """
 
-    def __init__(self, nmpc, faults: SolverFaultParams, *, seed: int):
+    def __init__(self, nmpc: NmpcInterface, faults: SolverFaultParams, *, seed: int):
         self._nmpc = nmpc
         self._faults = faults
         self._seed = int(seed)
         self.injected = 0
+        self.dt = nmpc.dt
+        self.max_horizon = nmpc.max_horizon
+        self.n_lambda = nmpc.n_lambda
+        self.input_delay = nmpc.input_delay
+        self.committed_stages = nmpc.committed_stages
+        self.delayed_channels = nmpc.delayed_channels
+        self.cable_lag = nmpc.cable_lag
 
     def __getattr__(self, name):
         return getattr(self._nmpc, name)
 
+    def reference_admissible(self, t, horizon):
+        return self._nmpc.reference_admissible(t, horizon)
+
+    def solve_request(self, request: SolveRequest):
+        return self._inject(request.t, self._nmpc.solve_request(request))
+
     def solve(self, t, x0, horizon=None, **kwargs):
-        plan = self._nmpc.solve(t, x0, horizon=horizon, **kwargs)
+        """The wrapped NMPC's ``solve`` (direct callers), with the faults injected."""
+        return self._inject(t, self._nmpc.solve(t, x0, horizon=horizon, **kwargs))
+
+    def _inject(self, t, plan):
         f = self._faults
         if not plan.success:
             return plan
-        k = int(round(float(t) / float(self._nmpc.dt)))
+        k = int(round(float(t) / float(self.dt)))
         if (f.t_start - _TIME_TOL <= t < f.t_end - _TIME_TOL and f.failure_probability > 0.0
                 and _uniform(self._seed, STREAM_SOLVER, k) < f.failure_probability):
             self.injected += 1
@@ -482,15 +499,14 @@ def add_measurement_noise(builder, scenario: Scenario, payload_state_port):
     return sysm.GetOutputPort("measured_payload_state")
 
 
-def nmpc_for(scenario: Scenario, *, solver: str | None, nmpc=None):
-    """The ``nmpc`` object for the scenario's faults: ``nmpc`` (built when None and
-    needed) wrapped in :class:`FaultInjectingNmpc` when ``[solver_faults]`` is
-    active, else ``nmpc`` unchanged."""
-    if scenario.solver_faults.active:
-        if nmpc is None:
-            from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
+def nmpc_for(scenario: Scenario, *, solver: str | None, nmpc: NmpcInterface | None = None) -> NmpcInterface:
+    """The NMPC for the scenario's faults: ``nmpc`` (a ``PayloadNmpc`` of ``solver`` built
+    when None), wrapped in :class:`FaultInjectingNmpc` when ``[solver_faults]`` is active."""
+    if nmpc is None:
+        from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 
-            nmpc = PayloadNmpc(scenario, solver=solver)
+        nmpc = PayloadNmpc(scenario, solver=solver)
+    if scenario.solver_faults.active:
         nmpc = FaultInjectingNmpc(nmpc, scenario.solver_faults, seed=scenario.seed)
     return nmpc
 

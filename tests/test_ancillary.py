@@ -171,7 +171,7 @@ def test_bad_ancillary_settings_are_named(tree, words):
 
 def _leaf(scen, mode="event"):
     nmpc = PayloadNmpc(scen, solver="osqp")
-    sys = EventTriggeredNmpc(scen, mode=mode, nmpc=nmpc)
+    sys = EventTriggeredNmpc.from_scenario(scen, mode=mode, nmpc=nmpc)
     sim = Simulator(sys)
     ctx = sim.get_mutable_context()
     sys.get_payload_state_input_port().FixValue(ctx, make_reference(scen.reference).state(0.0))
@@ -232,14 +232,14 @@ def test_delay_model_the_solve_receives_the_corrections_in_flight():
     scen = scenario_from_dict({"trigger": {"ancillary": True}})
     nmpc = PayloadNmpc(scen, solver="osqp")
     calls = []
-    solve = nmpc.solve
+    solve_request = nmpc.solve_request
 
-    def recording(t, x0, horizon=None, **kw):
-        calls.append((t, kw))
-        return solve(t, x0, horizon, **kw)
+    def recording(request):
+        calls.append((request.t, request))
+        return solve_request(request)
 
-    nmpc.solve = recording
-    sys = EventTriggeredNmpc(scen, nmpc=nmpc)
+    nmpc.solve_request = recording
+    sys = EventTriggeredNmpc.from_scenario(scen, nmpc=nmpc)
     L, h = nmpc.input_delay, sys.period
     assert L == pytest.approx(0.23) and nmpc.committed_stages == 2
     sim = Simulator(sys)
@@ -270,11 +270,11 @@ def test_delay_model_the_solve_receives_the_corrections_in_flight():
     # [0.17, 0.27): 30 % of the correction held from 0.1 and 70 % of the one from 0.2.
     _off_plan(sys, ctx, plan, 0.4, 1, 0.2)
     sim.AdvanceTo(0.45)
-    t, kw = calls[-1]
+    t, request = calls[-1]
     assert t == pytest.approx(0.4) and len(calls) == 2
     taus = 0.4 + (np.arange(20) + 0.5) * 0.1 / 20 - L
     own = np.mean([plan.input_at(tau)[:2] for tau in taus], axis=0)
-    np.testing.assert_allclose(kw["u_committed"][0][:2] - own, 0.3 * sent[0.1][:2] + 0.7 * sent[0.2][:2],
+    np.testing.assert_allclose(request.u_committed[0][:2] - own, 0.3 * sent[0.1][:2] + 0.7 * sent[0.2][:2],
                                rtol=0, atol=1e-12)
     assert sys.get_run_state(ctx).feedback is None
 
@@ -297,14 +297,14 @@ def test_in_closed_loop_the_lag_state_with_the_correction_matches_the_cables(sce
     corrections, predicts the horizontal force the cables actually apply."""
     nmpc = PayloadNmpc(scen, solver="osqp")
     seen, plans = [], []
-    solve = nmpc.solve
+    solve_request = nmpc.solve_request
 
-    def recording(t, x0, horizon=None, **kw):
-        seen.append((t, np.array(kw["lag_state"])))
-        plans.append(solve(t, x0, horizon, **kw))
+    def recording(request):
+        seen.append((request.t, np.array(request.lag_state)))
+        plans.append(solve_request(request))
         return plans[-1]
 
-    nmpc.solve = recording
+    nmpc.solve_request = recording
     # Every correction the ET-NMPC holds, as it leaves AncillaryFeedback.limited (the last step,
     # the scaling to the tension bounds), in the order of the checks that set them.
     held = []

@@ -109,13 +109,13 @@ def test_et_lag_state_follows_the_force_the_cables_apply(lag_circle):
     sent predicts the horizontal force the cables actually apply (from tensions and directions)."""
     nmpc = PayloadNmpc(lag_circle, solver="osqp")
     seen = []
-    solve = nmpc.solve
+    solve_request = nmpc.solve_request
 
-    def recording(t, x0, horizon=None, **kw):
-        seen.append((t, np.array(kw["lag_state"])))
-        return solve(t, x0, horizon, **kw)
+    def recording(request):
+        seen.append((request.t, np.array(request.lag_state)))
+        return solve_request(request)
 
-    nmpc.solve = recording
+    nmpc.solve_request = recording
     res = simulate(lag_circle, "periodic-nmpc", 5.0, solver="osqp", nmpc=nmpc)
     assert res.summary["completed"] and res.summary["nmpc_failures"] == 0
     tr = res.trajectory

@@ -11,19 +11,23 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
+from drake_etnmpc.nmpc.broadcast import LeadPlan
+from drake_etnmpc.nmpc.et_nmpc import EtNmpcParams, EventTriggeredNmpc
+from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
+from drake_etnmpc.nmpc.cable_lag import CableLag
 from drake_etnmpc.nmpc.plan import Plan
 from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.config.loading import load_scenario
 
 
-class FakeNmpc:
+class FakeNmpc(NmpcInterface):
     """PayloadNmpc stand-in: predicts the payload stays at x0, inputs tagged by call and stage.
 
     ``inputs[i] = hover wrench + [0, 0, 0, c, i, 0]`` for call number ``c`` and
     ``λ_i = (c, i, ...)``, so the output identifies which plan and stage it
     came from. ``successes`` lists the success flag per call (default True).
+    Every request is kept in ``requests``.
     """
 
     def __init__(self, scenario, *, max_horizon=20, dt=0.1, successes=(), wrench_scale=1.0, tag=True):
@@ -32,11 +36,16 @@ class FakeNmpc:
         self.max_horizon = max_horizon
         self.n_lambda = 3 * scenario.n_quads - 6
         self.calls = []
+        self.requests = []
         self._successes = list(successes)
         self._hover = np.zeros(6)
         self._hover[2] = wrench_scale * scenario.system.payload_mass * scenario.system.gravity
 
-    def solve(self, t, x0, horizon=None):
+    def solve_request(self, request):
+        self.requests.append(request)
+        return self.plan_for(request.t, request.x0, request.horizon)
+
+    def plan_for(self, t, x0, horizon=None):
         H = self.max_horizon if horizon is None else int(horizon)
         c = len(self.calls)
         self.calls.append((float(t), np.array(x0), H))
@@ -71,7 +80,7 @@ def leaf(scenario, **kw):
     """The system alone with a fixed payload_state, and its simulator."""
     mode = kw.pop("mode", "event")
     fake = FakeNmpc(scenario, **kw)
-    sys = EventTriggeredNmpc(scenario, mode=mode, nmpc=fake)
+    sys = EventTriggeredNmpc.from_scenario(scenario, mode=mode, nmpc=fake)
     sim = Simulator(sys)
     ctx = sim.get_mutable_context()
     sys.get_payload_state_input_port().FixValue(ctx, ref_state(scenario))
@@ -89,7 +98,7 @@ def solves(sys, ctx):
 def test_ports(name):
     scen = load_scenario(name)
     n = scen.n_quads
-    sys = EventTriggeredNmpc(scen, nmpc=FakeNmpc(scen))
+    sys = EventTriggeredNmpc.from_scenario(scen, nmpc=FakeNmpc(scen))
     assert sys.num_input_ports() == 1 and sys.num_output_ports() == 4
     assert sys.GetInputPort("payload_state").size() == 13
     assert sys.GetOutputPort("wrench").size() == 6
@@ -104,7 +113,7 @@ def test_ports(name):
 
 def test_bad_mode(hover):
     with pytest.raises(ValueError, match="mode"):
-        EventTriggeredNmpc(hover, mode="sometimes", nmpc=FakeNmpc(hover))
+        EventTriggeredNmpc.from_scenario(hover, mode="sometimes", nmpc=FakeNmpc(hover))
 
 
 # --------------------------------------------------------------------------- solve only in the update
@@ -140,7 +149,7 @@ def diagram_with_constant_payload(scenario, x, **kw):
     fake = FakeNmpc(scenario, **kw)
     b = DiagramBuilder()
     src = b.AddNamedSystem("payload", ConstantVectorSource(x))
-    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc(scenario, nmpc=fake))
+    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(scenario, nmpc=fake))
     b.Connect(src.get_output_port(), nmpc.GetInputPort("payload_state"))
     log = LogVectorOutput(nmpc.GetOutputPort("wrench"), b, publish_period=0.025)
     return b.Build(), nmpc, fake, log
@@ -321,7 +330,7 @@ def test_closed_loop_with_payload_plant(hover):
         fake = FakeNmpc(hover, wrench_scale=scale, tag=False)
         b = DiagramBuilder()
         plant = b.AddNamedSystem("plant", PayloadWrenchPlant(hover.system))
-        nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc(hover, nmpc=fake))
+        nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(hover, nmpc=fake))
         b.Connect(plant.GetOutputPort("payload_state"), nmpc.GetInputPort("payload_state"))
         b.Connect(nmpc.GetOutputPort("wrench"), plant.GetInputPort("wrench"))
         diagram = b.Build()
@@ -353,7 +362,7 @@ class _DiscreteSampler(LeafSystem):
 def test_simultaneous_discrete_update_sees_new_plan(hover):
     b = DiagramBuilder()
     src = b.AddSystem(ConstantVectorSource(ref_state(hover)))
-    nmpc = b.AddSystem(EventTriggeredNmpc(hover, nmpc=FakeNmpc(hover)))
+    nmpc = b.AddSystem(EventTriggeredNmpc.from_scenario(hover, nmpc=FakeNmpc(hover)))
     sampler = b.AddSystem(_DiscreteSampler(0.5))
     b.Connect(src.get_output_port(), nmpc.GetInputPort("payload_state"))
     b.Connect(nmpc.GetOutputPort("wrench"), sampler.u)
@@ -368,7 +377,7 @@ def test_simultaneous_discrete_update_sees_new_plan(hover):
 
 class DelayFakeNmpc(FakeNmpc):
     """A FakeNmpc with an input delay: stage i of call c has value ``100 c + i`` on every channel
-    except F_z (the hover force), and ``solve`` records ``u_prev`` and ``u_committed``."""
+    except F_z (the hover force), and each request's ``u_prev`` and ``u_committed`` are kept."""
 
     def __init__(self, scenario, *, input_delay, **kw):
         super().__init__(scenario, tag=False, **kw)
@@ -378,9 +387,9 @@ class DelayFakeNmpc(FakeNmpc):
         self.delayed_channels[[2, 3, 4]] = False
         self.kwargs = []
 
-    def solve(self, t, x0, horizon=None, u_prev=None, u_committed=None):
-        self.kwargs.append({"u_prev": u_prev, "u_committed": u_committed})
-        plan = super().solve(t, x0, horizon)
+    def solve_request(self, request):
+        self.kwargs.append({"u_prev": request.u_prev, "u_committed": request.u_committed})
+        plan = super().solve_request(request)
         c = len(self.calls) - 1
         tags = 100.0 * c + np.arange(plan.horizon)
         plan.inputs[:, [0, 1, 3, 4, 5]] = tags[:, None]
@@ -390,7 +399,7 @@ class DelayFakeNmpc(FakeNmpc):
 
 def test_lead_plan_sends_delayed_channels_early(hover):
     fake = DelayFakeNmpc(hover, input_delay=0.25)
-    sys = EventTriggeredNmpc(hover, nmpc=fake)
+    sys = EventTriggeredNmpc.from_scenario(hover, nmpc=fake)
     sim = Simulator(sys)
     ctx = sim.get_mutable_context()
     sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
@@ -413,7 +422,7 @@ def test_lead_plan_sends_delayed_channels_early(hover):
 def test_solves_get_the_inputs_already_sent(hover):
     """Periodic mode, L = 0.25 s (two whole stages committed, the third only in part)."""
     fake = DelayFakeNmpc(hover, input_delay=0.25)
-    sys = EventTriggeredNmpc(hover, mode="periodic", nmpc=fake)
+    sys = EventTriggeredNmpc.from_scenario(hover, mode="periodic", nmpc=fake)
     sim = Simulator(sys)
     ctx = sim.get_mutable_context()
     sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
@@ -445,14 +454,14 @@ def test_plan_is_used_up_a_delay_before_its_end(hover):
     """A payload on the plan: forced solves every floor((N dt - L) / h) steps, not every N."""
     hover = hover.replace(nmpc=dataclasses.replace(hover.nmpc, horizon_min=6))  # no shrinking
     fake = DelayFakeNmpc(hover, input_delay=0.2, max_horizon=6)
-    sys = EventTriggeredNmpc(hover, nmpc=fake)
+    sys = EventTriggeredNmpc.from_scenario(hover, nmpc=fake)
     sim = Simulator(sys)
     ctx = sim.get_mutable_context()
     sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
     sim.AdvanceTo(1.05)
     assert solves(sys, ctx) == [(0, "first", 6), (4, "forced", 6), (8, "forced", 6)]
     # Without a delay the same fake plan lasts its whole horizon.
-    sys0 = EventTriggeredNmpc(hover, nmpc=FakeNmpc(hover, max_horizon=6))
+    sys0 = EventTriggeredNmpc.from_scenario(hover, nmpc=FakeNmpc(hover, max_horizon=6))
     sim0 = Simulator(sys0)
     ctx0 = sim0.get_mutable_context()
     sys0.get_payload_state_input_port().FixValue(ctx0, ref_state(hover))
@@ -461,8 +470,8 @@ def test_plan_is_used_up_a_delay_before_its_end(hover):
 
 
 class ConstrainedFakeNmpc(FakeNmpc):
-    """A FakeNmpc whose reference ahead is not admissible for ``lo <= t < hi`` and whose
-    ``solve`` records the ``sqp_iterations`` it was given."""
+    """A FakeNmpc whose reference ahead is not admissible for ``lo <= t < hi``; the
+    ``sqp_iterations`` of each request are kept."""
 
     def __init__(self, scenario, lo, hi, **kw):
         super().__init__(scenario, **kw)
@@ -474,15 +483,15 @@ class ConstrainedFakeNmpc(FakeNmpc):
         self.asked.append((round(t, 9), horizon))
         return not (self.window[0] <= t < self.window[1])
 
-    def solve(self, t, x0, horizon=None, sqp_iterations=None):
-        self.qps.append(sqp_iterations)
-        return super().solve(t, x0, horizon)
+    def solve_request(self, request):
+        self.qps.append(request.sqp_iterations)
+        return super().solve_request(request)
 
 
 @pytest.mark.parametrize("mode", ["event", "periodic"])
 def test_inadmissible_reference_keeps_the_horizon_and_asks_for_more_qps(hover, mode):
     fake = ConstrainedFakeNmpc(hover, 2.45, 2.55)
-    sys = EventTriggeredNmpc(hover, mode=mode, nmpc=fake)
+    sys = EventTriggeredNmpc.from_scenario(hover, mode=mode, nmpc=fake)
     sim = Simulator(sys)
     ctx = sim.get_mutable_context()
     sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
@@ -502,3 +511,100 @@ def test_inadmissible_reference_keeps_the_horizon_and_asks_for_more_qps(hover, m
     assert [r["constrained"] for r in sys.get_statistics(ctx)["solves"]] == [False, False, True, False, False]
     assert all(h == fake.max_horizon for _, h in fake.asked)  # the look-ahead is the longest horizon
     assert K > 1
+
+
+# --------------------------------------------------------------------------- the NMPC interface
+
+
+class MinimalNmpc(NmpcInterface):
+    """An NMPC with nothing but what NmpcInterface asks for (dt, max_horizon, n_lambda,
+    solve_request): plans that hold x0, ``F_x`` = call number, ``F_y`` = stage, ``F_z`` = 2 N."""
+
+    dt = 0.1
+    max_horizon = 8
+    n_lambda = 6
+
+    def __init__(self):
+        self.requests = []
+
+    def solve_request(self, request):
+        c = len(self.requests)
+        self.requests.append(request)
+        H = request.horizon
+        inputs = np.zeros((H, 6 + self.n_lambda))
+        inputs[:, 0], inputs[:, 1], inputs[:, 2] = c, np.arange(H), 2.0
+        return Plan(t0=request.t, dt=self.dt, states=np.tile(request.x0, (H + 1, 1)), inputs=inputs, horizon=H,
+                    cost=0.0, success=True, status="ok", iterations=1, solve_time_s=0.0, solver="minimal")
+
+
+def test_an_nmpc_with_only_the_interface_drives_the_system(hover):
+    """Built from EtNmpcParams (no Scenario) and an NMPC with the interface's defaults (no delay, no
+    lag, every reference admissible): the requests carry the measured state, the longest horizon
+    and what the payload received over the last step, and nothing else."""
+    params = EtNmpcParams(trigger=hover.trigger, nmpc=hover.nmpc, reference=hover.reference,
+                          payload_mass=0.5, gravity=10.0, attachments=hover.system.attachments)
+    np.testing.assert_array_equal(params.hover_wrench, [0, 0, 5.0, 0, 0, 0])
+    nmpc = MinimalNmpc()
+    sys = EventTriggeredNmpc(params, nmpc, mode="periodic")
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    x = ref_state(hover)
+    x[0] += 0.01
+    sys.get_payload_state_input_port().FixValue(ctx, x)
+    np.testing.assert_array_equal(sys.get_wrench_output_port().Eval(ctx), [0, 0, 5.0, 0, 0, 0])  # m g
+    sim.AdvanceTo(0.25)  # solves at 0, 0.1, 0.2
+    reqs = nmpc.requests
+    assert [r.t for r in reqs] == pytest.approx([0.0, 0.1, 0.2])
+    for r in reqs:
+        assert isinstance(r, SolveRequest) and r.horizon == 8
+        assert r.u_committed is None and r.lag_state is None and r.sqp_iterations is None
+        np.testing.assert_array_equal(r.x0, x)
+    # u_prev: the hover wrench (λ = 0) before the first plan, then the stage 0 of the plan in use.
+    np.testing.assert_array_equal(reqs[0].u_prev, [0, 0, 5.0] + [0.0] * 9)
+    np.testing.assert_allclose(reqs[1].u_prev, [0, 0, 2.0] + [0.0] * 9, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(reqs[2].u_prev, [1, 0, 2.0] + [0.0] * 9, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(sys.get_wrench_output_port().Eval(ctx), [2, 0, 2.0, 0, 0, 0])
+
+
+class LagFakeNmpc(FakeNmpc):
+    """A FakeNmpc that declares a cable lag of F_x, F_y; plan c sends ``F_x = 0.01 (c + 1) +
+    0.001 i`` at stage i and ``F_y = -0.02``."""
+
+    def __init__(self, scenario, **kw):
+        super().__init__(scenario, tag=False, **kw)
+        self.cable_lag = CableLag(9.8, 0.785, scenario.system.payload_mass, 0.067)
+
+    def plan_for(self, t, x0, horizon=None):
+        plan = super().plan_for(t, x0, horizon)
+        plan.inputs[:, 0] = 0.01 * len(self.calls) + 0.001 * np.arange(plan.horizon)
+        plan.inputs[:, 1] = -0.02
+        return plan
+
+
+def test_requests_carry_the_lag_state_when_the_nmpc_declares_a_lag(hover):
+    """The lag state of each request is the lag's response to what was sent over every earlier
+    step (at rest under the hover wrench at t = 0); no committed inputs without a delay."""
+    fake = LagFakeNmpc(hover)
+    sys = EventTriggeredNmpc.from_scenario(hover, mode="periodic", nmpc=fake)
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(hover))
+    sim.AdvanceTo(0.35)  # solves at 0, 0.1, 0.2, 0.3
+    lag = fake.cable_lag
+    y = np.zeros(lag.size)  # at rest under the hover wrench: no horizontal force
+    for c, r in enumerate(fake.requests):
+        assert r.u_committed is None and r.lag_state.shape == (lag.size,)
+        np.testing.assert_allclose(r.lag_state, y, rtol=0, atol=1e-15)
+        y = lag.propagate(y, [0.01 * (c + 1), -0.02], 0.1)  # plan c's stage 0 over [0.1 c, 0.1 (c + 1))
+    assert np.abs(fake.requests[-1].lag_state).max() > 1e-3  # it moved
+
+
+def test_an_nmpc_without_the_interface_is_refused(hover):
+    class DuckNmpc:  # the old duck-typed stand-in: solve(t, x0, horizon) and the sizes
+        dt, max_horizon, n_lambda = 0.1, 20, 6
+
+        def solve(self, t, x0, horizon=None):
+            raise AssertionError("never called")
+
+    with pytest.raises(TypeError, match="DuckNmpc.*NmpcInterface"):
+        EventTriggeredNmpc(EtNmpcParams.from_scenario(hover), DuckNmpc())

@@ -37,6 +37,7 @@ from drake_etnmpc.faults import (
     message_lost,
     thrust_limits,
 )
+from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant, hover_commands, hover_state, team_momentum
 from drake_etnmpc.config.params import (
     CommParams,
@@ -330,23 +331,39 @@ def test_fault_injecting_nmpc_marks_failures_deterministically():
         status: str = "ok"
         solve_time_s: float = 0.01
 
-    class Fake:
+    class Fake(NmpcInterface):
         dt = 0.1
         n_lambda = 6
         max_horizon = 20
+        input_delay = 0.25
+        committed_stages = 2
+        cable_lag = "lag"
+
+        def reference_admissible(self, t, horizon):
+            return t < 1.0
+
+        def solve_request(self, request):
+            return P(request.t)
 
         def solve(self, t, x0, horizon=None, **kw):
             return P(t)
 
     f = SolverFaultParams(failure_probability=0.5, t_start=1.0)
     a = FaultInjectingNmpc(Fake(), f, seed=1)
-    res = [a.solve(k * 0.1, None).success for k in range(60)]
+    res = [a.solve_request(SolveRequest(t=k * 0.1, x0=None, horizon=20)).success for k in range(60)]
     assert all(res[:10])  # before t_start
     assert 10 < res[10:].count(False) < 40
     b = FaultInjectingNmpc(Fake(), f, seed=1)
-    assert [b.solve(k * 0.1, None).success for k in range(60)] == res
-    assert a.max_horizon == 20  # forwarded
-    slow = FaultInjectingNmpc(Fake(), SolverFaultParams(time_limit=0.005), seed=0).solve(0.0, None)
+    assert [b.solve_request(SolveRequest(t=k * 0.1, x0=None, horizon=20)).success for k in range(60)] == res
+    c = FaultInjectingNmpc(Fake(), f, seed=1)
+    assert [c.solve(k * 0.1, None).success for k in range(60)] == res  # direct callers see the same
+    # The interface the event-triggered system reads is the wrapped NMPC's, not the defaults.
+    assert isinstance(a, NmpcInterface)
+    assert (a.dt, a.max_horizon, a.n_lambda, a.input_delay, a.committed_stages, a.cable_lag) == (
+        0.1, 20, 6, 0.25, 2, "lag")
+    assert a.reference_admissible(0.5, 20) and not a.reference_admissible(1.5, 20)
+    slow = FaultInjectingNmpc(Fake(), SolverFaultParams(time_limit=0.005), seed=0)
+    slow = slow.solve_request(SolveRequest(t=0.0, x0=None, horizon=20))
     assert not slow.success and slow.status.startswith("time limit")
 
 

@@ -1,0 +1,121 @@
+"""What the event-triggered NMPC broadcast, and what the payload received from it.
+
+Under an input delay ``L`` a plan is broadcast as a :class:`LeadPlan` whose delayed channels lead
+the plan's stages by ``L``. :class:`Broadcast` reconstructs from the recent plans and ancillary
+corrections what was sent at a time and what the payload received over an interval (the
+delayed channels as sent ``L`` earlier): the ``u_prev`` and ``u_committed`` of a solve request
+(docs/nmpc.md, "Input delay and committed stages").
+"""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+
+from drake_etnmpc.core.shared_value import SharedWhenCopied
+
+__all__ = ["LeadPlan", "Broadcast", "frozen_plan", "WRENCH_SIZE"]
+
+#: Size of the wrench part ``[F world, M body]`` of an input ``[F, M, λ]``.
+WRENCH_SIZE = 6
+
+
+def frozen_plan(plan):
+    """A shallow copy of ``plan`` whose ``states``/``inputs`` are read-only private copies."""
+    out = copy.copy(plan)
+    for name in ("states", "inputs"):
+        a = np.array(getattr(plan, name), dtype=float)
+        a.flags.writeable = False
+        object.__setattr__(out, name, a)
+    return out
+
+
+class LeadPlan(SharedWhenCopied):
+    """A plan as broadcast to the team when the lower layer has an input delay ``L``.
+
+    Everything is the wrapped (frozen) plan's, except :meth:`input_at`: the
+    input to *send* at ``t``, i.e. the plan's stage at ``t`` with the delayed
+    channels (``mask``) taken at ``t + L``, so that the payload receives them at
+    ``t + L`` as planned. :meth:`stage_input_at` is the plan's own zero-order
+    hold. Whoever applies a broadcast plan (the allocator through the ET-NMPC's
+    outputs, or a communication channel holding the plan) applies
+    ``input_at(t)`` and gets the same signal.
+    """
+
+    __slots__ = ("_plan", "lead", "mask")
+
+    def __init__(self, plan, lead: float, mask: np.ndarray):
+        self._plan = plan
+        self.lead = float(lead)
+        self.mask = mask
+
+    def __getattr__(self, name):
+        return getattr(self._plan, name)
+
+    def stage_input_at(self, t: float) -> np.ndarray:
+        return self._plan.input_at(t)
+
+    def input_at(self, t: float) -> np.ndarray:
+        u = np.array(self._plan.input_at(t), dtype=float)
+        u[self.mask] = np.asarray(self._plan.input_at(t + self.lead), dtype=float)[self.mask]
+        return u
+
+
+class Broadcast:
+    """The inputs sent and received, reconstructed from the broadcast plans and corrections.
+
+    Args:
+        idle_input: the input ``[F, M, λ]`` sent before the first plan (the hover wrench).
+        period: the trigger period ``h`` (s): an ancillary correction is held for one period.
+        lead: the input delay ``L`` (s) of the delayed channels (0: none).
+        lead_mask: (6 + n_lambda,) bool, the delayed channels.
+
+    ``history`` is the tuple of recent broadcast plans, oldest first; ``log`` the tuple of
+    recent corrections ``(t_k, ΔF (6,))``, oldest first.
+    """
+
+    def __init__(self, idle_input: np.ndarray, period: float, lead: float, lead_mask: np.ndarray):
+        self.idle_input = np.asarray(idle_input, dtype=float)
+        self.period = float(period)
+        self.lead = float(lead)
+        self.lead_mask = lead_mask
+
+    def sent_input(self, plan, t: float) -> np.ndarray:
+        """The input sent at ``t`` by a broadcast plan (the idle input without one)."""
+        if plan is None:
+            return self.idle_input.copy()
+        return np.array(plan.input_at(t), dtype=float)
+
+    @staticmethod
+    def plan_active(history, t: float):
+        """The plan in use at time ``t``: the latest of ``history`` with ``t0 ≤ t``."""
+        for plan in reversed(history):
+            if plan.t0 <= t + 1e-9:
+                return plan
+        return None
+
+    def correction_at(self, log, t: float):
+        """The ancillary correction held at ``t`` (from ``log``), or None."""
+        for tk, fb in reversed(log):
+            if tk <= t + 1e-9:
+                return fb if t < tk + self.period - 1e-9 else None
+        return None
+
+    def sent_total(self, history, log, t: float) -> np.ndarray:
+        """What was sent at ``t``: the plan's input plus the ancillary correction held then."""
+        u = self.sent_input(self.plan_active(history, t), t)
+        fb = self.correction_at(log, t)
+        if fb is not None:
+            u[:WRENCH_SIZE] += fb
+        return u
+
+    def received(self, history, log, t0: float, t1: float, samples: int = 20) -> np.ndarray:
+        """Mean over ``[t0, t1)`` of the input the payload receives: the sent input (plan and
+        ancillary correction), its delayed channels as sent ``L`` earlier."""
+        acc = np.zeros(self.idle_input.size)
+        for tau in t0 + (np.arange(samples) + 0.5) * (t1 - t0) / samples:
+            u = self.sent_total(history, log, tau)
+            if self.lead:
+                u[self.lead_mask] = self.sent_total(history, log, tau - self.lead)[self.lead_mask]
+            acc += u
+        return acc / samples
