@@ -28,6 +28,7 @@ from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
 from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
+from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.nmpc.trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
 
 __all__ = ["EventTriggeredNmpc", "EtNmpcParams", "SolveRecord", "NmpcRunState", "MODES"]
@@ -312,8 +313,6 @@ class EventTriggeredNmpc(LeafSystem):
         """The system for ``scenario`` with ``nmpc``, or a ``PayloadNmpc`` of ``solver`` (default
         the scenario's) when None."""
         if nmpc is None:
-            from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
-
             nmpc = PayloadNmpc(scenario, solver=solver)
         return cls(EtNmpcParams.from_scenario(scenario), nmpc, mode=mode, grow_factor=grow_factor)
 
