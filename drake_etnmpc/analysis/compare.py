@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from drake_etnmpc.analysis.results import _jsonable  # noqa: E402
-from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.config.scenario import Scenario  # noqa: E402
+from drake_etnmpc.core.plain import jsonable  # noqa: E402
 
 __all__ = ["RUNS", "CompareInterrupted", "run_compare", "run_compare_summaries", "compare_table"]
 
@@ -128,7 +128,7 @@ def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None
         if interrupted:
             break
     rows = [r.summary for r in results]
-    (out / "compare.json").write_text(json.dumps(_jsonable(rows), indent=2) + "\n")
+    (out / "compare.json").write_text(json.dumps(jsonable(rows), indent=2) + "\n")
     table = compare_table(rows)
     (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
     if interrupted:

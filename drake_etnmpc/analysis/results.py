@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_etnmpc.core.plain import jsonable
 from drake_etnmpc.core.rotations import quat_error_vector, quat_to_rot
 from drake_etnmpc.config.scenario import Scenario
 
@@ -287,7 +288,7 @@ class SimulationResult:
         (optionally) the figures of :mod:`drake_etnmpc.analysis.plots` to ``out_dir``."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "summary.json").write_text(json.dumps(_jsonable(self.summary), indent=2) + "\n")
+        (out / "summary.json").write_text(json.dumps(jsonable(self.summary), indent=2) + "\n")
         np.savez_compressed(out / "trajectory.npz", **self.trajectory)
         (out / "scenario.toml").write_text(self.scenario.to_toml())
         if figures:
@@ -295,19 +296,3 @@ class SimulationResult:
 
             save_run_figures(self, out)
         return out
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (np.floating, float)):
-        return _finite_or_none(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
