@@ -16,13 +16,10 @@ import sys
 import time
 from pathlib import Path
 
-from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.params import CONTROLLERS, NMPC_CONTROLLERS, SOLVERS, TRIGGER_PRESETS, ScenarioError
+from drake_etnmpc.core.text import first_line
 
 __all__ = ["main"]
-
-CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
-SOLVERS = ("snopt", "ipopt", "osqp")
-TRIGGERS = ("loose", "medium", "tight")
 
 
 class UsageError(Exception):
@@ -87,7 +84,7 @@ def _make_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate one controller on a scenario")
     common(s)
     s.add_argument("--controller", choices=CONTROLLERS, default="etnmpc", help="default etnmpc")
-    s.add_argument("--trigger", choices=TRIGGERS,
+    s.add_argument("--trigger", choices=tuple(TRIGGER_PRESETS),
                    help="trigger condition preset of --controller etnmpc (default: the scenario's, medium)")
     s.add_argument("--ancillary", action="store_const", const=True, default=None,
                    help="ancillary feedback between solves ([trigger] ancillary; see drake_etnmpc/ancillary.py)")
@@ -376,7 +373,7 @@ def cmd_sweep(args) -> int:
                              "pip install -e \".[sweep]\" (or --workers 0 to run one after another here)")
     specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver)
     controllers = {s["params"].get("controller", s["controller"]) for s in specs}
-    if controllers & {"etnmpc", "periodic-nmpc"}:
+    if controllers & set(NMPC_CONTROLLERS):
         from drake_etnmpc.simulation import prepare_scenario
 
         _check_solver(args.solver, prepare_scenario(scenario))
@@ -470,8 +467,7 @@ def main(argv=None) -> int:
     except BrokenPipeError:
         return 0
     except Exception as e:  # noqa: BLE001 - never a traceback: one line, exit 1
-        lines = str(e).strip().splitlines()
-        print(f"drake-etnmpc: internal error: {type(e).__name__}: {lines[0] if lines else ''}", file=sys.stderr)
+        print(f"drake-etnmpc: internal error: {type(e).__name__}: {first_line(e, if_empty='')}", file=sys.stderr)
         return 1
 
 

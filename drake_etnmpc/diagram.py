@@ -44,11 +44,10 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
-from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.params import CONTROLLERS, NMPC_CONTROLLERS, ScenarioError
 from drake_etnmpc.config.scenario import Scenario
 
 __all__ = [
-    "CONTROLLERS",
     "ReferenceSource",
     "DisturbanceSource",
     "build_diagram",
@@ -57,11 +56,9 @@ __all__ = [
     "payload_controller_of",
 ]
 
-CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
 #: Sample rate (Hz) of the cable commands under the geometric payload controller
 #: (``build_diagram(..., allocation_rate_hz="auto")``); see the module docstring.
 GEOMETRIC_ALLOCATION_RATE_HZ = 64.0
-NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
 
 
 class ReferenceSource(LeafSystem):

@@ -25,11 +25,12 @@ import time
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from drake_etnmpc.diagram import NMPC_CONTROLLERS, build_diagram, initial_state, diagram_loggers, payload_controller_of
+from drake_etnmpc.diagram import build_diagram, initial_state, diagram_loggers, payload_controller_of
 from drake_etnmpc.analysis.results import SimulationResult, compute_summary
-from drake_etnmpc.config.params import ScenarioError
+from drake_etnmpc.config.params import NMPC_CONTROLLERS, SOLVERS, ScenarioError
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.config.loading import check_ancillary_allowed, load_scenario
+from drake_etnmpc.core.text import first_line
 
 __all__ = ["simulate", "prepare_scenario", "make_simulator"]
 
@@ -42,8 +43,8 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
     if solver is not None:
-        if solver not in ("snopt", "ipopt", "osqp"):
-            raise ScenarioError(f"solver {solver!r}: must be one of snopt, ipopt, osqp")
+        if solver not in SOLVERS:
+            raise ScenarioError(f"solver {solver!r}: must be one of {', '.join(SOLVERS)}")
         scenario = scenario.replace(nmpc=dataclasses.replace(scenario.nmpc, solver=solver))
     if trigger is not None:
         scenario = scenario.replace(trigger=scenario.trigger.with_preset(trigger))
@@ -170,9 +171,9 @@ def simulate(
     except KeyboardInterrupt:
         stopped_because = "interrupted"
     except RuntimeError as e:  # e.g. an integrator failure: keep what was computed
-        stopped_because = f"simulation error: {_first_line(e)}"
+        stopped_because = f"simulation error: {first_line(e)}"
     except Exception as e:  # a bug somewhere in the loop: still keep what was computed
-        stopped_because = f"internal error: {type(e).__name__}: {_first_line(e)}"
+        stopped_because = f"internal error: {type(e).__name__}: {first_line(e)}"
     finally:
         if bar is not None:
             bar.close()
@@ -266,8 +267,3 @@ def collect_trajectory(diagram, context, scenario: Scenario) -> dict:
     if "payload_state_measured" in logs:
         traj["payload_state_measured"] = aligned("payload_state_measured")
     return traj
-
-
-def _first_line(e: BaseException) -> str:
-    lines = str(e).strip().splitlines()
-    return lines[0] if lines else type(e).__name__

@@ -19,9 +19,9 @@ from typing import Iterable
 
 import numpy as np
 
-from drake_etnmpc.nmpc.payload_nmpc import SOLVERS, PayloadNmpc
+from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_multiply, quat_normalize
-from drake_etnmpc.config.params import polygon_attachments
+from drake_etnmpc.config.params import SOLVERS, polygon_attachments
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 

@@ -38,6 +38,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from drake_etnmpc.config.params import SOLVERS, TRIGGER_PRESETS
+
 __all__ = ["DEFAULT_CONFIGS", "closed_loop_benchmark", "realtime_benchmark", "run_once"]
 
 #: Configurations compared by default; ``baseline`` is the reference of the ratios.
@@ -240,8 +242,8 @@ def closed_loop_benchmark(scenario: str = "paper-circle", controller: str = "geo
     return out
 
 
-def realtime_benchmark(scenario: str = "paper-circle", solvers=("snopt", "ipopt", "osqp"),
-                       duration: float = 15.0, *, repeats: int = 3, presets=("loose", "medium", "tight"),
+def realtime_benchmark(scenario: str = "paper-circle", solvers=SOLVERS,
+                       duration: float = 15.0, *, repeats: int = 3, presets=tuple(TRIGGER_PRESETS),
                        single_core: bool = True, progress=None) -> dict:
     """The closed loop's real-time factor per solver: periodic NMPC and every trigger preset.
 

@@ -12,6 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 
 GRAVITY = 9.81
+#: The controllers of ``build_diagram``/``simulate``/the CLI, and the NMPC ones among them.
+CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
+NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
+#: The NMPC's solvers (``osqp``: the real-time SQP).
+SOLVERS = ("snopt", "ipopt", "osqp")
 
 
 class ScenarioError(ValueError):

@@ -1,8 +1,8 @@
 """The payload NMPC (paper section III-B) and its event-triggered system (III-A, III-C)."""
+from drake_etnmpc.config.params import SOLVERS  # noqa: F401
 from drake_etnmpc.nmpc.payload_nmpc import (  # noqa: F401
     Plan,
     PayloadNmpc,
-    SOLVERS,
     wrench_reference,
     CableLag,
 )

@@ -219,12 +219,10 @@ from drake_etnmpc.control.allocation import allocation_matrices
 from drake_etnmpc.core.state import P_SLICE, Q_SLICE, RIGID_BODY_STATE_SIZE, V_SLICE, W_SLICE
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import cross, quat_derivative, quat_normalize
-from drake_etnmpc.config.params import NmpcParams
+from drake_etnmpc.config.params import SOLVERS, NmpcParams
 from drake_etnmpc.config.scenario import Scenario
 
-__all__ = ["Plan", "PayloadNmpc", "SOLVERS", "wrench_reference"]
-
-SOLVERS = ("snopt", "ipopt", "osqp")
+__all__ = ["Plan", "PayloadNmpc", "wrench_reference"]
 
 # The payload state layout [p, q, v, Ω] (DESIGN.md 3.1), the plant's.
 NX, P_IDX, Q_IDX, V_IDX, W_IDX = RIGID_BODY_STATE_SIZE, P_SLICE, Q_SLICE, V_SLICE, W_SLICE
