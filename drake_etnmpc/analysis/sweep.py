@@ -15,7 +15,7 @@ parameters give the same row on any worker (wall times aside).
 
 Parameter paths (``--param PATH=VALUES``):
 
-* ``section.key``: any scenario key (:mod:`drake_etnmpc.config.scenario`), e.g.
+* ``section.key``: any scenario key (``docs/scenario-keys.md``), e.g.
   ``trigger.alpha``, ``payload.mass``, ``wind.amplitude``, ``nmpc.solver``;
 * ``seed``: the scenario's ``seed`` (measurement noise, message loss, injected
   solver failures) and the seed of the random perturbations below;
@@ -59,9 +59,11 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_etnmpc.config.params import polygon_attachments, ScenarioError
+from drake_etnmpc.config.params import CONTROLLERS, polygon_attachments, ScenarioError
 from drake_etnmpc.config.scenario import Scenario
-from drake_etnmpc.config.loading import _SCHEMA, load_scenario, scenario_from_dict
+from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
+from drake_etnmpc.config.schema import section_keys
+from drake_etnmpc.core.text import first_line
 
 __all__ = [
     "SPECIAL_PARAMS",
@@ -80,7 +82,6 @@ __all__ = [
 
 PERTURBATIONS = ("mass_jitter", "attachment_jitter", "gust_jitter", "force_jitter")
 SPECIAL_PARAMS = ("seed", "controller", "n_quads") + PERTURBATIONS
-CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
 MAX_RUNS = 100_000
 STREAM_PERTURB = 4
 
@@ -159,12 +160,13 @@ def _check_path(path: str) -> None:
     if path in SPECIAL_PARAMS:
         return
     section, dot, key = path.partition(".")
-    if not dot or section not in _SCHEMA or section == "obstacles":
-        known = ", ".join(sorted(s for s in _SCHEMA if s != "obstacles"))
+    keys = section_keys()
+    if not dot or section not in keys or section == "obstacles":
+        known = ", ".join(sorted(s for s in keys if s != "obstacles"))
         raise ScenarioError(f"--param {path}: not a parameter (use section.key with a section of {known}, "
                             f"or one of {', '.join(SPECIAL_PARAMS)})")
-    if key not in _SCHEMA[section]:
-        raise ScenarioError(f"--param {path}: [{section}] has no key {key!r} (known: {', '.join(_SCHEMA[section])})")
+    if key not in keys[section]:
+        raise ScenarioError(f"--param {path}: [{section}] has no key {key!r} (known: {', '.join(keys[section])})")
 
 
 def parse_param(text: str) -> tuple[str, list]:
@@ -361,7 +363,7 @@ def run_one(spec: dict) -> dict:
             row["error"] = str(s["stopped_because"])
     except Exception as e:  # noqa: BLE001 - a sweep reports every failure as a row
         row["crashed"] = True
-        row["error"] = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
+        row["error"] = f"{type(e).__name__}: {first_line(e, if_empty='')}"
     return row
 
 
@@ -461,11 +463,6 @@ class SchedulerError(Exception):
     """The dask scheduler cannot be reached."""
 
 
-def _first_line(e: BaseException) -> str:
-    lines = str(e).strip().splitlines()
-    return lines[0] if lines else type(e).__name__
-
-
 def _check_scheduler_address(address: str, timeout: float = 5.0) -> None:
     """Refuse a malformed address, and a tcp/tls one where nothing listens, before dask tries it
     (a Client that failed to connect prints a traceback from its ``__del__`` at exit)."""
@@ -479,7 +476,7 @@ def _check_scheduler_address(address: str, timeout: float = 5.0) -> None:
             return
         host, port = parse_host_port(loc)
     except (ValueError, TypeError) as e:
-        raise SchedulerError(f"--scheduler {address}: not a scheduler address: {_first_line(e)}") from None
+        raise SchedulerError(f"--scheduler {address}: not a scheduler address: {first_line(e)}") from None
     try:
         socket.create_connection((host, port), timeout=timeout).close()
     except OSError as e:
@@ -528,7 +525,7 @@ def _run_dask(specs, scheduler, workers, got) -> None:
             client = Client(scheduler, timeout="10s")
         except (OSError, TimeoutError, ValueError) as e:
             _quiet_unraisable()
-            raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {_first_line(e)}") from None
+            raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {first_line(e)}") from None
     else:
         cluster = _start_local_cluster(LocalCluster, workers)
         client = Client(cluster)

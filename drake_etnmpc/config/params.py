@@ -1,7 +1,12 @@
 """The scenario's parameter dataclasses, one per TOML section (DESIGN.md sections 4 and 5).
 
-Every class is frozen; defaults are the ``paper-circle`` values. This module imports nothing
-else of the package: everything else reads its parameters from here.
+Every field of a section dataclass is a TOML key, declared with :func:`param`: its type and
+shape come from the annotation, its default (the ``paper-circle`` value), bounds or choices,
+unit and meaning from the field, and only from there (``config/schema.py`` validates files
+against them and renders ``docs/scenario-keys.md``). Every class is frozen. Why the defaults
+are what they are: ``docs/tuning.md``. This module imports nothing else of the package:
+everything else reads its parameters, and the names shared across the package (controllers,
+solvers, trigger presets), from here.
 """
 from __future__ import annotations
 
@@ -17,10 +22,34 @@ CONTROLLERS = ("etnmpc", "periodic-nmpc", "geometric")
 NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
 #: The NMPC's solvers (``osqp``: the real-time SQP).
 SOLVERS = ("snopt", "ipopt", "osqp")
+#: Bounds a :func:`param` may carry (elementwise on lists).
+BOUNDS = (">0", ">=0", "[0,1]", "(0,1]")
+#: Cable length (m) of every cable when a file gives attachment points but no lengths.
+DEFAULT_CABLE_LENGTH = 1.0
 
 
 class ScenarioError(ValueError):
     """A scenario that cannot be used; the message names the key and value."""
+
+
+def param(default, bounds: str | None = None, *, doc: str, unit: str = "", choices: tuple = (),
+          inf: bool = False, default_doc: str = ""):
+    """A dataclass field that is a TOML key.
+
+    Args:
+        default: the ``paper-circle`` value (tuples for lists).
+        bounds: one of :data:`BOUNDS`, or None.
+        doc: the key's meaning, one line.
+        unit: SI unit ("" for none).
+        choices: the strings a ``str`` key may take.
+        inf: ``inf`` is allowed (an open-ended time).
+        default_doc: what the default means when it is not the value itself.
+    """
+    if bounds is not None and bounds not in BOUNDS:
+        raise ValueError(f"param bounds {bounds!r}: must be one of {', '.join(BOUNDS)}")
+    meta = {"doc": doc, "unit": unit, "bounds": bounds, "choices": tuple(choices), "inf": inf,
+            "default_doc": default_doc}
+    return dataclasses.field(default=default, metadata=meta)
 
 
 def box_inertia(mass: float, box) -> np.ndarray:
@@ -35,12 +64,65 @@ def polygon_attachments(n: int, radius: float, z: float, phase: float = 0.0) -> 
     return np.stack([radius * np.cos(ang), radius * np.sin(ang), np.full(n, z)], axis=1)
 
 
-# --------------------------------------------------------------------------- params
+# --------------------------------------------------------------------------- the team
+
+
+@dataclass(frozen=True, eq=False)
+class TopLevelKeys:
+    """The keys outside any section."""
+
+    name: str = param("custom", doc="the scenario's name", default_doc="the file's stem")
+    description: str = param("", doc="one line for `drake-etnmpc scenarios`")
+    seed: int = param(0, ">=0", doc="seed of the measurement noise, message loss and injected solver failures")
+
+
+@dataclass(frozen=True, eq=False)
+class PayloadSection:
+    """``[payload]`` as written in the file (it builds :class:`SystemParams`)."""
+
+    mass: float = param(0.232, ">0", unit="kg", doc="payload mass")
+    box: tuple[float, float, float] = param((0.6096, 0.6096, 0.4572), ">0", unit="m",
+                                            doc="side lengths of the payload box (drawing, default inertia)")
+    inertia: tuple[float, float, float] | None = param(None, ">0", unit="kg m²",
+                                                       doc="principal moments [Ixx, Iyy, Izz] (body frame)",
+                                                       default_doc="a solid box of `box`")
+
+
+@dataclass(frozen=True, eq=False)
+class QuadrotorSection:
+    """``[quadrotor]`` as written in the file, the same for every quadrotor."""
+
+    mass: float = param(0.25, ">0", unit="kg", doc="quadrotor mass")
+    inertia: tuple[float, float, float] = param((6.01e-4, 5.89e-4, 1.076e-3), ">0", unit="kg m²",
+                                                doc="principal moments [Ixx, Iyy, Izz] (body frame)")
+    thrust_min: float = param(0.48, ">=0", unit="N", doc="least collective thrust (below thrust_max)")
+    thrust_max: float = param(4.24, ">0", unit="N", doc="largest collective thrust (the team lifts 1.2 x its weight)")
+
+
+@dataclass(frozen=True, eq=False)
+class CablesSection:
+    """``[cables]`` as written in the file; the cable count N is the number of attachment points."""
+
+    attachments: tuple[tuple[float, float, float], ...] = param(
+        tuple((sx * 0.3048, sy * 0.3048, 0.2286) for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))), unit="m",
+        doc="attachment points [[x, y, z], ...] in the payload frame, 3 to 16, not on one line",
+        default_doc="the box's top corners, [±0.3048, ±0.3048, 0.2286]")
+    lengths: tuple[float, ...] = param((DEFAULT_CABLE_LENGTH,) * 4, ">0", unit="m",
+                                       doc="cable lengths, one per attachment point",
+                                       default_doc=f"{DEFAULT_CABLE_LENGTH} m each")
+
+
+@dataclass(frozen=True, eq=False)
+class PhysicsSection:
+    """``[physics]``."""
+
+    gravity: float = param(GRAVITY, ">=0", unit="m/s²", doc="gravitational acceleration along -z")
 
 
 @dataclass(frozen=True, eq=False)
 class SystemParams:
-    """Physical parameters of the team (DESIGN.md sections 2 and 4)."""
+    """Physical parameters of the team (DESIGN.md sections 2 and 4), built from ``[payload]``,
+    ``[quadrotor]``, ``[cables]`` and ``[physics]``."""
 
     payload_mass: float
     payload_inertia: np.ndarray  # (3, 3) body frame, kg m^2
@@ -74,80 +156,63 @@ class SystemParams:
         return np.linalg.lstsq(A, b, rcond=None)[0]
 
 
+# --------------------------------------------------------------------------- reference and control
+
+
 @dataclass(frozen=True, eq=False)
 class ReferenceParams:
-    kind: str = "circle"
-    radius: float = 1.0
-    period: float = 15.0
-    height: float = 0.5
-    center: tuple = (0.0, 0.0)
-    size: tuple = (2.0, 1.0)
-    yaw: float = 0.0
+    """``[reference]``: the payload's reference trajectory (``control/reference.py``)."""
+
+    kind: str = param("circle", choices=("circle", "rectangle", "hover"),
+                      doc="circle, the paper's rectangle with smoothed corners, or hover at the centre")
+    radius: float = param(1.0, ">0", unit="m", doc="circle radius")
+    period: float = param(15.0, ">0", unit="s", doc="time of one lap (circle, rectangle)")
+    height: float = param(0.5, unit="m", doc="payload height")
+    center: tuple[float, float] = param((0.0, 0.0), unit="m", doc="horizontal centre [x, y]")
+    size: tuple[float, float] = param((2.0, 1.0), ">0", unit="m", doc="rectangle side lengths [a, b]")
+    yaw: float = param(0.0, unit="rad", doc="constant yaw of the reference attitude")
 
 
 @dataclass(frozen=True, eq=False)
 class NmpcParams:
-    dt: float = 0.1
-    horizon: int = 20
-    # Smallest horizon of the ET-NMPC's shrink rule. It sets the least solve count: with the
-    # input delay below, a plan of N stages is used up after floor((N dt - input_delay) / h)
-    # steps, 6 steps (0.6 s) for N = 9, i.e. 25 forced solves in 15 s at the least.
-    horizon_min: int = 9
-    solver: str = "snopt"
-    tension_min: float = 0.1
-    tension_max: float = 1.6
-    separation_min: float = 0.35
-    separation_max: float = 1.6
-    # Weights. The payload loop must stay below the cable-direction loop of the quadrotors
-    # (ω_n = 6 rad/s, group delay ≈ k_omega / k_xi = 0.28 s): per unit payload mass the
-    # translational part acts like an LQR with kp = sqrt(q_position / (r_force mL²)) ≈ 12 s⁻²
-    # and kd ≈ sqrt(2 kp + q_velocity / (r_force mL²)) ≈ 6 s⁻¹ (ω_n ≈ 3.5 rad/s). The old
-    # r_force = 0.05 (ω_n ≈ 16 rad/s, 1.6 N asked sideways from rest) diverged on the cable
-    # plant; r_force = 25 / q_velocity 22 gave
-    # 0.28 mm RMS (after 2 s, periodic, 15 s circle) with the input delay compensated;
-    # r_force = 10 (q_velocity 10) already saturated thrust on 1 % of the samples. Attitude:
-    # q_attitude weighs (θ/2)², so kp = sqrt(q_attitude / 4 / (r_moment J²)) ≈ 10 s⁻² for
-    # r_moment = 1000 (ω_n ≈ 3.2 rad/s; the old 5 gave ω_n ≈ 12 rad/s).
-    q_position: float = 200.0
-    q_attitude: float = 50.0
-    q_velocity: float = 22.0
-    q_angular_velocity: float = 1.0
-    r_force: float = 25.0
-    r_moment: float = 1000.0
-    r_lambda: float = 0.05
-    # Input-rate weights on |U_k - U_(k-1)|^2 (U_(-1): the input applied before the solve);
-    # see nmpc.py, "Input rate". Off: with the input delay compensated they only slowed the
-    # convergence (periodic RMSE 0.6 -> 0.8 / 1.5 mm at r_force_rate 20 / 100). The built-in
-    # obstacle scenario sets r_lambda_rate = 3000: next to an obstacle the real-time
-    # iterations made λ jump from stage to stage and the cables chattered (obstacle.toml).
-    r_force_rate: float = 0.0
-    r_moment_rate: float = 0.0
-    r_lambda_rate: float = 0.0
-    # Input delay (s) of the cable/quadrotor layer that the NMPC and ET-NMPC compensate
-    # (nmpc.py, "Input delay"); 0 = none. The linearised cable loop predicts k_omega/k_xi =
-    # 0.28 s; in closed loop on the circle the steady tracking error was smallest at 0.23 s
-    # (periodic, 15 s: 0.27 / 0.10 / 0.34 mm for 0.22 / 0.23 / 0.25 s; 0.2 s left a 0.56 mm
-    # tangential lag; 0 diverges). Tied to the default [controller] gains.
-    input_delay: float = 0.23
-    # Lag model of the cable layer for the horizontal force (nmpc.py, "Cable lag"):
-    # f = wn² / ((s² + 2 zeta wn s + wn²)(tau s + 1)) u for F_x, F_y; wn = 0: off (tau = 0:
-    # no first-order stage). Exclusive with input_delay.
-    cable_lag_wn: float = 0.0
-    cable_lag_zeta: float = 0.8
-    cable_lag_tau: float = 0.0
-    terminal_scale: float = 5.0
-    max_iterations: int = 200
-    sqp_iterations: int = 1
-    obstacle_margin: float = 0.1
+    """``[nmpc]``: the payload NMPC (DESIGN.md 3.1). The weights keep the payload loop slower than
+    the cable loop; they, ``input_delay`` and ``horizon_min`` were chosen as docs/tuning.md says."""
+
+    dt: float = param(0.1, ">0", unit="s", doc="step of the prediction (RK4)")
+    horizon: int = param(20, ">0", doc="prediction steps N")
+    horizon_min: int = param(9, ">0", doc="least horizon of the ET-NMPC's shrink rule; sets the least solve count")
+    solver: str = param("snopt", choices=SOLVERS, doc="solver of the program (osqp: real-time SQP)")
+    tension_min: float = param(0.1, ">=0", unit="N", doc="least cable tension of a plan (below tension_max)")
+    tension_max: float = param(1.6, ">0", unit="N", doc="largest cable tension of a plan")
+    separation_min: float = param(0.35, ">=0", unit="m", doc="least distance between two quadrotors of a plan")
+    separation_max: float = param(1.6, ">0", unit="m", doc="largest distance between two quadrotors of a plan")
+    q_position: float = param(200.0, ">=0", doc="weight on the position error")
+    q_attitude: float = param(50.0, ">=0", doc="weight on the attitude error (θ/2)²")
+    q_velocity: float = param(22.0, ">=0", doc="weight on the velocity error")
+    q_angular_velocity: float = param(1.0, ">=0", doc="weight on the angular-velocity error")
+    r_force: float = param(25.0, ">=0", doc="weight on the force F minus the reference's")
+    r_moment: float = param(1000.0, ">=0", doc="weight on the moment M minus the reference's")
+    r_lambda: float = param(0.05, ">=0", doc="weight on the null-space coefficients λ")
+    r_force_rate: float = param(0.0, ">=0", doc="weight on the force's change from stage to stage (0: off)")
+    r_moment_rate: float = param(0.0, ">=0", doc="weight on the moment's change from stage to stage (0: off)")
+    r_lambda_rate: float = param(0.0, ">=0", doc="weight on λ's change from stage to stage (0: off)")
+    input_delay: float = param(0.23, ">=0", unit="s",
+                               doc="delay of the cable layer the NMPC compensates (0: none); tied to [controller]")
+    cable_lag_wn: float = param(0.0, ">=0", unit="rad/s",
+                                doc="natural frequency of the cable-lag model of the horizontal force (0: off; "
+                                    "not with input_delay)")
+    cable_lag_zeta: float = param(0.8, ">0", doc="damping ratio of the cable-lag model")
+    cable_lag_tau: float = param(0.0, ">=0", unit="s",
+                                 doc="time constant of the lag model's first-order stage (0: none)")
+    terminal_scale: float = param(5.0, ">=0", doc="terminal weight QN = terminal_scale × Q")
+    max_iterations: int = param(200, ">0", doc="iteration limit of SNOPT, IPOPT and a converged SQP")
+    sqp_iterations: int = param(1, ">0", doc="QPs per real-time-iteration solve (osqp)")
+    obstacle_margin: float = param(0.1, ">=0", unit="m",
+                                   doc="least clearance the NMPC keeps from an obstacle: max(its margin, this)")
 
 
+#: The trigger condition sets (α, β, σ), loose to tight (paper §IV; tuning: docs/tuning.md).
 TRIGGER_PRESETS = {
-    # alpha (relative), beta (absolute), sigma (minimum steps between solves); the norm is the
-    # weighted tangent norm of trigger.py with TriggerParams.weights. Tuned on paper-circle,
-    # 15 s, OSQP (the paper reports 25, 33, 49 solves): loose 26, medium 30, tight 49 solves
-    # against 150 for the periodic NMPC. In steady state a plan's prediction is off by about
-    # 0.001-0.002 after 0.5 s (mostly attitude rate), so beta between 0.001 and 0.005 decides
-    # whether the trigger, not the forced solve, sets the pace.
     "loose": {"alpha": 0.005, "beta": 0.005, "sigma": 4},
     "medium": {"alpha": 0.002, "beta": 0.002, "sigma": 2},
     "tight": {"alpha": 0.0, "beta": 0.0012, "sigma": 1},
@@ -156,31 +221,28 @@ TRIGGER_PRESETS = {
 
 @dataclass(frozen=True, eq=False)
 class TriggerParams:
-    preset: str = "medium"
-    alpha: float = TRIGGER_PRESETS["medium"]["alpha"]
-    beta: float = TRIGGER_PRESETS["medium"]["beta"]
-    sigma: int = TRIGGER_PRESETS["medium"]["sigma"]
-    # Terminal region radius of the shrink rule (same weighted norm): steady-state plans stay
-    # within 0.001-0.002 of the reference, transients far outside; 0.005-0.02 gave the same
-    # solves on the circle.
-    epsilon: float = 0.02
-    weights: tuple = (1.0, 0.5, 0.5, 0.1)  # position, attitude, velocity, angular velocity
-    period: float = 0.0  # h; 0 means h = nmpc.dt
-    # Ancillary feedback between solves (drake_etnmpc/ancillary.py; opt-in, not the paper's
-    # open-loop scheme): the plan's input plus a discrete-LQR correction of the payload's
-    # translational deviation from the plan, held over each trigger period, for the input
-    # delay or the cable-lag model. q_scale multiplies the NMPC's q_position/q_velocity in
-    # the LQR (1: the NMPC's own weights; 3 measured best, 10 amplified sensor noise).
-    ancillary: bool = False
-    ancillary_q_scale: float = 3.0
-    # Real-time QPs of an OSQP solve (SQP) whose look-ahead is not admissible (the reference
-    # ahead leaves the constraint set, e.g. runs through an obstacle; et_nmpc.py): such a plan
-    # is held open loop next to active clearance constraints, where one QP from the shifted
-    # plan is far from the solution. Measured on obstacle (6 s, OSQP, full horizon there):
-    # medium with 1 QP slackened the cables 156 times; 2 QPs clear by 7.5 cm (0.06 N smallest
-    # tension), 3 by 8.8 cm (0.14 N), converged by 8.6 cm (SNOPT's 8.6 cm). Elsewhere the
-    # solve keeps [nmpc] sqp_iterations; SNOPT and IPOPT are not affected.
-    constrained_sqp_iterations: int = 3
+    """``[trigger]``: the event trigger and horizon shrink (DESIGN.md 3.2), the ancillary feedback.
+
+    The norms are the weighted tangent norm of ``nmpc/trigger.py`` with ``weights``. The presets,
+    ``epsilon`` and the ancillary settings were chosen as docs/tuning.md says.
+    """
+
+    preset: str = param("medium", choices=tuple(TRIGGER_PRESETS),
+                        doc="the (alpha, beta, sigma) set; keys given here override it")
+    alpha: float = param(TRIGGER_PRESETS["medium"]["alpha"], ">=0", doc="relative threshold α (paper eq. 16)",
+                         default_doc="the preset's")
+    beta: float = param(TRIGGER_PRESETS["medium"]["beta"], ">=0", doc="absolute threshold β (paper eq. 16)",
+                        default_doc="the preset's")
+    sigma: int = param(TRIGGER_PRESETS["medium"]["sigma"], ">0", doc="least steps between solves σ",
+                       default_doc="the preset's")
+    epsilon: float = param(0.02, ">=0", doc="terminal-region radius ε of the horizon shrink (paper eq. 29)")
+    weights: tuple[float, float, float, float] = param(
+        (1.0, 0.5, 0.5, 0.1), ">=0", doc="norm weights of position, attitude, velocity, angular velocity")
+    period: float = param(0.0, ">=0", unit="s", doc="check period h (0: [nmpc] dt)")
+    ancillary: bool = param(False, doc="LQR feedback on the deviation from the plan between solves (not with [comm])")
+    ancillary_q_scale: float = param(3.0, ">0", doc="the feedback's LQR weights: this × q_position, q_velocity")
+    constrained_sqp_iterations: int = param(
+        3, ">0", doc="QPs of an osqp solve whose look-ahead is not admissible (active clearance constraints)")
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:
@@ -190,41 +252,31 @@ class TriggerParams:
 
 @dataclass(frozen=True, eq=False)
 class ControllerParams:
-    """Gains of the quadrotor cable controllers and the geometric payload controller."""
+    """``[controller]``: gains of the quadrotor cable controllers and the geometric payload
+    controller; attitude, cable and payload loops each slower than the one below (docs/tuning.md)."""
 
-    rate_hz: float = 256.0
-    # Cable direction tracking on S^2 (Lee 2014), per unit mass*length: the linearised
-    # cable loop is θ̈ + k_omega θ̇ + k_xi θ = 0, ω_n = 6 rad/s, ζ = 0.85. Chosen from
-    # closed-loop runs of the team (geometric payload controller, paper-circle, 8 s):
-    # the original 12/4 (with k_R 0.6, k_Omega 0.08) diverged, 25/8.5 left a 5 cm
-    # lightly damped payload oscillation, 36/10.2 gives ≈ 3 mm RMS; 49/11.9 is as good
-    # on the circle but a 20° cable step then saturates the thrust (4.3 N > 4.24 N)
-    # and slackens the cable.
-    k_xi: float = 36.0
-    k_omega: float = 10.2
-    # SO(3) attitude controller of each quadrotor (absolute, N m/rad and N m s/rad):
-    # for J = 6.01e-4 kg m² roll/pitch get ω_n = 30 rad/s, ζ = 0.9 (5× the cable loop;
-    # discrete poles at 256 Hz |z| = 0.89); yaw (J = 1.076e-3) ω_n ≈ 15 rad/s. The old
-    # 0.6/0.08 had a slow real pole at −8 rad/s, slower than the cable loop.
-    k_R: tuple = (0.54, 0.54, 0.25)
-    k_Omega: tuple = (0.032, 0.032, 0.03)
-    # Geometric payload controller (baseline), per unit payload mass/inertia. The cable
-    # loop realises horizontal force only through cable tilt, so the payload loop must
-    # stay well below it: kp = 6, kd = 4 (ω_n = 2.45 rad/s, ζ = 0.82) gives ≈ 3 mm RMS
-    # on the circle; 8/5 gave 6 mm, and kd = 8 (with k_xi = 64) slackened cables.
-    kp: float = 6.0
-    kd: float = 4.0
-    ki: float = 0.0
-    kr: float = 6.0
-    kw: float = 3.0
+    rate_hz: float = param(256.0, ">0", unit="Hz", doc="rate of the quadrotor cable controllers")
+    k_xi: float = param(36.0, ">0", unit="1/s²", doc="cable-direction gain (per unit mass × length)")
+    k_omega: float = param(10.2, ">0", unit="1/s", doc="cable angular-velocity gain (per unit mass × length)")
+    k_R: tuple[float, float, float] = param((0.54, 0.54, 0.25), ">0", unit="N m/rad",
+                                            doc="attitude gains (roll, pitch, yaw)")
+    k_Omega: tuple[float, float, float] = param((0.032, 0.032, 0.03), ">0", unit="N m s/rad",
+                                                doc="body-rate gains (roll, pitch, yaw)")
+    kp: float = param(6.0, ">0", unit="1/s²", doc="geometric payload controller: position gain per unit mass")
+    kd: float = param(4.0, ">0", unit="1/s", doc="geometric payload controller: velocity gain per unit mass")
+    ki: float = param(0.0, ">=0", unit="1/s³", doc="geometric payload controller: integral gain (0: none)")
+    kr: float = param(6.0, ">0", unit="1/s²", doc="geometric payload controller: attitude gain per unit inertia")
+    kw: float = param(3.0, ">0", unit="1/s", doc="geometric payload controller: angular-velocity gain")
 
 
 @dataclass(frozen=True, eq=False)
 class Obstacle:
-    kind: str = "cylinder"  # "sphere" or "cylinder" (vertical, infinite)
-    center: tuple = (0.0, 0.0, 0.0)
-    radius: float = 0.2
-    margin: float = 0.1
+    """One ``[[obstacles]]`` table."""
+
+    kind: str = param("cylinder", choices=("sphere", "cylinder"), doc="a sphere, or a vertical infinite cylinder")
+    center: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m", doc="centre (cylinder: a point of its axis)")
+    radius: float = param(0.2, ">0", unit="m", doc="radius")
+    margin: float = param(0.1, ">=0", unit="m", doc="keep-out beyond the radius, for the payload and the quadrotors")
 
     def surface_distance(self, points) -> np.ndarray:
         """Distance (m) of points (..., 3) from the obstacle's surface, negative inside:
@@ -236,19 +288,21 @@ class Obstacle:
 
 @dataclass(frozen=True, eq=False)
 class SimulationParams:
-    duration: float = 15.0
-    # 0: fixed-step RK2 at the quadrotor controllers' period (the default, see
-    # simulation.make_simulator); > 0: error-controlled RK3 with this target accuracy and
-    # steps no longer than that period, to check a result's integration error.
-    accuracy: float = 0.0
+    """``[simulation]`` (``simulation.make_simulator``)."""
+
+    duration: float = param(15.0, ">0", unit="s", doc="simulated time")
+    accuracy: float = param(0.0, ">=0", doc="0: fixed-step RK2 at the controllers' period; > 0: error-controlled "
+                                            "RK3 at this accuracy, steps no longer than that period")
 
 
 @dataclass(frozen=True, eq=False)
 class DisturbanceParams:
-    force: tuple = (0.0, 0.0, 0.0)
-    moment: tuple = (0.0, 0.0, 0.0)
-    t_start: float = 0.0
-    t_end: float = math.inf
+    """``[disturbance]``: a constant wrench on the payload over ``[t_start, t_end)``."""
+
+    force: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="N", doc="force on the payload (world frame)")
+    moment: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="N m", doc="moment on the payload (body frame)")
+    t_start: float = param(0.0, ">=0", unit="s", doc="start")
+    t_end: float = param(math.inf, ">=0", unit="s", inf=True, doc="end (inf: never; not before t_start)")
 
     @property
     def active(self) -> bool:
@@ -261,7 +315,7 @@ class DisturbanceParams:
 
 @dataclass(frozen=True, eq=False)
 class WindParams:
-    """A gust on the payload: world force ``amplitude · s(t) · direction`` (N).
+    """``[wind]``: a gust on the payload, world force ``amplitude · s(t) · direction`` (N).
 
     ``s(t)`` is ``½ (1 − cos(2π (t − t_start)/duration))`` (``shape = "1-cos"``,
     the discrete gust of the airworthiness standards: smooth, peak ``amplitude``
@@ -269,11 +323,11 @@ class WindParams:
     otherwise. ``direction`` is normalised when loaded.
     """
 
-    amplitude: float = 0.0
-    direction: tuple = (1.0, 0.0, 0.0)
-    t_start: float = 0.0
-    duration: float = 1.0
-    shape: str = "1-cos"
+    amplitude: float = param(0.0, ">=0", unit="N", doc="peak gust force")
+    direction: tuple[float, float, float] = param((1.0, 0.0, 0.0), doc="gust direction (world frame, not zero)")
+    t_start: float = param(0.0, ">=0", unit="s", doc="start of the gust")
+    duration: float = param(1.0, ">0", unit="s", doc="length of the gust")
+    shape: str = param("1-cos", choices=("1-cos", "step"), doc="profile s(t) of the gust")
 
     @property
     def active(self) -> bool:
@@ -301,16 +355,16 @@ class WindParams:
 
 @dataclass(frozen=True, eq=False)
 class MassChangeParams:
-    """The plant's payload mass and inertia change at ``time`` (s) by these factors.
+    """``[mass_change]``: the plant's payload mass and inertia change at ``time`` by these factors.
 
     The controllers are not told. The added mass moves with the payload
     (velocities are continuous, no impulse), e.g. a load taken on or shed at
     the payload's own speed.
     """
 
-    time: float = 0.0
-    mass_factor: float = 1.0
-    inertia_factor: float = 1.0  # when not given in the file: mass_factor (same shape)
+    time: float = param(0.0, ">=0", unit="s", doc="time of the change")
+    mass_factor: float = param(1.0, ">0", doc="factor on the payload mass")
+    inertia_factor: float = param(1.0, ">0", doc="factor on the payload inertia", default_doc="= mass_factor")
 
     @property
     def active(self) -> bool:
@@ -319,12 +373,13 @@ class MassChangeParams:
 
 @dataclass(frozen=True, eq=False)
 class ThrustLossParams:
-    """Quadrotor ``quad``'s thrust limit drops to ``fraction · thrust_max`` for ``t_start ≤ t < t_end``."""
+    """``[thrust_loss]``: quadrotor ``quad``'s thrust limit drops to ``fraction · thrust_max`` for
+    ``t_start ≤ t < t_end``."""
 
-    quad: int = 0
-    fraction: float = 1.0
-    t_start: float = 0.0
-    t_end: float = math.inf
+    quad: int = param(0, ">=0", doc="index of the quadrotor (below N)")
+    fraction: float = param(1.0, "(0,1]", doc="its thrust limit as a fraction of thrust_max")
+    t_start: float = param(0.0, ">=0", unit="s", doc="start of the loss")
+    t_end: float = param(math.inf, ">=0", unit="s", inf=True, doc="end of the loss (inf: never; not before t_start)")
 
     @property
     def active(self) -> bool:
@@ -333,7 +388,7 @@ class ThrustLossParams:
 
 @dataclass(frozen=True, eq=False)
 class NoiseParams:
-    """Gaussian noise on the payload state fed to the payload controller (seeded by ``seed``).
+    """``[noise]``: Gaussian noise on the payload state fed to the payload controller (seeded by ``seed``).
 
     Position, velocity and angular velocity: additive, standard deviations per
     axis; attitude: a random body-frame rotation vector with ``attitude_std``
@@ -342,11 +397,12 @@ class NoiseParams:
     controllers keep the true states (their measurements are local).
     """
 
-    position_std: float = 0.0
-    attitude_std: float = 0.0
-    velocity_std: float = 0.0
-    angular_velocity_std: float = 0.0
-    rate_hz: float = 0.0
+    position_std: float = param(0.0, ">=0", unit="m", doc="standard deviation of the position, per axis")
+    attitude_std: float = param(0.0, ">=0", unit="rad", doc="standard deviation of the attitude, per body axis")
+    velocity_std: float = param(0.0, ">=0", unit="m/s", doc="standard deviation of the velocity, per axis")
+    angular_velocity_std: float = param(0.0, ">=0", unit="rad/s",
+                                        doc="standard deviation of the angular velocity, per axis")
+    rate_hz: float = param(0.0, ">=0", unit="Hz", doc="sample rate of the noise (0: [controller] rate_hz)")
 
     @property
     def active(self) -> bool:
@@ -356,11 +412,11 @@ class NoiseParams:
 
 @dataclass(frozen=True, eq=False)
 class CommParams:
-    """Plan messages from the NMPC to the team: each lost with ``loss_probability``, the rest
-    arrive ``delay`` s late; the team applies the last plan it received."""
+    """``[comm]``: plan messages from the NMPC to the team: each lost with ``loss_probability``,
+    the rest arrive ``delay`` s late; the team applies the last plan it received."""
 
-    loss_probability: float = 0.0
-    delay: float = 0.0
+    loss_probability: float = param(0.0, "[0,1]", doc="probability that a plan message is lost")
+    delay: float = param(0.0, ">=0", unit="s", doc="delay of the plan messages")
 
     @property
     def active(self) -> bool:
@@ -369,14 +425,14 @@ class CommParams:
 
 @dataclass(frozen=True, eq=False)
 class SolverFaultParams:
-    """Injected NMPC solve failures: each solve in ``[t_start, t_end)`` fails with
-    ``failure_probability``; with ``time_limit > 0`` a solve slower than that (s,
-    wall clock, so the outcome depends on the machine) is rejected too."""
+    """``[solver_faults]``: injected NMPC solve failures: each solve in ``[t_start, t_end)`` fails
+    with ``failure_probability``; with ``time_limit > 0`` a solve slower than that (s, wall
+    clock, so the outcome depends on the machine) is rejected too."""
 
-    failure_probability: float = 0.0
-    t_start: float = 0.0
-    t_end: float = math.inf
-    time_limit: float = 0.0
+    failure_probability: float = param(0.0, "[0,1]", doc="probability that a solve fails")
+    t_start: float = param(0.0, ">=0", unit="s", doc="start of the faults")
+    t_end: float = param(math.inf, ">=0", unit="s", inf=True, doc="end of the faults (inf: never; not before t_start)")
+    time_limit: float = param(0.0, ">=0", unit="s", doc="wall-clock limit of a solve (0: none)")
 
     @property
     def active(self) -> bool:
@@ -385,15 +441,16 @@ class SolverFaultParams:
 
 @dataclass(frozen=True, eq=False)
 class MismatchParams:
-    """The plant's true payload against the controllers' model.
+    """``[mismatch]``: the plant's true payload against the controllers' model.
 
     ``payload_mass_factor`` scales the true payload mass and inertia;
     ``attachment_offsets`` (N points, m, payload frame) move the true
     attachment points. Empty offsets: none.
     """
 
-    payload_mass_factor: float = 1.0
-    attachment_offsets: tuple = ()
+    payload_mass_factor: float = param(1.0, ">0", doc="factor on the true payload mass and inertia")
+    attachment_offsets: tuple[tuple[float, float, float], ...] = param(
+        (), unit="m", doc="offsets of the true attachment points (payload frame), one per point (empty: none)")
 
     @property
     def active(self) -> bool:
@@ -402,5 +459,3 @@ class MismatchParams:
 
 #: Scenario attribute -> TOML section of the fault/uncertainty sections.
 FAULT_SECTIONS = ("wind", "mass_change", "thrust_loss", "noise", "comm", "solver_faults", "mismatch")
-
-

@@ -2,17 +2,18 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import tomli_w
 
 from drake_etnmpc.config.params import (
     FAULT_SECTIONS, GRAVITY, CommParams, ControllerParams, DisturbanceParams, MassChangeParams, MismatchParams,
     NmpcParams, NoiseParams, ReferenceParams, SimulationParams, SolverFaultParams, SystemParams, ThrustLossParams,
     TriggerParams, WindParams,
 )
+from drake_etnmpc.core.plain import plain
 
 __all__ = ["Scenario"]
 
@@ -68,7 +69,6 @@ class Scenario:
         """Names of the fault/uncertainty sections that change the run (``FAULT_SECTIONS`` order)."""
         return [k for k in FAULT_SECTIONS if getattr(self, k).active]
 
-
     def to_dict(self) -> dict:
         """The scenario as a TOML-shaped dict (every key explicit)."""
         s = self.system
@@ -90,61 +90,17 @@ class Scenario:
         }
         d["cables"] = {"attachments": s.attachments.tolist(), "lengths": s.cable_lengths.tolist()}
         for key in ("reference", "nmpc", "trigger", "controller", "simulation", "disturbance"):
-            d[key] = {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
+            d[key] = {k: plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
         for key in self.active_faults():  # fault sections only when they do something
-            d[key] = {k: _plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
+            d[key] = {k: plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
             if key == "mismatch" and not len(self.mismatch.attachment_offsets):
                 del d[key]["attachment_offsets"]
         if s.gravity != GRAVITY:
             d["physics"] = {"gravity": s.gravity}
         if self.obstacles:
-            d["obstacles"] = [{k: _plain(v) for k, v in dataclasses.asdict(o).items()} for o in self.obstacles]
+            d["obstacles"] = [{k: plain(v) for k, v in dataclasses.asdict(o).items()} for o in self.obstacles]
         return d
 
     def to_toml(self) -> str:
         """TOML text that :func:`load_scenario` reads back to an equal scenario."""
-        return _dump_toml(self.to_dict())
-
-
-def _plain(v):
-    if isinstance(v, (tuple, list, np.ndarray)):
-        return [_plain(x) for x in v]
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    return v
-
-
-# --------------------------------------------------------------------------- TOML out
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _dump_toml(d: dict) -> str:
-    lines = []
-    for k, v in d.items():
-        if not isinstance(v, (dict, list)) or (isinstance(v, list) and not (v and isinstance(v[0], dict))):
-            lines.append(f"{k} = {_toml_value(v)}")
-    for k, v in d.items():
-        if isinstance(v, dict):
-            lines.append(f"\n[{k}]")
-            lines.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())
-        elif isinstance(v, list) and v and isinstance(v[0], dict):
-            for item in v:
-                lines.append(f"\n[[{k}]]")
-                lines.extend(f"{kk} = {_toml_value(vv)}" for kk, vv in item.items())
-    return "\n".join(lines) + "\n"
-
+        return tomli_w.dumps(plain(self.to_dict()))
