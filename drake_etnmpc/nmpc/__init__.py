@@ -6,7 +6,8 @@ Modules: ``plan`` (Plan, wrench_reference), ``cable_lag``, ``model`` (the predic
 ``broadcast`` and ``et_nmpc`` (the system). docs/nmpc.md explains the method.
 """
 from drake_etnmpc.nmpc.cable_lag import CableLag
-from drake_etnmpc.nmpc.payload_nmpc import SOLVERS, PayloadNmpc
+from drake_etnmpc.config.params import SOLVERS
+from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.nmpc.plan import Plan, wrench_reference
 
 __all__ = ["Plan", "PayloadNmpc", "SOLVERS", "wrench_reference", "CableLag"]

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from drake_etnmpc.config.params import NmpcParams
+from drake_etnmpc.config.params import SOLVERS, NmpcParams
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_normalize
@@ -27,9 +27,7 @@ from drake_etnmpc.nmpc.plan import Plan, wrench_reference
 from drake_etnmpc.nmpc.sqp import SqpProgram
 from drake_etnmpc.nmpc.transcription import ProgramBase, ProgramOptions, input_rate_weights
 
-__all__ = ["PayloadNmpc", "SOLVERS"]
-
-SOLVERS = ("snopt", "ipopt", "osqp")
+__all__ = ["PayloadNmpc"]
 
 
 class PayloadNmpc(NmpcInterface):
