@@ -88,11 +88,11 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
     benchmark measured a cable length error of ~1e-6 m with it (1.7e-5 m through
     cable jerks) at 1.5x the speed of error-controlled RK3 at 1e-4. Witness
     functions (slack -> taut cables) are isolated within 1e-5 s (see
-    :func:`drake_etnmpc.plant.cable_plant.configure_simulator`). ``[simulation] accuracy > 0``
+    :func:`drake_etnmpc.plant.simulator.configure_simulator`). ``[simulation] accuracy > 0``
     selects error-controlled RK3 at that target accuracy instead, its steps no longer
     than the controllers' period, to check a result's integration error.
     """
-    from drake_etnmpc.plant.cable_plant import configure_simulator
+    from drake_etnmpc.plant.simulator import configure_simulator
 
     simulator = Simulator(diagram)
     period = 1.0 / scenario.controller.rate_hz

@@ -14,7 +14,7 @@ from drake_etnmpc.control.allocation import (
     TensionAllocator,
     allocation_matrices,
 )
-from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from drake_etnmpc.core.rotations import exp_so3, quat_from_axis_angle, quat_to_rot, rot_to_quat
 from drake_etnmpc.config.loading import load_scenario
 from drake_etnmpc.diagram import initial_state
@@ -317,13 +317,13 @@ def test_zero_desired_force_is_finite():
 
 
 def test_compiled_allocation_is_the_python_source(scenario):
-    """The allocator runs ``_allocation_core`` compiled (numba); the same source in Python
+    """The allocator runs ``_allocation_core`` compiled; the same source in Python
     gives the same outputs, with λ given and with the default λ (minimum-norm forces inside
     and outside the tension bounds)."""
     from drake_etnmpc.control import allocation
 
     allocator = TensionAllocator(scenario.system, scenario.nmpc)
-    assert allocator._core is allocation._allocation_core_compiled is not None
+    assert allocator._core is allocation._allocation_core_compiled is not allocation._allocation_core
     python = TensionAllocator(scenario.system, scenario.nmpc, compiled=False)
     assert python._core is allocation._allocation_core
     system, n = scenario.system, scenario.n_quads

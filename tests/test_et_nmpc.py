@@ -13,7 +13,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc, LeadPlan
 from drake_etnmpc.nmpc.payload_nmpc import Plan
-from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.config.loading import load_scenario
 

@@ -37,7 +37,8 @@ from drake_etnmpc.faults import (
     message_lost,
     thrust_limits,
 )
-from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant, hover_commands, hover_state, team_momentum
+from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
+from drake_etnmpc.plant.geometry import hover_commands, hover_state, team_momentum
 from drake_etnmpc.config.params import (
     CommParams,
     FAULT_SECTIONS,

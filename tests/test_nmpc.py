@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 from drake_etnmpc.control.allocation import allocation_matrices, cable_forces_world
 from drake_etnmpc.analysis.bench import nmpc_benchmark
 from drake_etnmpc.nmpc.payload_nmpc import Plan, PayloadNmpc
-from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from drake_etnmpc.core.rotations import quat_derivative, quat_error_vector, quat_from_axis_angle, quat_to_rot
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 

@@ -11,7 +11,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_etnmpc.diagram import build_diagram, diagram_loggers
 from drake_etnmpc.control.payload_controller import GeometricPayloadController
-from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_to_rot, so3_error
 from drake_etnmpc.config.loading import load_scenario

@@ -1,4 +1,4 @@
-"""Tests of drake_etnmpc.plant.cable_plant (DESIGN.md section 2).
+"""Tests of drake_etnmpc.plant (DESIGN.md section 2).
 
 Physics checks with tolerances: hover as an exact fixed point, derivatives
 against an independent loop-based implementation, cable length kept within
@@ -16,22 +16,19 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_etnmpc.plant import cable_plant as plant_module
-from drake_etnmpc.plant.cable_plant import (
-    PAYLOAD_SLICE,
-    CableSuspendedPayloadPlant,
-    PayloadWrenchPlant,
+from drake_etnmpc.core.state import PAYLOAD_SLICE, plant_state_size, quad_slice, split_state
+from drake_etnmpc.plant import batched
+from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
+from drake_etnmpc.plant.geometry import (
     cable_geometry,
-    configure_simulator,
     hover_commands,
     hover_state,
-    plant_state_size,
-    quad_slice,
     solve_lcp,
-    split_state,
     team_energy,
     team_momentum,
 )
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.simulator import configure_simulator
 from drake_etnmpc.analysis.plant_bench import plant_benchmark, team_system
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
 from drake_etnmpc.config.loading import load_scenario
@@ -177,10 +174,10 @@ def test_constant_tensor_helpers_match_rotations():
     q = quat_normalize(rng.normal(size=(7, 4)))
     w = rng.normal(size=(7, 3))
     a = rng.normal(size=(7, 3))
-    np.testing.assert_allclose(plant_module._rotations(q), quat_to_rot(q), atol=1e-14)
-    np.testing.assert_allclose(plant_module._quat_rates(q, w), quat_derivative(q, w), atol=1e-14)
-    np.testing.assert_allclose(plant_module._cross_rows(a, w), cross(a, w), atol=1e-14)
-    np.testing.assert_allclose((a[0] @ plant_module._HAT).reshape(3, 3), hat(a[0]), atol=1e-15)
+    np.testing.assert_allclose(batched.rotations(q), quat_to_rot(q), atol=1e-14)
+    np.testing.assert_allclose(batched.quat_rates(q, w), quat_derivative(q, w), atol=1e-14)
+    np.testing.assert_allclose(batched.cross_rows(a, w), cross(a, w), atol=1e-14)
+    np.testing.assert_allclose((a[0] @ batched.HAT).reshape(3, 3), hat(a[0]), atol=1e-15)
 
 
 def _lcp_brute_force(G, b):
@@ -418,7 +415,6 @@ def test_compiled_derivative_agrees_with_numpy(name):
     from drake_etnmpc.plant import kernel as plant_kernel
     from drake_etnmpc.config.params import MassChangeParams
 
-    assert plant_kernel.AVAILABLE
     system = load_scenario(name).system
     n = system.n_quads
     plant = CableSuspendedPayloadPlant(system, mass_change=MassChangeParams(time=1.0, mass_factor=1.4,

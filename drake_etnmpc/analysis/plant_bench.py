@@ -23,7 +23,7 @@ Cases:
 Settings: ``rk3_1e-4`` / ``rk3_1e-3`` (error-controlled RK3, max step
 0.05 s), ``rk2_fixed_256`` / ``rk2_fixed_512`` (fixed-step RK2, 1/256 s and
 1/512 s). Witness isolation window 1e-5 s in every case (see
-:func:`~drake_etnmpc.plant.cable_plant.configure_simulator`).
+:func:`~drake_etnmpc.plant.simulator.configure_simulator`).
 """
 from __future__ import annotations
 
@@ -33,14 +33,9 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_etnmpc.plant.cable_plant import (
-    CableSuspendedPayloadPlant,
-    cable_geometry,
-    configure_simulator,
-    hover_commands,
-    hover_state,
-    solve_lcp,
-)
+from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
+from drake_etnmpc.plant.geometry import cable_geometry, hover_commands, hover_state, solve_lcp
+from drake_etnmpc.plant.simulator import configure_simulator
 from drake_etnmpc.config.params import polygon_attachments, SystemParams
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 

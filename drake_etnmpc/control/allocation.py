@@ -17,8 +17,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from drake_etnmpc.core.rotations import hat, quat_to_rot
 from drake_etnmpc.config.params import NmpcParams, SystemParams
+from drake_etnmpc.core.compiled import compile_kernel
+from drake_etnmpc.core.rotations import hat, quat_to_rot
+from drake_etnmpc.core.state import Q_SLICE, RIGID_BODY_STATE_SIZE, WRENCH_SIZE
 
 __all__ = [
     "AllocationMatrices",
@@ -117,9 +119,8 @@ class TensionAllocator(LeafSystem):
 
     with ``m_i = (P⁺ w + N_p λ)_i`` and ``ĉ_i`` the direction of the minimum-norm force
     (the payload's up axis when that force is tiny). It is solved by Clarabel through
-    ``MathematicalProgram``: ≈ 0.2 ms for N = 4, only on the steps that need it. (An OSQP
-    QP with the ball replaced by an inscribed 26-face polytope was tried first: 0.35 ms
-    and, being conservative, it missed 1 in 42 feasible test cases; the cone missed none.)
+    ``MathematicalProgram``: ≈ 0.2 ms for N = 4, only on the steps that need it (an
+    inscribed polytope and OSQP was slower and missed feasible cases: ``docs/tuning.md``).
     The lower bound is the only approximation: a wrench that only the exact nonconvex
     problem could meet is reported infeasible and the minimum-norm forces are used.
     ``stats["qp_solves"]`` and ``stats["qp_infeasible"]`` count both cases (diagnostics,
@@ -191,9 +192,8 @@ class TensionAllocator(LeafSystem):
     Args:
         system: the team's physical parameters.
         nmpc: NMPC parameters; ``tension_min`` and ``tension_max`` (N) bound the default λ.
-        compiled: evaluate the allocation compiled with numba (:func:`_allocation_core`,
-            1.2 µs for N = 4 against 128 µs for the same source in Python; with the
-            inputs read, 7.8 µs a context); False: Python.
+        compiled: evaluate the allocation compiled (:func:`_allocation_core`, about a
+            hundred times faster than its source in Python); False: Python.
     """
 
     def __init__(self, system: SystemParams, nmpc: NmpcParams, *, compiled: bool = True):
@@ -211,25 +211,25 @@ class TensionAllocator(LeafSystem):
         self._tmin = float(nmpc.tension_min)
         self._tmax = float(nmpc.tension_max)
         self.stats = {"qp_solves": 0, "qp_infeasible": 0}
-        # The kernel's fixed arguments (after the inputs and λ), and the kernel: compiled with
-        # numba (loaded from its cache, or compiled, here rather than in the first step), or
-        # the same source in Python.
+        # The kernel's fixed arguments (after the inputs and λ), and the kernel: compiled
+        # (loaded from its cache, or compiled, here rather than in the first step), or the
+        # same source in Python.
         self._core_params = (self._mats.P_pinv.copy(), self._null.copy(), self._r.copy(), self._JL.copy(),
                              self._JL_inv.copy(), 1.0 / self._mL, self._tmin, self._tmax)
         self._zero_lambda = np.zeros(self._nl)
         self._core = _allocation_core
-        if compiled and _allocation_core_compiled is not None:
+        if compiled:
             self._core = _allocation_core_compiled
-            x0 = np.zeros(13)
-            x0[3] = 1.0
+            x0 = np.zeros(RIGID_BODY_STATE_SIZE)
+            x0[Q_SLICE.start] = 1.0
             self._core(np.r_[0.0, 0.0, 1.0, 0.0, 0.0, 0.0], x0, self._zero_lambda, True, np.tile(x0, (n, 1)),
                        *self._core_params, np.zeros((n, CABLE_COMMAND_SIZE + 3)))
         self._setup_qp()
 
-        self._wrench = self.DeclareVectorInputPort("wrench", 6)
+        self._wrench = self.DeclareVectorInputPort("wrench", WRENCH_SIZE)
         self._lambda = self.DeclareVectorInputPort("lambda", self._nl)
-        self._payload = self.DeclareVectorInputPort("payload_state", 13)
-        self._quads = [self.DeclareVectorInputPort(f"quad_{i}_state", 13) for i in range(n)]
+        self._payload = self.DeclareVectorInputPort("payload_state", RIGID_BODY_STATE_SIZE)
+        self._quads = [self.DeclareVectorInputPort(f"quad_{i}_state", RIGID_BODY_STATE_SIZE) for i in range(n)]
 
         self._cache = self.DeclareCacheEntry(
             "allocation",
@@ -319,7 +319,7 @@ class TensionAllocator(LeafSystem):
             return
         if not self._core(w, x, self._zero_lambda, False, quads, *self._core_params, out):
             # Minimum-norm forces outside the tension bounds: the default λ (class docstring).
-            R = quat_to_rot(x[3:7])
+            R = quat_to_rot(x[Q_SLICE])
             lam = self.default_lambda(np.concatenate([R.T @ w[:3], w[3:6]]), R[2])
             self._core(w, x, lam, True, quads, *self._core_params, out)
 
@@ -344,9 +344,8 @@ def _allocation_core(w, x, lam, use_lam, quads, P_pinv, null, r, JL, JLinv, inv_
     Returns:
         True when ``out`` holds the rows ``[cable command (15), μ_des (3)]`` of every cable.
 
-    Written with scalar loops: compiled by numba it costs 1.2 µs for N = 4 (the former
-    hand-written float code, which it replaces, ≈ 20 µs; a batched-numpy form ≈ 70 µs, all
-    call overhead); the same source runs in Python (128 µs) when numba is missing.
+    Scalar loops, compiled (:mod:`drake_etnmpc.core.compiled`) for the allocator's hot path;
+    the same source run as Python is its reference (``compiled=False``).
     """
     n = r.shape[0]
     F0, F1, F2, M0, M1, M2 = w[0], w[1], w[2], w[3], w[4], w[5]
@@ -450,12 +449,7 @@ def _allocation_core(w, x, lam, use_lam, quads, P_pinv, null, r, JL, JLinv, inv_
     return True
 
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a declared dependency; without it the same source runs in Python
-    _allocation_core_compiled = None
-else:
-    _allocation_core_compiled = njit(cache=True)(_allocation_core)
+_allocation_core_compiled = compile_kernel(_allocation_core)
 
 
 # --------------------------------------------------------------------------- CableCommandHold

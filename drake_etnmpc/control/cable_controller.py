@@ -40,13 +40,12 @@ from math import sqrt
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE
 from drake_etnmpc.config.params import ControllerParams, SystemParams
+from drake_etnmpc.control.allocation import CABLE_COMMAND_SIZE
+from drake_etnmpc.core.compiled import compile_kernel
+from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["QuadrotorCableController", "COMMAND_SIZE"]
-
-#: Size of the ``command`` output ``[f, Mx, My, Mz]``.
-COMMAND_SIZE = 4
+__all__ = ["QuadrotorCableController"]
 
 
 class QuadrotorCableController(LeafSystem):
@@ -122,16 +121,17 @@ class QuadrotorCableController(LeafSystem):
         # The 256 Hz update runs the law compiled (numba; the same source as control()),
         # compiled or loaded from numba's cache here, not in the first update.
         self._command_fn = _command
-        if compiled and _command_compiled is not None:
+        if compiled:
             self._command_fn = _command_compiled
-            self._command_fn(np.eye(1, CABLE_COMMAND_SIZE, 5)[0], np.eye(1, 13, 3)[0] + np.eye(1, 13, 2)[0],
-                             np.eye(1, 13, 3)[0], *self._law_params)
+            level = np.eye(1, RIGID_BODY_STATE_SIZE, 3)[0]
+            self._command_fn(np.eye(1, CABLE_COMMAND_SIZE, 5)[0], level + np.eye(1, RIGID_BODY_STATE_SIZE, 2)[0], level,
+                             *self._law_params)
         self.period = 1.0 / float(controller.rate_hz)
         self.hover_command = np.array([self._m * self._g + system.hover_tensions()[index], 0.0, 0.0, 0.0])
 
         self._cable = self.DeclareVectorInputPort("cable_command", CABLE_COMMAND_SIZE)
-        self._quad = self.DeclareVectorInputPort("quad_state", 13)
-        self._payload = self.DeclareVectorInputPort("payload_state", 13)
+        self._quad = self.DeclareVectorInputPort("quad_state", RIGID_BODY_STATE_SIZE)
+        self._payload = self.DeclareVectorInputPort("payload_state", RIGID_BODY_STATE_SIZE)
         self._state = self.DeclareDiscreteState(BasicVector(self.hover_command.copy()))
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self._command = self.DeclareStateOutputPort("command", self._state)
@@ -270,14 +270,10 @@ def _command(c, qs, ps, m, ml, r, Jt, kRt, kWt, kx, kw):
     return np.array(_law_core(c, qs, ps, m, ml, r, Jt, kRt, kWt, kx, kw)[0])
 
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a declared dependency
-    _command_compiled = None
-else:
-    _law_core_compiled = njit(cache=True)(_law_core)
+_law_core_compiled = compile_kernel(_law_core)
 
-    @njit(cache=True)
-    def _command_compiled(c, qs, ps, m, ml, r, Jt, kRt, kWt, kx, kw):
-        """The command (4) of :func:`_law_core`, compiled."""
-        return np.array(_law_core_compiled(c, qs, ps, m, ml, r, Jt, kRt, kWt, kx, kw)[0])
+
+@compile_kernel
+def _command_compiled(c, qs, ps, m, ml, r, Jt, kRt, kWt, kx, kw):
+    """The command (4) of :func:`_law_core`, compiled."""
+    return np.array(_law_core_compiled(c, qs, ps, m, ml, r, Jt, kRt, kWt, kx, kw)[0])

@@ -1,39 +1,14 @@
-"""Plants: the cable-suspended payload team and the payload-alone wrench model.
+"""The cable-suspended payload plant: N quadrotors carrying one rigid payload (DESIGN.md section 2).
 
-Two Drake ``LeafSystem`` s (DESIGN.md section 2):
-
-* :class:`CableSuspendedPayloadPlant` -- N quadrotors carrying one rigid
-  payload through N massless inextensible cables that pull but never push.
-  Cable tensions are constraint forces, solved from a small linear
-  complementarity problem (LCP) at every derivative evaluation; a slack cable
-  that becomes taut jerks (an inelastic impulse, a witness function plus an
-  unrestricted update).
-* :class:`PayloadWrenchPlant` -- the payload alone as a rigid body driven by a
-  wrench ``[F world, M body]`` plus gravity; the NMPC's own prediction model,
-  useful to test the NMPC loop quickly.
-
-State layout of a rigid body (DESIGN.md section 1): ``[p(3), q(4) wxyz,
-v(3) world, Ω(3) body]``; of the team ``[payload, quad_0, ..., quad_{N-1}]``.
-Use :data:`P_SLICE` ... :data:`W_SLICE`, :func:`body_slice` and
-:func:`split_state` rather than literal indices.
-
-Helpers others use: :func:`hover_commands`, :func:`hover_state`,
-:func:`cable_geometry`, :func:`solve_lcp`, :func:`team_momentum`,
-:func:`team_energy`, :func:`configure_simulator`.
-
-Simulator settings (measured with ``drake_etnmpc/plant_bench.py``, N = 4,
-plant alone, 2-core machine): open loop, error-controlled RK3 at accuracy
-1e-4 runs a swinging payload at ~60x real time with cable length errors
-~2e-6 m. With 256 Hz discrete controllers the simulator stops every
-1/256 s anyway; fixed-step RK2 at h = 1/256 s (2 derivatives per period)
-gave ~16x real time and 8e-7 m, error-controlled RK3 ~11x and 7e-9 m.
-Recommended for closed loop: ``configure_simulator(sim,
-integrator="runge_kutta2", fixed_step=1/256)``. Every cable event costs
-~25 integrator steps (witness isolation), ~10-15 ms of wall time.
+Cable tensions are constraint forces, solved from a small linear complementarity problem
+(LCP, :func:`~drake_etnmpc.plant.geometry.solve_lcp`) at every derivative evaluation; a slack
+cable that becomes taut jerks (an inelastic impulse: a witness function and an unrestricted
+update). State layout: :mod:`drake_etnmpc.core.state`. Simulator settings:
+:func:`~drake_etnmpc.plant.simulator.configure_simulator`.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -45,313 +20,17 @@ from pydrake.systems.framework import (
     WitnessFunctionDirection,
 )
 
-from drake_etnmpc.core.state import (
-    P_SLICE,
-    PAYLOAD_SLICE,
-    Q_SLICE,
-    RIGID_BODY_STATE_SIZE,
-    V_SLICE,
-    W_SLICE,
-    body_slice,
-    plant_state_size,
-    quad_slice,
-    split_state,
-)
-from drake_etnmpc.plant import kernel as plant_kernel
-from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_to_rot
 from drake_etnmpc.config.params import SystemParams
+from drake_etnmpc.core.rotations import hat
+from drake_etnmpc.core.state import Q_SLICE, QUAD_COMMAND_SIZE, RIGID_BODY_STATE_SIZE, WRENCH_SIZE, plant_state_size
+from drake_etnmpc.plant import kernel
+from drake_etnmpc.plant.batched import HAT, cross_rows, einsum, quat_rates, rotations
+from drake_etnmpc.plant.geometry import cable_geometry, hover_commands, hover_state, solve_lcp
 
 if TYPE_CHECKING:
     from drake_etnmpc.config.params import MassChangeParams
 
-__all__ = [
-    "RIGID_BODY_STATE_SIZE",
-    "P_SLICE",
-    "Q_SLICE",
-    "V_SLICE",
-    "W_SLICE",
-    "PAYLOAD_SLICE",
-    "body_slice",
-    "quad_slice",
-    "split_state",
-    "plant_state_size",
-    "CableGeometry",
-    "cable_geometry",
-    "solve_lcp",
-    "team_momentum",
-    "team_energy",
-    "hover_commands",
-    "hover_state",
-    "configure_simulator",
-    "CableSuspendedPayloadPlant",
-    "PayloadWrenchPlant",
-]
-
-# ----------------------------------------------------------------- constant tensors
-# The plant's derivative is dominated by the count of small numpy calls
-# (DESIGN.md section 6), so its rotations, quaternion rates and cross products
-# are single matrix products with these constant tensors. They are built from,
-# and tested against, the helpers in rotations.py.
-
-
-try:  # np.einsum without optimize calls exactly this; skipping its Python wrapper saves ~0.3 µs a call
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - other numpy layouts
-    _einsum = np.einsum
-
-
-def _levi_civita() -> np.ndarray:
-    eps = np.zeros((3, 3, 3))
-    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-        eps[i, j, k] = 1.0
-        eps[i, k, j] = -1.0
-    return eps
-
-
-_EPS = _levi_civita()
-#: ``(a_i b_j)`` flattened (9) @ _CROSS = a × b.
-_CROSS = _EPS.reshape(9, 3)
-#: a (3) @ _HAT = hat(a) flattened row-major (9).
-_HAT = _EPS.transpose(1, 0, 2).reshape(3, 9)
-
-
-def _homogeneous_rot(q: np.ndarray) -> np.ndarray:
-    # (w² − v·v) I + 2 v vᵀ + 2 w hat(v): equals quat_to_rot(q) for unit q.
-    w, v = q[0], q[1:]
-    return (w * w - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) + 2.0 * w * hat(v)
-
-
-def _quadratic_form(fn, n_in: int) -> np.ndarray:
-    # Symmetric C (n_in*n_in, n_out) with fn(q) = (q_a q_b) flattened @ C, by polarisation.
-    eye = np.eye(n_in)
-    out = np.zeros((n_in, n_in, fn(eye[0]).size))
-    for a in range(n_in):
-        for b in range(n_in):
-            out[a, b] = 0.5 * (fn(eye[a] + eye[b]) - fn(eye[a]) - fn(eye[b])).ravel()
-    return out.reshape(n_in * n_in, -1)
-
-
-#: (q_a q_b) flattened (16) @ _QROT = R(q) flattened (9), for unit q.
-_QROT = _quadratic_form(_homogeneous_rot, 4)
-#: (q_a Ω_c) flattened (12) @ _QDOT = ½ q ⊗ [0, Ω] (bilinear).
-_QDOT = np.stack([quat_derivative(np.eye(4)[a], np.eye(3)[c]) for a in range(4) for c in range(3)])
-
-
-def _rotations(qn: np.ndarray) -> np.ndarray:
-    """Rotation matrices (k, 3, 3) of unit quaternions (k, 4); same as quat_to_rot."""
-    return ((qn[:, :, None] * qn[:, None, :]).reshape(-1, 16) @ _QROT).reshape(-1, 3, 3)
-
-
-def _quat_rates(qn: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``½ q ⊗ [0, Ω]`` for (k, 4) and (k, 3); same as quat_derivative."""
-    return (qn[:, :, None] * w[:, None, :]).reshape(-1, 12) @ _QDOT
-
-
-def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise ``a × b`` of (k, 3) arrays; same as rotations.cross."""
-    return (a[:, :, None] * b[:, None, :]).reshape(-1, 9) @ _CROSS
-
-
-# --------------------------------------------------------------------------- cables
-
-
-class CableGeometry(NamedTuple):
-    """Cable kinematics of one team state (world frame, SI units).
-
-    Attributes:
-        R_L: (3, 3) payload attitude.
-        r_world: (N, 3) lever arms ``R_L r_i`` (m).
-        a: (N, 3) attachment points ``a_i = x_L + R_L r_i`` (m).
-        d: (N, 3) ``d_i = x_i − a_i`` (m).
-        n: (N, 3) unit ``n_i = d_i/|d_i|`` (attachment up to quadrotor).
-        length: (N,) ``|d_i|`` (m).
-        a_dot: (N, 3) attachment point velocities (m/s).
-        d_dot: (N, 3) ``ḋ_i`` (m/s).
-        stretch_rate: (N,) ``d|d_i|/dt = n_iᵀ ḋ_i`` (m/s).
-        length_error: (N,) ``|d_i| − l_i`` (m); > 0 over-stretched, < 0 slack.
-    """
-
-    R_L: np.ndarray
-    r_world: np.ndarray
-    a: np.ndarray
-    d: np.ndarray
-    n: np.ndarray
-    length: np.ndarray
-    a_dot: np.ndarray
-    d_dot: np.ndarray
-    stretch_rate: np.ndarray
-    length_error: np.ndarray
-
-
-def cable_geometry(system: SystemParams, x: np.ndarray) -> CableGeometry:
-    """Attachment points, cable vectors, directions, lengths and stretch rates.
-
-    Args:
-        system: the team's parameters (attachments ``r_i``, lengths ``l_i``).
-        x: team state ``[payload, quad_0, ...]`` (13 (1 + N)).
-
-    Returns:
-        A :class:`CableGeometry`.
-    """
-    pay, quads = split_state(np.asarray(x, dtype=float))
-    R_L = quat_to_rot(pay[Q_SLICE])
-    r_w = system.attachments @ R_L.T
-    a = pay[P_SLICE] + r_w
-    d = quads[:, P_SLICE] - a
-    length = np.sqrt(np.einsum("ij,ij->i", d, d))
-    n = d / length[:, None]
-    a_dot = pay[V_SLICE] + cross(R_L @ pay[W_SLICE], r_w)
-    d_dot = quads[:, V_SLICE] - a_dot
-    s_dot = np.einsum("ij,ij->i", n, d_dot)
-    return CableGeometry(R_L, r_w, a, d, n, length, a_dot, d_dot, s_dot, length - system.cable_lengths)
-
-
-def solve_lcp(G: np.ndarray, b: np.ndarray, *, max_pivots: int | None = None) -> np.ndarray:
-    """Exact solution of the LCP ``t ≥ 0, w = G t − b ≥ 0, tᵀ w = 0``.
-
-    ``G`` must be a P-matrix (here symmetric positive definite), for which the
-    LCP has exactly one solution. Fast path: the unconstrained solve
-    ``G t = b``; when every entry is non-negative that is the answer (the
-    common case of all cables pulling). Otherwise Murty's least-index
-    principal pivoting method, started from the positive set of the fast
-    path; it terminates finitely for every P-matrix and each pivot costs one
-    small dense solve. A pivot count above ``max_pivots`` (default ``4 + 2^N``
-    capped at 1000) raises ``RuntimeError`` (not seen in practice).
-
-    Measured against pydrake's ``MobyLcpSolver`` (through a
-    ``MathematicalProgram``; the Lemke entry point is not bound in pydrake
-    1.51): all tensions positive, 5-7 µs here against 17-50 µs; about half
-    the cables slack, 24-42 µs against 11-30 µs. The all-taut case is the
-    common one in a derivative evaluation, so this solver is used.
-
-    Args:
-        G: (k, k) symmetric positive definite.
-        b: (k,).
-
-    Returns:
-        t (k,), with exact zeros where the complementary ``w_i > 0``.
-    """
-    t = np.linalg.solve(G, b)
-    if t.min() >= 0.0:
-        return t
-    k = b.shape[0]
-    tol = 1e-12 * (np.abs(b).max() + 1e-300)
-    active = t > 0.0
-    limit = max_pivots if max_pivots is not None else min(1000, 4 + 2**k)
-    for _ in range(limit):
-        t = np.zeros(k)
-        if active.any():
-            t[active] = np.linalg.solve(G[np.ix_(active, active)], b[active])
-        w = G @ t - b
-        bad = np.flatnonzero((active & (t < -tol)) | (~active & (w < -tol)))
-        if bad.size == 0:
-            t[~active] = 0.0
-            return np.maximum(t, 0.0)
-        j = bad[0]
-        active[j] = not active[j]
-    raise RuntimeError(f"solve_lcp: no solution after {limit} pivots (G not a P-matrix?)")
-
-
-def team_momentum(system: SystemParams, x: np.ndarray) -> np.ndarray:
-    """Total linear momentum (3,) of payload and quadrotors (kg m/s)."""
-    pay, quads = split_state(np.asarray(x, dtype=float))
-    return system.payload_mass * pay[V_SLICE] + system.quad_mass * quads[:, V_SLICE].sum(axis=0)
-
-
-def team_energy(system: SystemParams, x: np.ndarray) -> float:
-    """Kinetic plus gravitational potential energy of the team (J)."""
-    pay, quads = split_state(np.asarray(x, dtype=float))
-    g = system.gravity
-    vL, wL = pay[V_SLICE], pay[W_SLICE]
-    Vq, Wq = quads[:, V_SLICE], quads[:, W_SLICE]
-    kin = 0.5 * system.payload_mass * vL @ vL + 0.5 * wL @ system.payload_inertia @ wL
-    kin += 0.5 * system.quad_mass * np.sum(Vq * Vq) + 0.5 * np.einsum("ij,jk,ik->", Wq, system.quad_inertia, Wq)
-    pot = g * (system.payload_mass * pay[2] + system.quad_mass * quads[:, 2].sum())
-    return float(kin + pot)
-
-
-def hover_commands(system: SystemParams) -> np.ndarray:
-    """Exact hover commands of the team, (N, 4) rows ``[f_i, 0, 0, 0]``.
-
-    ``f_i = m_i g + t_i`` with ``t_i = system.hover_tensions()``: with level
-    quadrotors, vertical cables and a level payload at rest this is an
-    equilibrium of :class:`CableSuspendedPayloadPlant`.
-
-    Args:
-        system: the team's physical parameters.
-
-    Returns:
-        (N, 4) commands, thrust in N and body moments in N m.
-    """
-    out = np.zeros((system.n_quads, 4))
-    out[:, 0] = system.quad_mass * system.gravity + system.hover_tensions()
-    return out
-
-
-def hover_state(system: SystemParams, position=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Team state at rest: payload level at ``position``, cables vertical, taut.
-
-    Quadrotors level at ``a_i + l_i e3``. With :func:`hover_commands` this is
-    an equilibrium of :class:`CableSuspendedPayloadPlant`.
-    """
-    n = system.n_quads
-    x = np.zeros(plant_state_size(n))
-    pay, quads = split_state(x)
-    pay[P_SLICE] = position
-    pay[3] = 1.0
-    quads[:, P_SLICE] = np.asarray(position, dtype=float) + system.attachments
-    quads[:, 2] += system.cable_lengths
-    quads[:, 3] = 1.0
-    return x
-
-
-def configure_simulator(simulator, *, accuracy: float = 1e-4, fixed_step: float | None = None,
-                        integrator: str = "runge_kutta3", isolation_window: float = 1e-5,
-                        max_step: float = 0.05):
-    """Apply integrator settings suited to the cable plant; returns the integrator.
-
-    Drake uses two accuracies for different things:
-
-    * the integrator's target accuracy (``accuracy``; error-controlled
-      schemes only);
-    * the context's accuracy, which drake 1.51 uses only for witness
-      isolation: a cable event is located to within ``0.01 a`` seconds
-      (error-controlled) or ``0.01 a h`` (fixed step h), with ``a`` the
-      context accuracy. This function sets ``a`` so that the window is
-      ``isolation_window`` (default 1e-5 s: a cable overshoots its length by
-      at most ``ṡ × 1e-5 s`` before its jerk, 2e-5 m at 2 m/s; smaller
-      windows cost more steps per event). Without a context accuracy Drake
-      throws at the first slack-to-taut event (error-controlled) or applies
-      it at the end of the step (fixed step).
-
-    Args:
-        simulator: a ``Simulator`` whose root context holds the plant.
-        accuracy: integrator target accuracy (error-controlled only).
-        fixed_step: when given, fixed-step integration with this step (s).
-        integrator: a ``ResetIntegratorFromFlags`` scheme name
-            (``runge_kutta2``, ``runge_kutta3``, ``runge_kutta5``, ...).
-        isolation_window: witness isolation window (s), see above.
-        max_step: largest step (s) of error-controlled integration; 0.05 s
-            keeps ``ω h ≤ 1`` for the Baumgarte modes (an exact equilibrium
-            gives the error control nothing to react to).
-
-    Returns:
-        The simulator's integrator.
-    """
-    from pydrake.systems.analysis import ResetIntegratorFromFlags
-
-    h = fixed_step if fixed_step is not None else max_step
-    context_accuracy = isolation_window / (0.01 * (fixed_step if fixed_step is not None else 1.0))
-    simulator.get_mutable_context().SetAccuracy(context_accuracy)
-    integ = ResetIntegratorFromFlags(simulator, integrator, h)
-    if fixed_step is not None:
-        integ.set_fixed_step_mode(True)
-        return integ
-    try:
-        integ.set_target_accuracy(accuracy)
-    except RuntimeError:
-        raise ValueError(f"configure_simulator: {integrator} has no error control; give fixed_step") from None
-    return integ
+__all__ = ["CableSuspendedPayloadPlant"]
 
 
 class CableSuspendedPayloadPlant(LeafSystem):
@@ -396,9 +75,11 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     The flags are set from the state by an initialisation event (taut when
     ``|d_i| − l_i ≥ −slack_tolerance``), which also applies the jerk so that
-    the initial velocities stretch no taut cable; set the continuous state
-    before ``Simulator.Initialize()``. Witness isolation needs
-    ``context.SetAccuracy(...)``; :func:`configure_simulator` sets it.
+    the initial velocities stretch no taut cable; it runs in
+    ``Simulator.Initialize()``, from the default state (``initial_state``) or from
+    one set before. Witness isolation needs ``context.SetAccuracy(...)`` unless
+    the integrator runs in fixed-step mode; :func:`~drake_etnmpc.plant.simulator.configure_simulator`
+    sets it.
 
     Quaternions: normalised inside the derivative, plus a term
     ``−k (|q|² − 1) q`` (k = 1 /s) that pulls the state's norm back to one;
@@ -408,13 +89,13 @@ class CableSuspendedPayloadPlant(LeafSystem):
     ``ζ = 1`` (critically damped; fast against the 3-6 rad/s pendulum modes,
     the eigenvalues −ω of the stabilised constraint stay well inside the
     stability region of RK2/RK3 up to steps of 0.05 s); slack tolerance
-    ``1e-5 m``.
+    ``1e-5 m``; ``initial_state`` (13 (1 + N)), the default continuous state, so that a
+    diagram's default context starts the run (default: hover at the origin).
 
     Speed: with every cable taut and pulling (the common case) the derivative is
     :func:`~drake_etnmpc.plant.kernel.taut_dynamics`, the same equations compiled
-    with numba (≈ 4 µs a call against ≈ 95 µs for the numpy code at N = 4; the 15 s
-    geometric closed loop went from 8.7× to about 14× real time); anything else
-    takes the numpy code, which stays the reference. ``compiled=False``: numpy only.
+    (about 20 times faster at N = 4); anything else takes the numpy code, which
+    stays the reference. ``compiled=False``: numpy only.
 
     .. pydrake_system::
 
@@ -444,7 +125,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
             ``[quad_0 (4), quad_1 (4), ...]``.
 
     State: continuous ``[payload (13), quad_0 (13), ..., quad_{N-1} (13)]``
-    (default :func:`hover_state` at the origin); discrete ``[taut flags (N),
+    (default ``initial_state``, else :func:`~drake_etnmpc.plant.geometry.hover_state`
+    at the origin); discrete ``[taut flags (N),
     slack-to-taut event count, taut-to-slack event count]`` (read with
     :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
 
@@ -468,7 +150,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     def __init__(self, system: SystemParams, *, baumgarte_omega: float = 20.0, baumgarte_zeta: float = 1.0,
                  slack_tolerance: float = 1e-5, mass_change: "MassChangeParams | None" = None,
-                 compiled: bool = True):
+                 compiled: bool = True, initial_state: np.ndarray | None = None):
         super().__init__()
         self.system = system
         n = system.n_quads
@@ -504,23 +186,26 @@ class CableSuspendedPayloadPlant(LeafSystem):
         self._kp = float(baumgarte_omega) ** 2
         self._kd = 2.0 * float(baumgarte_zeta) * float(baumgarte_omega)
         self.slack_tolerance = float(slack_tolerance)
-        self._zero6 = np.zeros(6)
-        # The compiled fast path of the derivative (plant_kernel; all cables pulling), compiled
-        # or loaded from numba's cache here, not inside the first simulation step.
+        self._zero6 = np.zeros(WRENCH_SIZE)
+        # The compiled fast path of the derivative (all cables pulling), compiled or loaded
+        # from numba's cache here, not inside the first simulation step.
         self._kernel = None
-        if compiled and plant_kernel.AVAILABLE:
-            self._kernel = plant_kernel.taut_dynamics
-            # Its arguments after the payload set (see plant_kernel.taut_dynamics).
+        if compiled:
+            self._kernel = kernel.taut_dynamics
+            # Its arguments after the payload set (see kernel.taut_dynamics).
             self._kernel_params = (self._r, self._l, self._g_vec, self._mq, self._f_min, self._f_max, self._kd,
                                    self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
 
-        self.DeclareContinuousState(BasicVector(hover_state(system)))
+        x0 = hover_state(system) if initial_state is None else np.array(initial_state, dtype=float)
+        if x0.shape != (plant_state_size(n),):
+            raise ValueError(f"initial_state has shape {x0.shape}: the team's state has {plant_state_size(n)} entries")
+        self.DeclareContinuousState(BasicVector(x0))
         self.DeclareDiscreteState(np.concatenate((np.ones(n), np.zeros(2))))
 
-        self.command_ports = [self.DeclareVectorInputPort(f"quad_{i}_command", 4) for i in range(n)]
-        self.disturbance_port = self.DeclareVectorInputPort("payload_disturbance", 6)
+        self.command_ports = [self.DeclareVectorInputPort(f"quad_{i}_command", QUAD_COMMAND_SIZE) for i in range(n)]
+        self.disturbance_port = self.DeclareVectorInputPort("payload_disturbance", WRENCH_SIZE)
 
         xc = {self.xc_ticket()}
         # Cached per context (continuous state only): every body's state with a
@@ -542,7 +227,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         ]
         self.cable_tensions_port = self.DeclareVectorOutputPort("cable_tensions", n, self.CalcCableTensions)
         self.applied_commands_port = self.DeclareVectorOutputPort(
-            "applied_commands", 4 * n, self.CalcAppliedCommands,
+            "applied_commands", QUAD_COMMAND_SIZE * n, self.CalcAppliedCommands,
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
         # Cached per context: the full dynamics (derivatives, tensions, thrusts),
@@ -670,9 +355,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
         mL, J_all, Jinv_all, Minv6 = self._payload_sets[phase]
         S = x.reshape(-1, RIGID_BODY_STATE_SIZE)
         quats = S[:, 3:7]
-        nq2 = _einsum("ij,ij->i", quats, quats)
+        nq2 = einsum("ij,ij->i", quats, quats)
         qn = quats / np.sqrt(nq2)[:, None]
-        R = _rotations(qn)
+        R = rotations(qn)
         RL = R[0]
         V = S[:, 7:10]
         W = S[:, 10:13]
@@ -680,18 +365,18 @@ class CableSuspendedPayloadPlant(LeafSystem):
         M = np.empty_like(W)
         M[0] = wrench[3:]
         M[1:] = U[:, 1:]
-        alpha0 = _einsum("kij,kj->ki", Jinv_all, M - _cross_rows(W, _einsum("kij,kj->ki", J_all, W)))
+        alpha0 = einsum("kij,kj->ki", Jinv_all, M - cross_rows(W, einsum("kij,kj->ki", J_all, W)))
         # hat(ω_L) and hat(α_L,free) in world coordinates.
-        H = (np.array((W[0], alpha0[0])) @ RL.T) @ _HAT
+        H = (np.array((W[0], alpha0[0])) @ RL.T) @ HAT
         Oh = H[0].reshape(3, 3)
         Ah = H[1].reshape(3, 3)
         # Cable kinematics (as in cable_geometry).
         rW = self._r @ RL.T
         d = S[1:, 0:3] - S[0, 0:3] - rW
-        dist = np.sqrt(_einsum("ij,ij->i", d, d))
+        dist = np.sqrt(einsum("ij,ij->i", d, d))
         n = d / dist[:, None]
         ddot = V[1:] - V[0] - rW @ Oh.T
-        sdot = _einsum("ij,ij->i", n, ddot)
+        sdot = einsum("ij,ij->i", n, ddot)
         err = dist - self._l
         # Free linear accelerations: payload, quadrotors, attachment points.
         f = np.minimum(np.maximum(U[:, 0], self._f_min), self._f_max)
@@ -699,9 +384,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
         aq0 = (f / self._mq)[:, None] * R[1:, :, 2] + self._g_vec
         acc_a0 = aL0 + rW @ (Ah + Oh @ Oh).T
         # Tension LCP on the taut cables: G t − b ≥ 0 with b making ë + kd ė + kp e = 0.
-        b = (_einsum("ij,ij->i", n, aq0 - acc_a0)
-             + (_einsum("ij,ij->i", ddot, ddot) - sdot * sdot) / dist + self._kd * sdot + self._kp * err)
-        Jc = np.concatenate((n, _einsum("nij,nj->ni", self._hat_r, n @ RL)), axis=1)  # rows [n_i, ρ_i]
+        b = (einsum("ij,ij->i", n, aq0 - acc_a0)
+             + (einsum("ij,ij->i", ddot, ddot) - sdot * sdot) / dist + self._kd * sdot + self._kp * err)
+        Jc = np.concatenate((n, einsum("nij,nj->ni", self._hat_r, n @ RL)), axis=1)  # rows [n_i, ρ_i]
         JM = Jc @ Minv6
         G = JM @ Jc.T + self._G_diag
         taut = (flags & (err >= -self.TAUT_BAND)) | (err > self.MISSED_EVENT_STRETCH)
@@ -714,7 +399,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         gen = t @ JM  # [payload linear acc. (world), angular acc. (body)] from the cables
         xdot = np.empty_like(S)
         xdot[:, 0:3] = V
-        xdot[:, 3:7] = _quat_rates(qn, W) - (self.QUAT_NORM_GAIN * (nq2 - 1.0))[:, None] * qn
+        xdot[:, 3:7] = quat_rates(qn, W) - (self.QUAT_NORM_GAIN * (nq2 - 1.0))[:, None] * qn
         xdot[0, 7:10] = aL0 + gen[:3]
         xdot[1:, 7:10] = aq0 - (t / self._mq)[:, None] * n
         xdot[0, 10:13] = alpha0[0] + gen[3:]
@@ -724,14 +409,14 @@ class CableSuspendedPayloadPlant(LeafSystem):
     def _length_errors(self, x: np.ndarray) -> np.ndarray:
         if self._kernel is not None:
             out = np.empty(self._n)
-            plant_kernel.length_errors(np.ascontiguousarray(x, dtype=float), self._r, self._l, out)
+            kernel.length_errors(np.ascontiguousarray(x, dtype=float), self._r, self._l, out)
             return out
         return self._length_errors_numpy(x)
 
     def _length_errors_numpy(self, x: np.ndarray) -> np.ndarray:
-        RL = _rotations(x[None, Q_SLICE] / np.sqrt(x[Q_SLICE] @ x[Q_SLICE]))[0]
+        RL = rotations(x[None, Q_SLICE] / np.sqrt(x[Q_SLICE] @ x[Q_SLICE]))[0]
         d = x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)[:, 0:3] - x[0:3] - self._r @ RL.T
-        return np.sqrt(_einsum("ij,ij->i", d, d)) - self._l
+        return np.sqrt(einsum("ij,ij->i", d, d)) - self._l
 
     # ------------------------------------------------------------------ taut <-> slack
 
@@ -803,71 +488,3 @@ class CableSuspendedPayloadPlant(LeafSystem):
         S[0, 10:13] += gen[3:]
         S[1:, 7:10][taut] -= (lam / self._mq)[:, None] * n
         return x
-
-
-class PayloadWrenchPlant(LeafSystem):
-    """The payload alone as a free rigid body driven by a wrench and gravity.
-
-    Dynamics (DESIGN.md section 2 with the cable forces replaced by the input)::
-
-        ṗ = v,  q̇ = ½ q ⊗ [0, Ω],  m v̇ = F − m g e3,  J Ω̇ = M − Ω × J Ω
-
-    The quaternion is normalised inside the derivative (``q / |q|`` is used
-    for ``q̇``) and a stabilising term ``−k (|q|² − 1) q`` with
-    ``k = 1 s⁻¹`` pulls the state's norm back to one, so integration error
-    does not accumulate in ``|q|``.
-
-    .. pydrake_system::
-
-        name: PayloadWrenchPlant
-        input_ports:
-        - wrench
-        output_ports:
-        - payload_state
-
-    Ports:
-        wrench (6): ``[Fx, Fy, Fz]`` world frame force (N), ``[Mx, My, Mz]``
-            body frame moment (N m) about the centre of mass. Zero when not
-            connected.
-        payload_state (13): ``[p (m), q wxyz, v world (m/s), Ω body (rad/s)]``.
-
-    Continuous state: the 13-vector above; default state at the origin, level,
-    at rest.
-    """
-
-    #: Gain (1/s) of the quaternion-norm stabilisation term.
-    QUAT_NORM_GAIN = 1.0
-
-    def __init__(self, system: SystemParams):
-        super().__init__()
-        self._mass = float(system.payload_mass)
-        self._J = np.asarray(system.payload_inertia, dtype=float).copy()
-        self._J_inv = np.linalg.inv(self._J)
-        self._gravity = np.array([0.0, 0.0, -float(system.gravity)])
-        x0 = np.zeros(RIGID_BODY_STATE_SIZE)
-        x0[3] = 1.0
-        self.DeclareContinuousState(BasicVector(x0))
-        self.wrench_port = self.DeclareVectorInputPort("wrench", 6)
-        self.state_port = self.DeclareVectorOutputPort(
-            "payload_state", RIGID_BODY_STATE_SIZE, self.CalcPayloadState,
-            prerequisites_of_calc={self.all_state_ticket()})
-
-    def CalcPayloadState(self, context, output):
-        output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
-
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        x = context.get_continuous_state_vector().CopyToVector()
-        if self.wrench_port.HasValue(context):
-            u = self.wrench_port.Eval(context)
-        else:
-            u = np.zeros(6)
-        q = x[Q_SLICE]
-        n2 = q @ q
-        qn = q / np.sqrt(n2)
-        w = x[W_SLICE]
-        xdot = np.empty(RIGID_BODY_STATE_SIZE)
-        xdot[P_SLICE] = x[V_SLICE]
-        xdot[Q_SLICE] = quat_derivative(qn, w) - self.QUAT_NORM_GAIN * (n2 - 1.0) * qn
-        xdot[V_SLICE] = u[:3] / self._mass + self._gravity
-        xdot[W_SLICE] = self._J_inv @ (u[3:] - cross(w, self._J @ w))
-        derivatives.get_mutable_vector().SetFromVector(xdot)

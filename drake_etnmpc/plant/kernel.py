@@ -1,10 +1,9 @@
 """Compiled fast path of the cable plant's derivative (numba), for the all-cables-pulling case.
 
 :meth:`~drake_etnmpc.plant.cable_plant.CableSuspendedPayloadPlant._dynamics` is a short sequence of
-batched numpy calls; at N = 4 it costs ≈ 95 µs a call. Nearly all of that is the
-overhead of ~75 small numpy calls, not arithmetic (DESIGN.md section 6), and the
-closed loop spends ~45 % of its time there. :func:`taut_dynamics` computes the
-same equations with loops, compiled by numba (≈ 3 µs a call here). It covers only
+batched numpy calls whose cost is their count, not arithmetic (DESIGN.md section 6).
+:func:`taut_dynamics` computes the same equations with scalar loops, compiled
+(:mod:`drake_etnmpc.core.compiled`; figures in ``docs/tuning.md``). It covers only
 the common case: every cable taut and every tension of the unconstrained solve
 ``G t = b`` non-negative (a Cholesky solve of the SPD ``G``). For anything else
 (a slack cable, a cable about to go slack, a negative tension) it returns False
@@ -24,24 +23,20 @@ velocity, ``r_i`` its attachment point, ``l_i`` the cable length)::
     Jc_i  = [n_i, r_i × R_Lᵀ n_i],  JM = Jc M6⁻¹,  G = JM Jcᵀ + I / m_q
     t     = G⁻¹ b,  [a_L,cables; α_L,cables] = JMᵀ t
 
-and the state derivative as in ``_dynamics``. Compiled on first use and cached on
-disk (``cache=True``); the plant calls it once when it is built, so no simulation
-pays the compilation.
+and the state derivative as in ``_dynamics``. :func:`length_errors` is the witness
+functions' cable length errors.
 """
 from __future__ import annotations
 
 import numpy as np
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a declared dependency; without it the numpy path runs
-    njit = None
+from drake_etnmpc.core.compiled import compile_inline, compile_kernel
+from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["AVAILABLE", "taut_dynamics", "length_errors"]
-
-AVAILABLE = njit is not None
+__all__ = ["taut_dynamics", "length_errors"]
 
 
+@compile_inline
 def _unit_rotation(q, qn, R):
     """Write the normalised quaternion ``q`` (4, wxyz) into ``qn`` and its rotation into ``R``
     (3, 3); return ``|q|²``. ``R = (w² − v·v) I + 2 v vᵀ + 2 w hat(v)`` of the unit quaternion,
@@ -64,14 +59,15 @@ def _unit_rotation(q, qn, R):
     return s2
 
 
-def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, fmax, kd, kp,
+@compile_kernel
+def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, fmax, kd, kp,
                    quat_gain, taut_band, flags, xdot, tension, thrust):
     """Fill ``xdot`` (13 (N+1)), ``tension`` (N), ``thrust`` (N) and return True, or return
     False (outputs unspecified) when a cable is not taut or a tension would be negative."""
     n = U.shape[0]
     K = n + 1
-    S = x.reshape(K, 13)
-    out = xdot.reshape(K, 13)
+    S = x.reshape(K, RIGID_BODY_STATE_SIZE)
+    out = xdot.reshape(K, RIGID_BODY_STATE_SIZE)
     R = np.empty((K, 3, 3))
     qn = np.empty((K, 4))
     nq2 = np.empty(K)
@@ -208,21 +204,16 @@ def _taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, 
     return True
 
 
-def _length_errors(x, r, l, out):
-    """Fill ``out`` (N) with the cables' length errors ``|x_i − x_L − R_L r_i| − l_i`` (m)."""
+@compile_kernel
+def length_errors(x, r, l, out):
+    """Fill ``out`` (N) with the cables' length errors ``|x_i − x_L − R_L r_i| − l_i`` (m): the
+    witness functions' (numpy form: ``CableSuspendedPayloadPlant._length_errors_numpy``)."""
     qn = np.empty(4)
     R = np.empty((3, 3))
     _unit_rotation(x[3:7], qn, R)
     for i in range(out.shape[0]):
-        o = 13 * (1 + i)
+        o = RIGID_BODY_STATE_SIZE * (1 + i)
         dx = x[o] - x[0] - (R[0, 0] * r[i, 0] + R[0, 1] * r[i, 1] + R[0, 2] * r[i, 2])
         dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
         dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
         out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) - l[i]
-
-
-if AVAILABLE:  # the kernels below call the compiled helper (resolved when they compile)
-    _unit_rotation = njit(cache=True, inline="always")(_unit_rotation)
-taut_dynamics = njit(cache=True)(_taut_dynamics) if AVAILABLE else None
-#: The witness functions' length errors (the numpy form: ``CableSuspendedPayloadPlant._length_errors_numpy``).
-length_errors = njit(cache=True)(_length_errors) if AVAILABLE else None
