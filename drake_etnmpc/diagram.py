@@ -13,19 +13,18 @@ event-triggered and periodic NMPC), ``allocator``, ``cable_command_hold`` (geome
 controller), ``quad_{i}_controller`` and one ``log_<signal>`` logger per logged signal. It exports the input
 ``payload_disturbance`` (6, world force + body moment, zero when unconnected;
 added to the scenario's own ``[disturbance]``) and the outputs
-``payload_state``, ``payload_reference`` and ``cable_tensions``.
+``payload_state``, ``payload_reference`` and ``cable_tensions``. Its default context is
+the run's start: the plant's default state is :func:`initial_state`, so
+``make_simulator(diagram, scenario).AdvanceTo(T)`` is :func:`~drake_etnmpc.simulation.simulate`'s run.
 
 Rates: the quadrotor controllers update at ``controller.rate_hz`` (256 Hz). With
 the geometric payload controller a ``cable_command_hold``
 (:class:`~drake_etnmpc.control.allocation.CableCommandHold`) samples the allocator's cable
 commands at ``allocation_rate_hz`` (64 Hz), so the allocator and the payload
 controller are evaluated 64 times a second instead of 256 (the payload loop's
-bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s); the NMPC diagrams have no
-hold unless asked for (see ``build_diagram``). Measured on the
-15 s geometric paper-circle run (``drake_etnmpc/loop_bench.py``): position RMSE
-after 2 s 5.75 mm against 4.97 mm without the hold (the start transient, 2–5 s,
-decays a little slower), 2.91 mm against 2.83 mm from 5 s on; cable length error,
-tensions and thrusts unchanged.
+bandwidth is ≈ 2.5 rad/s, the cable loop's 6 rad/s; what it costs in tracking:
+``docs/tuning.md``); the NMPC diagrams have no hold unless asked for (see
+``build_diagram``).
 
 Active fault sections of the scenario add systems (see :mod:`drake_etnmpc.faults`):
 ``wind`` (after ``disturbance``), ``payload_measurement`` (noise, between the
@@ -42,14 +41,15 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
-from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.config.params import DisturbanceParams
+from drake_etnmpc.core.state import P_SLICE, Q_SLICE, WRENCH_SIZE, plant_state_size, split_state
+from drake_etnmpc.control.reference import ReferenceSource, make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.config.params import ScenarioError
 from drake_etnmpc.config.scenario import Scenario
 
 __all__ = [
     "CONTROLLERS",
-    "ReferenceSource",
     "DisturbanceSource",
     "build_diagram",
     "initial_state",
@@ -64,35 +64,8 @@ GEOMETRIC_ALLOCATION_RATE_HZ = 64.0
 NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
 
 
-class ReferenceSource(LeafSystem):
-    """The scenario's payload reference as a signal.
-
-    .. pydrake_system::
-
-        name: ReferenceSource
-        output_ports:
-        - payload_reference
-        - reference_acceleration
-
-    ``payload_reference`` (13): the reference as a state ``[p, q, v, Ω]``;
-    ``reference_acceleration`` (3): its translational acceleration (m/s²).
-    """
-
-    def __init__(self, scenario: Scenario):
-        super().__init__()
-        self._ref = make_reference(scenario.reference)
-        self.DeclareVectorOutputPort("payload_reference", 13, self.CalcPayloadReference)
-        self.DeclareVectorOutputPort("reference_acceleration", 3, self.CalcReferenceAcceleration)
-
-    def CalcPayloadReference(self, context, output: BasicVector):
-        output.SetFromVector(self._ref.state(context.get_time()))
-
-    def CalcReferenceAcceleration(self, context, output: BasicVector):
-        output.SetFromVector(self._ref.evaluate(context.get_time()).acceleration)
-
-
 class DisturbanceSource(LeafSystem):
-    """Payload disturbance wrench: the scenario's ``[disturbance]`` plus an external input.
+    """Payload disturbance wrench: a scenario's ``[disturbance]`` plus an external input.
 
     .. pydrake_system::
 
@@ -112,18 +85,18 @@ class DisturbanceSource(LeafSystem):
     repeated reads without calling back into Python.
     """
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, disturbance: DisturbanceParams):
         super().__init__()
-        d = scenario.disturbance
+        d = disturbance
         self._w = np.concatenate([np.asarray(d.force, float), np.asarray(d.moment, float)])
         self._t0, self._t1 = d.t_start, d.t_end
-        self._zero = np.zeros(6)
-        self._external = self.DeclareVectorInputPort("external", 6)
+        self._zero = np.zeros(WRENCH_SIZE)
+        self._external = self.DeclareVectorInputPort("external", WRENCH_SIZE)
         constant = not np.any(self._w) or (self._t0 <= 0.0 and self._t1 == math.inf)
         if constant:
             self._t0, self._t1 = -math.inf, math.inf
         prerequisites = {self._external.ticket()} if constant else {self.all_sources_ticket()}
-        self.DeclareVectorOutputPort("payload_disturbance", 6, self.CalcPayloadDisturbance,
+        self.DeclareVectorOutputPort("payload_disturbance", WRENCH_SIZE, self.CalcPayloadDisturbance,
                                      prerequisites_of_calc=prerequisites)
 
     def CalcPayloadDisturbance(self, context, output: BasicVector):
@@ -144,15 +117,13 @@ def initial_state(scenario: Scenario) -> np.ndarray:
     """
     s = make_reference(scenario.reference).evaluate(0.0)
     team = scenario.plant_system()
-    RL = quat_to_rot(s.quaternion)
-    x = np.zeros(13 * (1 + team.n_quads))
-    x[0:3] = s.position
-    x[3:7] = s.quaternion
-    a = s.position + team.attachments @ RL.T
-    for i in range(team.n_quads):
-        b = 13 * (1 + i)
-        x[b: b + 3] = a[i] + team.cable_lengths[i] * np.array([0.0, 0.0, 1.0])
-        x[b + 3: b + 7] = [1.0, 0.0, 0.0, 0.0]
+    x = np.zeros(plant_state_size(team.n_quads))
+    payload, quads = split_state(x)
+    payload[P_SLICE] = s.position
+    payload[Q_SLICE] = s.quaternion
+    a = s.position + team.attachments @ quat_to_rot(s.quaternion).T
+    quads[:, P_SLICE] = a + team.cable_lengths[:, None] * np.array([0.0, 0.0, 1.0])
+    quads[:, Q_SLICE] = [1.0, 0.0, 0.0, 0.0]
     return x
 
 
@@ -199,17 +170,18 @@ def build_diagram(
     sys = scenario.system
     n = sys.n_quads
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem(
-        "plant", CableSuspendedPayloadPlant(scenario.plant_system(), mass_change=scenario.mass_change))
-    reference = builder.AddNamedSystem("reference", ReferenceSource(scenario))
-    disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario))
-    disturbance_port = faults.add_wind(builder, scenario, disturbance.get_output_port())
+    plant = builder.AddNamedSystem("plant", CableSuspendedPayloadPlant(
+        scenario.plant_system(), mass_change=scenario.mass_change, initial_state=initial_state(scenario)))
+    reference = builder.AddNamedSystem("reference", ReferenceSource(scenario.reference))
+    disturbance = builder.AddNamedSystem("disturbance", DisturbanceSource(scenario.disturbance))
+    disturbance_port = faults.add_wind(builder, scenario.wind, disturbance.get_output_port())
     builder.Connect(disturbance_port, plant.GetInputPort("payload_disturbance"))
 
     if controller == "geometric":
         from drake_etnmpc.control.payload_controller import GeometricPayloadController
 
-        payload_ctrl = builder.AddNamedSystem("payload_controller", GeometricPayloadController(scenario))
+        payload_ctrl = builder.AddNamedSystem(
+            "payload_controller", GeometricPayloadController(sys, scenario.controller, scenario.reference))
     else:
         from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
 
@@ -222,14 +194,18 @@ def build_diagram(
     allocator = builder.AddNamedSystem("allocator", TensionAllocator(sys, scenario.nmpc))
 
     payload_state = plant.GetOutputPort("payload_state")
-    measured_state = faults.add_measurement_noise(builder, scenario, payload_state)
+    measured_state = faults.add_measurement_noise(builder, scenario.noise, payload_state, seed=scenario.seed,
+                                                  rate_hz=scenario.controller.rate_hz)
     builder.Connect(measured_state, payload_ctrl.GetInputPort("payload_state"))
     builder.Connect(payload_state, allocator.GetInputPort("payload_state"))
-    wrench_port, lambda_port = faults.add_plan_channel(builder, scenario, payload_ctrl, controller)
-    builder.Connect(wrench_port, allocator.GetInputPort("wrench"))
     if controller in NMPC_CONTROLLERS:
+        wrench_port, lambda_port = faults.add_plan_channel(builder, scenario.comm, payload_ctrl, seed=scenario.seed,
+                                                           payload_weight=sys.payload_mass * sys.gravity)
         # The plan carries λ; the geometric baseline leaves it to the allocator's default.
         builder.Connect(lambda_port, allocator.GetInputPort("lambda"))
+    else:
+        wrench_port = payload_ctrl.GetOutputPort("wrench")
+    builder.Connect(wrench_port, allocator.GetInputPort("wrench"))
 
     # The allocator (and the payload controller upstream of it) at allocation_rate_hz:
     # the quadrotor controllers read the held cable commands.
@@ -250,7 +226,8 @@ def build_diagram(
         builder.Connect(quad_state, qc.GetInputPort("quad_state"))
         builder.Connect(payload_state, qc.GetInputPort("payload_state"))
         builder.Connect(commands.GetOutputPort(f"cable_{i}_command"), qc.GetInputPort("cable_command"))
-        command = faults.add_thrust_limiter(builder, scenario, i, qc.GetOutputPort("command"))
+        command = faults.add_thrust_limiter(builder, scenario.thrust_loss, i, qc.GetOutputPort("command"),
+                                            thrust_max=sys.thrust_max)
         builder.Connect(command, plant.GetInputPort(f"quad_{i}_command"))
 
     builder.ExportInput(disturbance.GetInputPort("external"), "payload_disturbance")

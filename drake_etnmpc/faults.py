@@ -41,6 +41,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_etnmpc.core.rotations import quat_multiply
 from drake_etnmpc.core.shared_value import SharedWhenCopied
+from drake_etnmpc.core.state import QUAD_COMMAND_SIZE, RIGID_BODY_STATE_SIZE, WRENCH_SIZE
 from drake_etnmpc.config.params import (
     CommParams,
     NoiseParams,
@@ -103,11 +104,11 @@ class WindGust(LeafSystem):
     def __init__(self, wind: WindParams):
         super().__init__()
         self._wind = wind
-        self._in = self.DeclareVectorInputPort("disturbance_in", 6)
-        self.DeclareVectorOutputPort("payload_disturbance", 6, self.CalcPayloadDisturbance)
+        self._in = self.DeclareVectorInputPort("disturbance_in", WRENCH_SIZE)
+        self.DeclareVectorOutputPort("payload_disturbance", WRENCH_SIZE, self.CalcPayloadDisturbance)
 
     def CalcPayloadDisturbance(self, context, output: BasicVector):
-        w = np.zeros(6)
+        w = np.zeros(WRENCH_SIZE)
         if self._in.HasValue(context):
             w += self._in.Eval(context)
         w[:3] += self._wind.force(context.get_time())
@@ -146,14 +147,18 @@ class ThrustLimiter(LeafSystem):
             ``[thrust_min, thrust_max]``).
 
     Direct feedthrough; the controller's output is its discrete state, so there is no loop.
+
+    Args:
+        loss: the ``[thrust_loss]`` section (``fraction``, ``t_start``, ``t_end``).
+        thrust_max: the quadrotor's thrust limit (N) without the fault.
     """
 
-    def __init__(self, system: SystemParams, loss: ThrustLossParams):
+    def __init__(self, loss: ThrustLossParams, *, thrust_max: float):
         super().__init__()
-        self._limit = float(loss.fraction * system.thrust_max)
+        self._limit = float(loss.fraction * thrust_max)
         self._t0, self._t1 = float(loss.t_start), float(loss.t_end)
-        self._in = self.DeclareVectorInputPort("command_in", 4)
-        self.DeclareVectorOutputPort("command", 4, self.CalcCommand)
+        self._in = self.DeclareVectorInputPort("command_in", QUAD_COMMAND_SIZE)
+        self.DeclareVectorOutputPort("command", QUAD_COMMAND_SIZE, self.CalcCommand)
 
     def CalcCommand(self, context, output: BasicVector):
         u = np.array(self._in.Eval(context), dtype=float)
@@ -195,8 +200,8 @@ class PayloadStateNoise(LeafSystem):
         self._std = np.concatenate([np.full(3, noise.position_std), np.full(3, noise.attitude_std),
                                     np.full(3, noise.velocity_std), np.full(3, noise.angular_velocity_std)])
         self._blocks: dict[int, np.ndarray] = {}
-        self._in = self.DeclareVectorInputPort("payload_state", 13)
-        self.DeclareVectorOutputPort("measured_payload_state", 13, self.CalcMeasuredPayloadState)
+        self._in = self.DeclareVectorInputPort("payload_state", RIGID_BODY_STATE_SIZE)
+        self.DeclareVectorOutputPort("measured_payload_state", RIGID_BODY_STATE_SIZE, self.CalcMeasuredPayloadState)
 
     @property
     def rate_hz(self) -> float:
@@ -339,22 +344,29 @@ class PlanChannel(LeafSystem):
     look at the plan on the input directly (a fresh plan with zero delay is
     applied at once, as with a direct connection). With ``loss_probability =
     0`` and ``delay = 0`` the outputs equal the NMPC's ``wrench`` and ``lambda``.
+
+    Args:
+        comm: the ``[comm]`` section (``loss_probability``, ``delay``).
+        seed: the scenario's seed of the loss draws.
+        period: the NMPC's period (s).
+        n_lambda: 3N − 6.
+        payload_weight: ``m_L g`` (N), the hover wrench's force before the first plan.
     """
 
-    def __init__(self, scenario: Scenario, *, period: float, n_lambda: int):
+    def __init__(self, comm: CommParams, *, seed: int, period: float, n_lambda: int, payload_weight: float):
         super().__init__()
-        self._comm = scenario.comm
-        self._seed = int(scenario.seed)
+        self._comm = comm
+        self._seed = int(seed)
         self._period = float(period)
-        self._delay = float(scenario.comm.delay)
+        self._delay = float(comm.delay)
         self._n_lambda = int(n_lambda)
-        self._hover = np.zeros(6 + self._n_lambda)
-        self._hover[2] = scenario.system.payload_mass * scenario.system.gravity
+        self._hover = np.zeros(WRENCH_SIZE + self._n_lambda)
+        self._hover[2] = payload_weight
         self._lost_memo: dict[int, bool] = {}
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(ChannelState()))
         self._plan_in = self.DeclareAbstractInputPort("plan", AbstractValue.Make(None))
         prereqs = {self.time_ticket(), self.all_state_ticket(), self.all_input_ports_ticket()}
-        self.DeclareVectorOutputPort("wrench", 6, self.CalcWrench, prerequisites_of_calc=prereqs)
+        self.DeclareVectorOutputPort("wrench", WRENCH_SIZE, self.CalcWrench, prerequisites_of_calc=prereqs)
         self.DeclareVectorOutputPort("lambda", self._n_lambda, self.CalcLambda, prerequisites_of_calc=prereqs)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
 
@@ -399,10 +411,10 @@ class PlanChannel(LeafSystem):
         return np.asarray(plan.input_at(context.get_time()), dtype=float)
 
     def CalcWrench(self, context, output: BasicVector):
-        output.SetFromVector(self._output(context)[:6])
+        output.SetFromVector(self._output(context)[:WRENCH_SIZE])
 
     def CalcLambda(self, context, output: BasicVector):
-        output.SetFromVector(self._output(context)[6:])
+        output.SetFromVector(self._output(context)[WRENCH_SIZE:])
 
     def _update(self, context, state):
         s = context.get_abstract_state(self._state_index).get_value()
@@ -449,35 +461,33 @@ class PlanChannel(LeafSystem):
 # --------------------------------------------------------------------------- wiring helpers
 
 
-def add_wind(builder, scenario: Scenario, disturbance_port):
-    """Insert a :class:`WindGust` named ``wind`` after ``disturbance_port`` when ``[wind]`` is
+def add_wind(builder, wind: WindParams, disturbance_port):
+    """Insert a :class:`WindGust` named ``wind`` after ``disturbance_port`` when ``wind`` is
     active; returns the port that feeds the plant's ``payload_disturbance``."""
-    if not scenario.wind.active:
+    if not wind.active:
         return disturbance_port
-    wind = builder.AddNamedSystem("wind", WindGust(scenario.wind))
-    builder.Connect(disturbance_port, wind.GetInputPort("disturbance_in"))
-    return wind.GetOutputPort("payload_disturbance")
+    gust = builder.AddNamedSystem("wind", WindGust(wind))
+    builder.Connect(disturbance_port, gust.GetInputPort("disturbance_in"))
+    return gust.GetOutputPort("payload_disturbance")
 
 
-def add_thrust_limiter(builder, scenario: Scenario, i: int, command_port):
-    """Insert a :class:`ThrustLimiter` named ``quad_{i}_thrust_limiter`` for the faulty quadrotor;
-    returns the port that feeds the plant's ``quad_{i}_command``."""
-    loss = scenario.thrust_loss
+def add_thrust_limiter(builder, loss: ThrustLossParams, i: int, command_port, *, thrust_max: float):
+    """Insert a :class:`ThrustLimiter` named ``quad_{i}_thrust_limiter`` when quadrotor ``i`` is
+    the faulty one; returns the port that feeds the plant's ``quad_{i}_command``."""
     if not loss.active or loss.quad != i:
         return command_port
-    lim = builder.AddNamedSystem(f"quad_{i}_thrust_limiter", ThrustLimiter(scenario.system, loss))
+    lim = builder.AddNamedSystem(f"quad_{i}_thrust_limiter", ThrustLimiter(loss, thrust_max=thrust_max))
     builder.Connect(command_port, lim.GetInputPort("command_in"))
     return lim.GetOutputPort("command")
 
 
-def add_measurement_noise(builder, scenario: Scenario, payload_state_port):
-    """Insert a :class:`PayloadStateNoise` named ``payload_measurement`` when ``[noise]`` is
-    active; returns the port the payload controller reads."""
-    if not scenario.noise.active:
+def add_measurement_noise(builder, noise: NoiseParams, payload_state_port, *, seed: int, rate_hz: float):
+    """Insert a :class:`PayloadStateNoise` named ``payload_measurement`` when ``noise`` is
+    active (``rate_hz``: its sample rate when ``noise.rate_hz`` is 0); returns the port the
+    payload controller reads."""
+    if not noise.active:
         return payload_state_port
-    sysm = builder.AddNamedSystem(
-        "payload_measurement",
-        PayloadStateNoise(scenario.noise, seed=scenario.seed, rate_hz=scenario.controller.rate_hz))
+    sysm = builder.AddNamedSystem("payload_measurement", PayloadStateNoise(noise, seed=seed, rate_hz=rate_hz))
     builder.Connect(payload_state_port, sysm.GetInputPort("payload_state"))
     return sysm.GetOutputPort("measured_payload_state")
 
@@ -495,14 +505,13 @@ def nmpc_for(scenario: Scenario, *, solver: str | None, nmpc=None):
     return nmpc
 
 
-def add_plan_channel(builder, scenario: Scenario, payload_controller, controller: str):
-    """Insert a :class:`PlanChannel` named ``plan_channel`` after the NMPC when ``[comm]`` is
-    active and the controller is an NMPC (the geometric baseline sends no plans: ``[comm]``
-    does not apply to it); returns the ``(wrench, lambda)`` ports the allocator reads."""
-    nmpc_system = payload_controller
-    if not scenario.comm.active or controller == "geometric":
+def add_plan_channel(builder, comm: CommParams, nmpc_system, *, seed: int, payload_weight: float):
+    """Insert a :class:`PlanChannel` named ``plan_channel`` after ``nmpc_system`` (an
+    ``EventTriggeredNmpc``) when ``comm`` is active; returns the ``(wrench, lambda)`` ports the
+    allocator reads. ``payload_weight``: ``m_L g`` (N), the channel's output before a plan."""
+    if not comm.active:
         return nmpc_system.GetOutputPort("wrench"), nmpc_system.GetOutputPort("lambda")
-    ch = builder.AddNamedSystem(
-        "plan_channel", PlanChannel(scenario, period=nmpc_system.period, n_lambda=nmpc_system.n_lambda))
+    ch = builder.AddNamedSystem("plan_channel", PlanChannel(
+        comm, seed=seed, period=nmpc_system.period, n_lambda=nmpc_system.n_lambda, payload_weight=payload_weight))
     builder.Connect(nmpc_system.GetOutputPort("plan"), ch.GetInputPort("plan"))
     return ch.GetOutputPort("wrench"), ch.GetOutputPort("lambda")

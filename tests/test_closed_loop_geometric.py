@@ -59,7 +59,7 @@ def static_equilibrium(sc, force):
     sysp = sc.system
     n, e3 = sysp.n_quads, np.array([0.0, 0.0, 1.0])
     r, lengths = np.asarray(sysp.attachments), np.asarray(sysp.cable_lengths)
-    payload_ctrl = GeometricPayloadController(sc)
+    payload_ctrl = GeometricPayloadController(sc.system, sc.controller, sc.reference)
     alloc = TensionAllocator(sysp, sc.nmpc)
     ctx = alloc.CreateDefaultContext()
     quads = [QuadrotorCableController(sysp, sc.controller, i, compiled=False) for i in range(n)]

@@ -99,7 +99,7 @@ def test_one_time_reference_equals_batched(kind):
     (DisturbanceParams(force=(0.5, 0.0, 0.0), t_start=1.0, t_end=2.0), [0.0, 0.5, 0.0]),
 ])
 def test_disturbance_source_in_time_and_with_external(params, expected):
-    ds = DisturbanceSource(load_scenario("hover").replace(disturbance=params))
+    ds = DisturbanceSource(params)
     ctx = ds.CreateDefaultContext()
     port = ds.GetOutputPort("payload_disturbance")
     for t, e in zip((0.5, 1.5, 2.5), expected):

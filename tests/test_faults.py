@@ -177,7 +177,7 @@ def test_gust_profile_and_wind_system():
 def test_thrust_limiter_clips_in_window_only():
     s = load_scenario("paper-circle").system
     loss = ThrustLossParams(quad=1, fraction=0.6, t_start=5.0, t_end=8.0)
-    lim = ThrustLimiter(s, loss)
+    lim = ThrustLimiter(loss, thrust_max=s.thrust_max)
     ctx = lim.CreateDefaultContext()
     lim.GetInputPort("command_in").FixValue(ctx, [4.0, 0.01, -0.02, 0.003])
     for t, f in ((4.9, 4.0), (5.0, 0.6 * 4.24), (7.9, 0.6 * 4.24), (8.0, 4.0)):
@@ -274,11 +274,12 @@ class _FakePlan:
 
 
 def _channel_outputs(comm, times, h=0.1, seed=0):
-    scen = load_scenario("paper-circle").replace(comm=comm, seed=seed)
+    team = load_scenario("paper-circle").system
     plans = [_FakePlan(k * h, 10.0 * k) for k in range(40)]
     b = DiagramBuilder()
     src = b.AddSystem(_PlanSource(plans, h))
-    ch = b.AddNamedSystem("plan_channel", PlanChannel(scen, period=h, n_lambda=6))
+    ch = b.AddNamedSystem("plan_channel", PlanChannel(comm, seed=seed, period=h, n_lambda=6,
+                                                      payload_weight=team.payload_mass * team.gravity))
     b.Connect(src.get_output_port(), ch.GetInputPort("plan"))
     d = b.Build()
     sim = Simulator(d)

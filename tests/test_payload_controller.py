@@ -30,7 +30,7 @@ def wrench_at(ctrl, x, t=0.0):
 @pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6"])
 def test_ports(name):
     sc = load_scenario(name)
-    ctrl = GeometricPayloadController(sc)
+    ctrl = GeometricPayloadController(sc.system, sc.controller, sc.reference)
     assert ctrl.num_input_ports() == 1 and ctrl.get_input_port(0).get_name() == "payload_state"
     assert ctrl.get_input_port(0).size() == 13
     assert [ctrl.get_output_port(k).get_name() for k in range(2)] == ["wrench", "lambda"]
@@ -45,7 +45,7 @@ def test_ports(name):
 def test_hover_reference_gives_the_weight():
     sc = load_scenario("hover")
     sys = sc.system
-    ctrl = GeometricPayloadController(sc)
+    ctrl = GeometricPayloadController(sc.system, sc.controller, sc.reference)
     for t in (0.0, 3.7):
         w, _ = wrench_at(ctrl, make_reference(sc.reference).state(t), t)
         np.testing.assert_allclose(w[:3], sys.payload_mass * sys.gravity * E3, atol=1e-12)
@@ -55,7 +55,7 @@ def test_hover_reference_gives_the_weight():
 def test_moving_reference_gives_the_feed_forward():
     sc = load_scenario("paper-circle")
     sys = sc.system
-    ctrl = GeometricPayloadController(sc)
+    ctrl = GeometricPayloadController(sc.system, sc.controller, sc.reference)
     ref = make_reference(sc.reference)
     for t in (0.0, 2.5, 11.0):
         s = ref.evaluate(t)
@@ -68,7 +68,7 @@ def test_moving_reference_gives_the_feed_forward():
 def test_errors_push_back():
     sc = load_scenario("hover")
     sys, c = sc.system, sc.controller
-    ctrl = GeometricPayloadController(sc)
+    ctrl = GeometricPayloadController(sc.system, sc.controller, sc.reference)
     x_ref = make_reference(sc.reference).state(0.0)
     w0, _ = wrench_at(ctrl, x_ref)
     mL, J = sys.payload_mass, sys.payload_inertia
@@ -101,7 +101,7 @@ def test_closed_loop_with_the_wrench_plant_converges():
     sc = load_scenario("hover")
     b = DiagramBuilder()
     plant = b.AddSystem(PayloadWrenchPlant(sc.system))
-    ctrl = b.AddSystem(GeometricPayloadController(sc))
+    ctrl = b.AddSystem(GeometricPayloadController(sc.system, sc.controller, sc.reference))
     b.Connect(plant.GetOutputPort("payload_state"), ctrl.GetInputPort("payload_state"))
     b.Connect(ctrl.GetOutputPort("wrench"), plant.GetInputPort("wrench"))
     log = LogVectorOutput(plant.GetOutputPort("payload_state"), b, 0.05)
@@ -121,7 +121,7 @@ def test_closed_loop_with_the_wrench_plant_converges():
 def test_integral_state_and_term():
     sc = load_scenario("hover")
     sc = sc.replace(controller=dataclasses.replace(sc.controller, ki=4.0))
-    ctrl = GeometricPayloadController(sc)
+    ctrl = GeometricPayloadController(sc.system, sc.controller, sc.reference)
     ctx = ctrl.CreateDefaultContext()
     assert ctx.num_continuous_states() == 3
     x = make_reference(sc.reference).state(0.0)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.control.reference import ReferenceSource, make_reference
 from drake_etnmpc.config.params import ReferenceParams
 from drake_etnmpc.diagram import initial_state
 
@@ -83,3 +83,23 @@ def test_yaw_from_a_scenario_turns_the_initial_state():
     for i, (a, length) in enumerate(zip(sc.system.attachments, sc.system.cable_lengths)):
         np.testing.assert_allclose(x0[13 * (i + 1):13 * (i + 1) + 3], x0[:3] + R.multiply(a) + [0.0, 0.0, length],
                                    atol=1e-15)
+
+
+@pytest.mark.parametrize("kind", ["circle", "rectangle", "hover"])
+def test_reference_source_outputs_the_reference(kind):
+    """ReferenceSource (built from the [reference] section alone): ``payload_reference`` is the
+    reference's 13-vector and ``reference_acceleration`` its acceleration, at the context's time."""
+    params = ReferenceParams(kind=kind, period=12.0, yaw=0.3, center=(0.2, -0.1))
+    src = ReferenceSource(params)
+    assert src.num_input_ports() == 0
+    assert [(src.get_output_port(k).get_name(), src.get_output_port(k).size()) for k in range(2)] == [
+        ("payload_reference", 13), ("reference_acceleration", 3)]
+    ref = make_reference(params)
+    ctx = src.CreateDefaultContext()
+    for t in (0.0, 1.7, 9.25):
+        ctx.SetTime(t)
+        s = ref.evaluate_many([t])
+        np.testing.assert_allclose(src.GetOutputPort("payload_reference").Eval(ctx), s.state()[0], atol=1e-14)
+        np.testing.assert_allclose(src.GetOutputPort("reference_acceleration").Eval(ctx), s.acceleration[0],
+                                   atol=1e-14)
+

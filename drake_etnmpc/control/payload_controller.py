@@ -17,9 +17,10 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_etnmpc.config.params import ControllerParams, ReferenceParams, SystemParams
 from drake_etnmpc.control.allocation import allocation_matrices
 from drake_etnmpc.control.reference import make_reference
-from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE, WRENCH_SIZE
 
 __all__ = ["GeometricPayloadController"]
 
@@ -27,9 +28,9 @@ __all__ = ["GeometricPayloadController"]
 class GeometricPayloadController(LeafSystem):
     """PD + feed-forward payload controller that outputs the desired cable wrench.
 
-    The reference is ``make_reference(scenario.reference)`` evaluated at the context's
+    The reference is ``make_reference(reference)`` evaluated at the context's
     time. Stateless (direct feedthrough from ``payload_state`` to ``wrench``) unless
-    ``scenario.controller.ki > 0``; then three continuous states hold ``∫ e_x dt``
+    ``controller.ki > 0``; then three continuous states hold ``∫ e_x dt``
     (m s), zero at the start. ``lambda`` is always zero (it does not depend on any
     input): the allocator, left with λ = 0, uses its minimum-norm forces, or its own
     tension-bound default when the ``lambda`` port is left unconnected.
@@ -50,14 +51,15 @@ class GeometricPayloadController(LeafSystem):
         lambda (3N − 6): null-space coefficients, zeros.
 
     Args:
-        scenario: the scenario; uses ``system`` (payload mass and inertia, gravity, N),
-            ``reference`` and ``controller`` (``kp``, ``kd``, ``ki``, ``kr``, ``kw``).
+        system: the team's model (payload mass and inertia, gravity, attachment points).
+        controller: the gains ``kp``, ``kd``, ``ki``, ``kr``, ``kw``.
+        reference: the payload's reference.
     """
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, system: SystemParams, controller: ControllerParams, reference: ReferenceParams):
         super().__init__()
-        sys, c = scenario.system, scenario.controller
-        self._ref = make_reference(scenario.reference)
+        sys, c = system, controller
+        self._ref = make_reference(reference)
         self._mL = float(sys.payload_mass)
         self._JL = np.asarray(sys.payload_inertia, dtype=float)
         self._ge3 = np.array([0.0, 0.0, float(sys.gravity)])
@@ -68,10 +70,10 @@ class GeometricPayloadController(LeafSystem):
         self._kr, self._kw = float(c.kr), float(c.kw)
         n_lambda = allocation_matrices(sys.attachments).n_lambda
 
-        self._payload = self.DeclareVectorInputPort("payload_state", 13)
+        self._payload = self.DeclareVectorInputPort("payload_state", RIGID_BODY_STATE_SIZE)
         if self._ki > 0.0:
             self.DeclareContinuousState(3)
-        self._wrench = self.DeclareVectorOutputPort("wrench", 6, self.CalcWrench)
+        self._wrench = self.DeclareVectorOutputPort("wrench", WRENCH_SIZE, self.CalcWrench)
         self._lambda = self.DeclareVectorOutputPort("lambda", n_lambda, self.CalcLambda,
                                                     prerequisites_of_calc={self.nothing_ticket()})
 
