@@ -1,5 +1,13 @@
 """``simulate``: build the diagram, run Drake's Simulator, collect the results.
 
+``simulate`` drives the diagram exactly as a caller would::
+
+    diagram = build_diagram(scenario, controller)
+    simulator = make_simulator(diagram, scenario)
+    simulator.AdvanceTo(duration)
+
+and reads the loggers, so that run and ``simulate``'s are the same trajectory.
+
 A run that is interrupted (Ctrl-C) or whose simulation raises part-way still
 returns what was computed up to then, with ``summary["completed"] = False`` and
 the reason in ``summary["stopped_because"]``, so nothing is lost. Any exception
@@ -7,12 +15,12 @@ inside the stepping loop counts (``"simulation error: ..."`` for Drake's own
 ``RuntimeError`` s, ``"internal error: <type>: ..."`` for the rest, with
 ``summary["internal_error"] = True``).
 
-Ctrl-C is taken between two 0.1 s chunks of simulated time, not wherever it lands:
-Python raises ``KeyboardInterrupt`` in whatever Python code runs when the signal comes,
-and inside a system's callback, half-way through pybind11's conversion of its arguments,
-it came out of Drake as a ``TypeError`` (an "internal error", CI once saw it). While the
-loop runs, SIGINT only sets a flag (:func:`_sigint_deferred`); a second Ctrl-C before the
-next chunk boundary interrupts at once, as usual.
+Ctrl-C is taken at the end of an integration step, not wherever it lands: Python raises
+``KeyboardInterrupt`` in whatever Python code runs when the signal comes, and inside a
+system's callback, half-way through pybind11's conversion of its arguments, it came out of
+Drake as a ``TypeError`` (an "internal error", CI once saw it). While the simulator runs,
+SIGINT only sets a flag (:func:`_sigint_deferred`) and the simulator's monitor, called
+after every step, ends the run there; a second Ctrl-C before that interrupts at once.
 """
 from __future__ import annotations
 
@@ -23,9 +31,10 @@ import threading
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import Simulator, SimulatorStatus
+from pydrake.systems.framework import EventStatus
 
-from drake_etnmpc.diagram import NMPC_CONTROLLERS, build_diagram, initial_state, diagram_loggers, payload_controller_of
+from drake_etnmpc.diagram import NMPC_CONTROLLERS, build_diagram, diagram_loggers, payload_controller_of
 from drake_etnmpc.analysis.results import SimulationResult, compute_summary
 from drake_etnmpc.config.params import ScenarioError
 from drake_etnmpc.config.scenario import Scenario
@@ -81,16 +90,27 @@ def _sigint_deferred():
 
 
 def make_simulator(diagram, scenario: Scenario) -> Simulator:
-    """A Simulator with the project's integrator settings and the scenario's initial state.
+    """A Simulator of ``build_diagram(scenario, ...)`` with the integrator ``simulate`` uses.
 
-    Fixed-step RK2 at the quadrotor controllers' period (1/256 s by default):
-    the controllers hold their commands over that period anyway, and the plant's
-    benchmark measured a cable length error of ~1e-6 m with it (1.7e-5 m through
-    cable jerks) at 1.5x the speed of error-controlled RK3 at 1e-4. Witness
-    functions (slack -> taut cables) are isolated within 1e-5 s (see
-    :func:`drake_etnmpc.plant.simulator.configure_simulator`). ``[simulation] accuracy > 0``
-    selects error-controlled RK3 at that target accuracy instead, its steps no longer
-    than the controllers' period, to check a result's integration error.
+    The diagram's default context is already the run's start (the plant's default state
+    is the scenario's initial state), so ``make_simulator(diagram, scenario).AdvanceTo(T)``
+    is ``simulate(scenario, ..., duration=T)``'s run.
+
+    Fixed-step RK2 at the quadrotor controllers' period (1/256 s by default): the
+    controllers hold their commands over that period anyway (the measurements behind
+    the choice: ``docs/tuning.md``). Witness functions (slack -> taut cables) are
+    isolated within 1e-5 s (see :func:`drake_etnmpc.plant.simulator.configure_simulator`).
+    ``[simulation] accuracy > 0`` selects error-controlled RK3 at that target accuracy
+    instead, its steps no longer than the controllers' period, to check a result's
+    integration error.
+
+    Args:
+        diagram: the ``Diagram`` of :func:`~drake_etnmpc.diagram.build_diagram`.
+        scenario: the scenario it was built from (``[controller] rate_hz``,
+            ``[simulation] accuracy``).
+
+    Returns:
+        The ``Simulator``, not yet initialised.
     """
     from drake_etnmpc.plant.simulator import configure_simulator
 
@@ -101,10 +121,25 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
                             max_step=period)
     else:
         configure_simulator(simulator, integrator="runge_kutta2", fixed_step=period)
-    context = simulator.get_mutable_context()
-    plant = diagram.GetSubsystemByName("plant")
-    plant.GetMyMutableContextFromRoot(context).SetContinuousState(initial_state(scenario))
     return simulator
+
+
+def _monitor(diagram, interrupted, bar):
+    """The simulator's monitor: ends the run after a step once SIGINT is pending; moves the
+    progress bar every 0.1 s of simulated time."""
+    shown = [0.0]
+
+    def monitor(context):
+        if interrupted():
+            return EventStatus.ReachedTermination(diagram, "interrupted")
+        t = context.get_time()
+        if bar is not None and t >= shown[0] + 0.1:
+            shown[0] = t
+            bar.n = round(t, 3)
+            bar.refresh()
+        return EventStatus.Succeeded()
+
+    return monitor
 
 
 def simulate(
@@ -156,16 +191,9 @@ def simulate(
                    desc=f"{scenario.name} {controller}", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
     try:
         with _sigint_deferred() as interrupted:
-            simulator.Initialize()
-            chunk = 0.1
-            t = 0.0
-            while t < duration - 1e-12 and not interrupted():
-                t = min(duration, t + chunk)
-                simulator.AdvanceTo(t)
-                if bar is not None:
-                    bar.n = round(t, 3)
-                    bar.refresh()
-            if interrupted():
+            simulator.set_monitor(_monitor(diagram, interrupted, bar))
+            status = simulator.AdvanceTo(duration)
+            if status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition or interrupted():
                 raise KeyboardInterrupt
     except KeyboardInterrupt:
         stopped_because = "interrupted"
@@ -177,9 +205,12 @@ def simulate(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
-    # One last sample at the final time (the loggers also log on forced publish).
+    # A last sample at the stop time when the loggers' periodic samples end before it (a run
+    # stopped early, a duration off the log period's grid); the loggers also log on forced publish.
     try:
-        diagram.ForcedPublish(context)
+        log = diagram_loggers(diagram)["payload_state"].FindLog(context)
+        if log.num_samples() == 0 or log.sample_times()[-1] < context.get_time():
+            diagram.ForcedPublish(context)
     except Exception:  # noqa: BLE001 - the loop already stopped on this error; keep the logs as they are
         if stopped_because is None:
             raise

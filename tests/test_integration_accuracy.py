@@ -46,7 +46,7 @@ def test_fixed_step_matches_error_controlled_rk3():
     dx = np.abs(a.trajectory["payload_state"][:, :3] - b.trajectory["payload_state"][:, :3]).max()
     # The controllers sample the state at the same instants in both runs, so what differs is
     # the integration error. RK3 at 1e-5 ... 1e-8 agrees with itself to 1e-8 m, so this is the
-    # fixed step's own error: measured 4.05e-5 m (against the 5.8 cm tracking error here and
+    # fixed step's own error: measured 4.15e-5 m (against the 5.8 cm tracking error here and
     # 0.3-1.6 mm for the NMPC after 2 s). The bound is a tenth of a millimetre.
     assert dx < 1e-4, dx
     assert b.summary["max_cable_length_error_m"] < a.summary["max_cable_length_error_m"]

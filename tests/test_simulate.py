@@ -65,30 +65,34 @@ def test_cli_simulate_writes_out(tmp_path):
 # --------------------------------------------------------------------------- Ctrl-C
 
 
-def test_ctrl_c_inside_a_system_callback_stops_at_a_chunk_boundary(monkeypatch):
-    """SIGINT while Drake is inside a Python callback (here the plant's derivative, 0.25 s into
-    the run) is taken at the next 0.1 s chunk boundary: the run stops as "interrupted" with its
-    logs up to there, instead of an exception escaping from the middle of the callback (CI once
-    got a TypeError out of pybind11's argument conversion, an "internal error", exit 1)."""
+def test_ctrl_c_inside_a_system_callback_stops_at_the_end_of_that_step(monkeypatch):
+    """SIGINT while Drake is inside a Python callback (here the plant's derivative, about 0.22 s
+    into the run) is taken at the end of the integration step it came in: the run stops as
+    "interrupted" with its logs up to there and the state at the stop time as the last sample,
+    instead of an exception escaping from the middle of the callback (CI once got a TypeError
+    out of pybind11's argument conversion, an "internal error", exit 1)."""
     import os
     import signal
 
     from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
 
-    dynamics = CableSuspendedPayloadPlant._dynamics
-    calls = []
+    read = CableSuspendedPayloadPlant._read  # the inputs of every derivative evaluation
+    times = []
 
-    def interrupting(self, *args):
-        calls.append(None)
-        if len(calls) == 2 * 64:  # RK2 at 256 Hz: 2 evaluations per step, about t = 0.25 s
+    def interrupting(self, context):
+        times.append(context.get_time())
+        if len(times) == 2 * 64:
             os.kill(os.getpid(), signal.SIGINT)
-        return dynamics(self, *args)
+        return read(self, context)
 
-    monkeypatch.setattr(CableSuspendedPayloadPlant, "_dynamics", interrupting)
+    monkeypatch.setattr(CableSuspendedPayloadPlant, "_read", interrupting)
     res = simulate(load_scenario("paper-circle"), "geometric", 2.0)
     s = res.summary
     assert s["completed"] is False and s["stopped_because"] == "interrupted" and not s["internal_error"]
-    assert res.trajectory["t"][-1] == pytest.approx(0.3)  # the chunk in which the signal came, finished
+    t_signal, h = times[2 * 64 - 1], 1.0 / 256.0  # RK2 at the controllers' period
+    t = res.trajectory["t"]
+    assert t_signal <= t[-1] <= t_signal + h + 1e-12, (t_signal, t[-1])  # that step, finished
+    assert np.all(np.diff(t) > 0)  # the stop time's sample once, after the 64 Hz log's
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
 
 
