@@ -40,7 +40,7 @@ from drake_etnmpc.config.params import ScenarioError
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.config.loading import check_ancillary_allowed, load_scenario
 
-__all__ = ["simulate", "prepare_scenario", "make_simulator"]
+__all__ = ["simulate", "prepare_scenario", "make_simulator", "log_final_sample", "collect_trajectory"]
 
 
 def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, trigger: str | None = None,
@@ -205,12 +205,8 @@ def simulate(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - wall0
-    # A last sample at the stop time when the loggers' periodic samples end before it (a run
-    # stopped early, a duration off the log period's grid); the loggers also log on forced publish.
     try:
-        log = diagram_loggers(diagram)["payload_state"].FindLog(context)
-        if log.num_samples() == 0 or log.sample_times()[-1] < context.get_time():
-            diagram.ForcedPublish(context)
+        log_final_sample(diagram, context)
     except Exception:  # noqa: BLE001 - the loop already stopped on this error; keep the logs as they are
         if stopped_because is None:
             raise
@@ -261,6 +257,14 @@ def simulate(
             extra.update(channel.message_fates(sent, t_end))
     summary = compute_summary(scenario, traj, controller=controller, solver=solver_name, wall_time_s=wall, extra=extra)
     return SimulationResult(scenario=scenario, summary=summary, trajectory=traj, solves=solves)
+
+
+def log_final_sample(diagram, context) -> None:
+    """A last logger sample at the context's time when the periodic samples end before it (a
+    run stopped early, a duration off the log period's grid): the loggers log on forced publish."""
+    log = diagram_loggers(diagram)["payload_state"].FindLog(context)
+    if log.num_samples() == 0 or log.sample_times()[-1] < context.get_time():
+        diagram.ForcedPublish(context)
 
 
 def collect_trajectory(diagram, context, scenario: Scenario) -> dict:

@@ -227,6 +227,34 @@ def test_state_layout_helpers(system):
 # --------------------------------------------------------------------------- ports
 
 
+def test_initial_state_is_the_default_state(system):
+    """``initial_state=`` is the plant's default continuous state, so a default context starts a
+    run there: hover 1.2 m away from the origin, held by the hover commands, stays put exactly
+    (an equilibrium, as at the origin) through the initialisation event and 0.5 s of simulation.
+    A state of the wrong size is refused with a message naming it."""
+    x0 = hover_state(system, (1.2, -0.4, 0.5))
+    plant = CableSuspendedPayloadPlant(system, initial_state=x0)
+    ctx = plant.CreateDefaultContext()
+    np.testing.assert_array_equal(ctx.get_continuous_state_vector().CopyToVector(), x0)
+    for port, u in zip(plant.command_ports, hover_commands(system)):
+        port.FixValue(ctx, u)
+    sim = Simulator(plant, ctx)
+    configure_simulator(sim)
+    sim.AdvanceTo(0.5)
+    np.testing.assert_allclose(ctx.get_continuous_state_vector().CopyToVector(), x0, rtol=0.0, atol=1e-12)
+    assert plant.impulse_count(ctx) == 0 and plant.cable_taut_flags(ctx).all()
+    with pytest.raises(ValueError, match="initial_state"):
+        CableSuspendedPayloadPlant(system, initial_state=x0[:-1])
+
+
+def test_configure_simulator_refuses_a_scheme_without_error_control():
+    plant = PayloadWrenchPlant(load_scenario("paper-circle").system)
+    with pytest.raises(ValueError, match="runge_kutta2 has no error control; give fixed_step"):
+        configure_simulator(Simulator(plant), integrator="runge_kutta2")
+    integ = configure_simulator(Simulator(plant), integrator="runge_kutta2", fixed_step=1 / 256)
+    assert integ.get_fixed_step_mode() and integ.get_maximum_step_size() == 1 / 256
+
+
 @pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6"])
 def test_ports_and_state_layout(name):
     system = load_scenario(name).system

@@ -17,7 +17,7 @@ before/after of code changes in one call. Every run is a fresh Python process
 (the same worker for every configuration), so no run inherits another's caches.
 
 The timed loop is the one of :func:`~drake_etnmpc.simulation.simulate`:
-``Simulator.Initialize()`` then ``AdvanceTo`` in 0.1 s chunks; diagram
+``Simulator.Initialize()`` then ``AdvanceTo(duration)``; diagram
 construction and result collection are not timed. ``realtime_factor`` is
 ``duration / wall`` as in ``summary.json``; ``realtime_factor_cpu`` uses the
 process CPU time of the loop (less sensitive to other processes on the machine).
@@ -91,6 +91,11 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
     from drake_etnmpc.diagram import build_diagram, payload_controller_of
     from drake_etnmpc.simulation import collect_trajectory, make_simulator, prepare_scenario
     try:
+        from drake_etnmpc.simulation import log_final_sample
+    except ImportError:  # a baseline revision from before it
+        def log_final_sample(diagram, context):
+            diagram.ForcedPublish(context)
+    try:
         from drake_etnmpc.analysis.results import compute_summary
     except ImportError:  # a baseline revision from before the sub-package layout
         from drake_etnmpc.results import compute_summary
@@ -105,13 +110,10 @@ def run_once(scenario: str = "paper-circle", controller: str = "geometric", dura
     context = simulator.get_mutable_context()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     simulator.Initialize()
-    t = 0.0
-    while t < duration - 1e-12:
-        t = min(duration, t + 0.1)
-        simulator.AdvanceTo(t)
+    simulator.AdvanceTo(duration)
     cpu = time.process_time() - cpu0
     wall = time.perf_counter() - wall0
-    diagram.ForcedPublish(context)
+    log_final_sample(diagram, context)
     traj = collect_trajectory(diagram, context, sc)
     summary = compute_summary(sc, traj, controller=controller, solver=None, wall_time_s=wall, extra={})
     integ = simulator.get_integrator()
