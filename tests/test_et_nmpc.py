@@ -16,7 +16,7 @@ from drake_etnmpc.nmpc.et_nmpc import EtNmpcParams, EventTriggeredNmpc
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.cable_lag import CableLag
 from drake_etnmpc.nmpc.plan import Plan
-from drake_etnmpc.plant.cable_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.config.loading import load_scenario
 

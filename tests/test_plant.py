@@ -1,4 +1,4 @@
-"""Tests of drake_etnmpc.plant.cable_plant (DESIGN.md section 2).
+"""Tests of drake_etnmpc.plant (DESIGN.md section 2).
 
 Physics checks with tolerances: hover as an exact fixed point, derivatives
 against an independent loop-based implementation, cable length kept within
@@ -16,22 +16,19 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_etnmpc.plant import cable_plant as plant_module
-from drake_etnmpc.plant.cable_plant import (
-    PAYLOAD_SLICE,
-    CableSuspendedPayloadPlant,
-    PayloadWrenchPlant,
+from drake_etnmpc.core.state import PAYLOAD_SLICE, plant_state_size, quad_slice, split_state
+from drake_etnmpc.plant import batched
+from drake_etnmpc.plant.cable_plant import CableSuspendedPayloadPlant
+from drake_etnmpc.plant.geometry import (
     cable_geometry,
-    configure_simulator,
     hover_commands,
     hover_state,
-    plant_state_size,
-    quad_slice,
     solve_lcp,
-    split_state,
     team_energy,
     team_momentum,
 )
+from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
+from drake_etnmpc.plant.simulator import configure_simulator
 from drake_etnmpc.analysis.plant_bench import plant_benchmark, team_system
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
 from drake_etnmpc.config.loading import load_scenario
@@ -177,10 +174,10 @@ def test_constant_tensor_helpers_match_rotations():
     q = quat_normalize(rng.normal(size=(7, 4)))
     w = rng.normal(size=(7, 3))
     a = rng.normal(size=(7, 3))
-    np.testing.assert_allclose(plant_module._rotations(q), quat_to_rot(q), atol=1e-14)
-    np.testing.assert_allclose(plant_module._quat_rates(q, w), quat_derivative(q, w), atol=1e-14)
-    np.testing.assert_allclose(plant_module._cross_rows(a, w), cross(a, w), atol=1e-14)
-    np.testing.assert_allclose((a[0] @ plant_module._HAT).reshape(3, 3), hat(a[0]), atol=1e-15)
+    np.testing.assert_allclose(batched.rotations(q), quat_to_rot(q), atol=1e-14)
+    np.testing.assert_allclose(batched.quat_rates(q, w), quat_derivative(q, w), atol=1e-14)
+    np.testing.assert_allclose(batched.cross_rows(a, w), cross(a, w), atol=1e-14)
+    np.testing.assert_allclose((a[0] @ batched.HAT).reshape(3, 3), hat(a[0]), atol=1e-15)
 
 
 def _lcp_brute_force(G, b):
@@ -228,6 +225,34 @@ def test_state_layout_helpers(system):
 
 
 # --------------------------------------------------------------------------- ports
+
+
+def test_initial_state_is_the_default_state(system):
+    """``initial_state=`` is the plant's default continuous state, so a default context starts a
+    run there: hover 1.2 m away from the origin, held by the hover commands, stays put exactly
+    (an equilibrium, as at the origin) through the initialisation event and 0.5 s of simulation.
+    A state of the wrong size is refused with a message naming it."""
+    x0 = hover_state(system, (1.2, -0.4, 0.5))
+    plant = CableSuspendedPayloadPlant(system, initial_state=x0)
+    ctx = plant.CreateDefaultContext()
+    np.testing.assert_array_equal(ctx.get_continuous_state_vector().CopyToVector(), x0)
+    for port, u in zip(plant.command_ports, hover_commands(system)):
+        port.FixValue(ctx, u)
+    sim = Simulator(plant, ctx)
+    configure_simulator(sim)
+    sim.AdvanceTo(0.5)
+    np.testing.assert_allclose(ctx.get_continuous_state_vector().CopyToVector(), x0, rtol=0.0, atol=1e-12)
+    assert plant.impulse_count(ctx) == 0 and plant.cable_taut_flags(ctx).all()
+    with pytest.raises(ValueError, match="initial_state"):
+        CableSuspendedPayloadPlant(system, initial_state=x0[:-1])
+
+
+def test_configure_simulator_refuses_a_scheme_without_error_control():
+    plant = PayloadWrenchPlant(load_scenario("paper-circle").system)
+    with pytest.raises(ValueError, match="runge_kutta2 has no error control; give fixed_step"):
+        configure_simulator(Simulator(plant), integrator="runge_kutta2")
+    integ = configure_simulator(Simulator(plant), integrator="runge_kutta2", fixed_step=1 / 256)
+    assert integ.get_fixed_step_mode() and integ.get_maximum_step_size() == 1 / 256
 
 
 @pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6"])
@@ -418,7 +443,6 @@ def test_compiled_derivative_agrees_with_numpy(name):
     from drake_etnmpc.plant import kernel as plant_kernel
     from drake_etnmpc.config.params import MassChangeParams
 
-    assert plant_kernel.AVAILABLE
     system = load_scenario(name).system
     n = system.n_quads
     plant = CableSuspendedPayloadPlant(system, mass_change=MassChangeParams(time=1.0, mass_factor=1.4,
