@@ -31,7 +31,8 @@ Active fault sections of the scenario add systems (see :mod:`drake_etnmpc.faults
 plant's ``payload_state`` and the payload controller only), ``plan_channel``
 (between ``nmpc`` and ``allocator``), ``quad_{i}_thrust_limiter`` (between
 ``quad_{i}_controller`` and the plant); the plant simulates
-``scenario.plant_system()`` and its ``[mass_change]``.
+``scenario.plant_system()`` and its ``[mass_change]``. The robust variant (``[nmpc] robust``, NMPC
+controllers) adds ``estimator`` between the measurement and ``nmpc`` (docs/robust.md).
 """
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ __all__ = [
     "initial_state",
     "diagram_loggers",
     "payload_controller_of",
+    "estimator_period",
 ]
 
 #: Sample rate (Hz) of the cable commands under the geometric payload controller
@@ -193,7 +195,11 @@ def build_diagram(
     payload_state = plant.GetOutputPort("payload_state")
     measured_state = faults.add_measurement_noise(builder, scenario.noise, payload_state, seed=scenario.seed,
                                                   rate_hz=scenario.controller.rate_hz)
-    builder.Connect(measured_state, payload_ctrl.GetInputPort("payload_state"))
+    estimator = None
+    if controller in NMPC_CONTROLLERS and scenario.nmpc.robust:
+        estimator = _add_estimator(builder, scenario, measured_state, payload_ctrl, allocator, payload_state)
+    else:
+        builder.Connect(measured_state, payload_ctrl.GetInputPort("payload_state"))
     builder.Connect(payload_state, allocator.GetInputPort("payload_state"))
     if controller in NMPC_CONTROLLERS:
         wrench_port, lambda_port = faults.add_plan_channel(builder, scenario.comm, payload_ctrl, seed=scenario.seed,
@@ -244,6 +250,9 @@ def build_diagram(
     log(wrench_port, "wrench")  # what the allocator receives
     if measured_state is not payload_state:
         log(measured_state, "payload_state_measured")
+    if estimator is not None:
+        for name in ("payload_estimate", "estimate_std", "disturbance_estimate"):
+            log(estimator.GetOutputPort(name), name)
     for i in range(n):
         log(plant.GetOutputPort(f"quad_{i}_state"), f"quad_{i}_state")
         log(quad_ctrls[i].GetOutputPort("command"), f"quad_{i}_command")
@@ -251,6 +260,35 @@ def build_diagram(
     diagram = builder.Build()
     diagram.set_name(f"{scenario.name}-{controller}")
     return diagram
+
+
+def estimator_period(scenario: Scenario) -> float:
+    """The robust variant's estimator period (s): the measurement's, ``1 / [noise] rate_hz`` (with
+    noise and a rate), else the controllers' ``1 / [controller] rate_hz``."""
+    if scenario.noise.active and scenario.noise.rate_hz > 0:
+        return 1.0 / scenario.noise.rate_hz
+    return 1.0 / scenario.controller.rate_hz
+
+
+def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, allocator, payload_state):
+    """The robust variant's ``estimator`` (a :class:`~drake_etnmpc.nmpc.estimator.PayloadEstimator`)
+    between the measurement and the NMPC, fed the ``cable_wrench`` of the allocator's commands
+    (:class:`~drake_etnmpc.control.allocation.CommandedCableWrench`)."""
+    from drake_etnmpc.control.allocation import CommandedCableWrench
+    from drake_etnmpc.nmpc.estimator import PayloadEstimator
+
+    est = builder.AddNamedSystem("estimator", PayloadEstimator(
+        scenario.system, scenario.estimator, scenario.noise, period=estimator_period(scenario)))
+    wrench = builder.AddNamedSystem("cable_wrench", CommandedCableWrench(scenario.system.attachments))
+    for i in range(scenario.n_quads):
+        builder.Connect(allocator.GetOutputPort(f"cable_{i}_command"), wrench.GetInputPort(f"cable_{i}_command"))
+    builder.Connect(payload_state, wrench.GetInputPort("payload_state"))
+    builder.Connect(wrench.get_output_port(), est.GetInputPort("wrench"))
+    builder.Connect(measured_state, est.GetInputPort("measurement"))
+    builder.Connect(est.GetOutputPort("payload_estimate"), nmpc.GetInputPort("payload_state"))
+    builder.Connect(est.GetOutputPort("estimate_std"), nmpc.GetInputPort("estimate_std"))
+    builder.Connect(est.GetOutputPort("disturbance_estimate"), nmpc.GetInputPort("disturbance_estimate"))
+    return est
 
 
 def diagram_loggers(diagram: Diagram) -> dict[str, VectorLogSink]:

@@ -17,7 +17,8 @@ section                   realised by
 ``[mismatch]``            the plant is built from ``scenario.plant_system()``, the
                           controllers from ``scenario.system``
 ``[thrust_loss]``         :class:`ThrustLimiter` between ``quad_{i}_controller`` and the plant
-``[noise]``               :class:`PayloadStateNoise` between the plant's ``payload_state``
+``[noise]``               :class:`PayloadStateNoise` (or, ``measurement = "pose"``,
+                          :class:`PoseMeasurement`) between the plant's ``payload_state``
                           and the payload controller only; the allocator and the cable
                           controllers keep the true states (their measurements are local
                           to each quadrotor and its cable)
@@ -39,7 +40,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from drake_etnmpc.core.rotations import quat_multiply
+from drake_etnmpc.core.rotations import quat_error_vector, quat_multiply
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import QUAD_COMMAND_SIZE, RIGID_BODY_STATE_SIZE, WRENCH_SIZE
 from drake_etnmpc.config.params import (
@@ -57,6 +58,7 @@ __all__ = [
     "WindGust",
     "ThrustLimiter",
     "PayloadStateNoise",
+    "PoseMeasurement",
     "PlanChannel",
     "ChannelState",
     "FaultInjectingNmpc",
@@ -236,6 +238,58 @@ class PayloadStateNoise(LeafSystem):
 
     def CalcMeasuredPayloadState(self, context, output: BasicVector):
         output.SetFromVector(self.measure(context.get_time(), self._in.Eval(context)))
+
+
+class PoseMeasurement(PayloadStateNoise):
+    """The payload pose with seeded noise, as motion capture delivers it, and the velocities a
+    motion-capture pipeline derives from it (``[noise] measurement = "pose"``).
+
+    .. pydrake_system::
+
+        name: PoseMeasurement
+        input_ports:
+        - payload_state
+        output_ports:
+        - measured_payload_state
+
+    Ports:
+        payload_state (13): the true ``[p, q, v, Ω]``.
+        measured_payload_state (13): the noisy pose ``p + n_p``, ``q ⊗ exp(n_θ/2)`` (the draws of
+            :class:`PayloadStateNoise`), and ``v``, ``Ω`` from the filtered finite difference of
+            the noisy pose samples (what the non-robust controllers need; the robust variant's
+            estimator reads the pose only).
+
+    At every sample ``t_k = k / rate`` (a periodic discrete update) the pose sample ``y_k`` is
+    differenced with the previous one and low-pass filtered (first order, cutoff ``f_c =
+    velocity_cutoff_hz``): ``v_k = v_(k-1) + a ((p_k − p_(k-1)) rate − v_(k-1))``, ``a = 1 −
+    exp(−2π f_c / rate)``, and ``Ω_k`` likewise from ``Log(q_(k-1)⁻¹ ⊗ q_k) rate`` (body frame).
+    The filter starts at rest at the first sample. The velocities are the discrete state (one
+    sample old between updates and at them); the pose is the input's at the context time with the
+    held noise sample, as :class:`PayloadStateNoise` gives it.
+    """
+
+    def __init__(self, noise: NoiseParams, *, seed: int, rate_hz: float):
+        super().__init__(noise, seed=seed, rate_hz=rate_hz)
+        self._gain = 1.0 - math.exp(-2.0 * math.pi * float(noise.velocity_cutoff_hz) / self._rate)
+        # [p_(k-1) (3), q_(k-1) (4), v (3), Ω (3), started]
+        self._filter_index = self.DeclareDiscreteState(np.zeros(14))
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / self._rate, 0.0, self._update_filter)
+
+    def _update_filter(self, context, discrete_state):
+        s = np.array(context.get_discrete_state(self._filter_index).value())
+        y = self.measure(context.get_time(), self._in.Eval(context))
+        if s[13] > 0.0:
+            v_raw = (y[0:3] - s[0:3]) * self._rate
+            w_raw = 2.0 * quat_error_vector(y[3:7], s[3:7], exact=True) * self._rate
+            s[7:10] += self._gain * (v_raw - s[7:10])
+            s[10:13] += self._gain * (w_raw - s[10:13])
+        s[0:3], s[3:7], s[13] = y[0:3], y[3:7], 1.0
+        discrete_state.get_mutable_vector(self._filter_index).SetFromVector(s)
+
+    def CalcMeasuredPayloadState(self, context, output: BasicVector):
+        y = self.measure(context.get_time(), self._in.Eval(context))
+        y[7:13] = context.get_discrete_state(self._filter_index).value()[7:13]
+        output.SetFromVector(y)
 
 
 # --------------------------------------------------------------------------- solver faults
@@ -499,12 +553,13 @@ def add_thrust_limiter(builder, loss: ThrustLossParams, i: int, command_port, *,
 
 
 def add_measurement_noise(builder, noise: NoiseParams, payload_state_port, *, seed: int, rate_hz: float):
-    """Insert a :class:`PayloadStateNoise` named ``payload_measurement`` when ``noise`` is
-    active (``rate_hz``: its sample rate when ``noise.rate_hz`` is 0); returns the port the
-    payload controller reads."""
+    """Insert a :class:`PayloadStateNoise` (a :class:`PoseMeasurement` for ``measurement =
+    "pose"``) named ``payload_measurement`` when ``noise`` is active (``rate_hz``: its sample
+    rate when ``noise.rate_hz`` is 0); returns the port the payload controller reads."""
     if not noise.active:
         return payload_state_port
-    sysm = builder.AddNamedSystem("payload_measurement", PayloadStateNoise(noise, seed=seed, rate_hz=rate_hz))
+    cls = PoseMeasurement if noise.measurement == "pose" else PayloadStateNoise
+    sysm = builder.AddNamedSystem("payload_measurement", cls(noise, seed=seed, rate_hz=rate_hz))
     builder.Connect(payload_state_port, sysm.GetInputPort("payload_state"))
     return sysm.GetOutputPort("measured_payload_state")
 

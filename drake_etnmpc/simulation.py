@@ -35,7 +35,7 @@ from pydrake.systems.analysis import Simulator, SimulatorStatus
 from pydrake.systems.framework import EventStatus
 
 from drake_etnmpc.diagram import build_diagram, diagram_loggers, payload_controller_of
-from drake_etnmpc.analysis.results import SimulationResult, compute_summary
+from drake_etnmpc.analysis.results import SimulationResult, compute_summary, robust_metrics
 from drake_etnmpc.config.params import NMPC_CONTROLLERS, SOLVERS, ScenarioError
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.config.loading import check_ancillary_allowed, load_scenario
@@ -45,8 +45,9 @@ __all__ = ["simulate", "prepare_scenario", "make_simulator", "log_final_sample",
 
 
 def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, trigger: str | None = None,
-                     ancillary: bool | None = None) -> Scenario:
-    """The scenario with ``--solver`` / ``--trigger`` / ``--ancillary`` overrides applied."""
+                     ancillary: bool | None = None, robust: bool | None = None) -> Scenario:
+    """The scenario with ``--solver`` / ``--trigger`` / ``--ancillary`` / ``--robust`` overrides
+    applied."""
     import dataclasses
 
     if isinstance(scenario, str):
@@ -61,6 +62,8 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
         if ancillary:
             check_ancillary_allowed(scenario.comm, "--ancillary")
         scenario = scenario.replace(trigger=dataclasses.replace(scenario.trigger, ancillary=bool(ancillary)))
+    if robust is not None:
+        scenario = scenario.replace(nmpc=dataclasses.replace(scenario.nmpc, robust=bool(robust)))
     return scenario
 
 
@@ -151,6 +154,7 @@ def simulate(
     solver: str | None = None,
     trigger: str | None = None,
     ancillary: bool | None = None,
+    robust: bool | None = None,
     progress: bool = False,
     log_period: float = 1.0 / 64.0,
     nmpc=None,
@@ -165,6 +169,8 @@ def simulate(
         trigger: trigger preset override (``loose``, ``medium``, ``tight``).
         ancillary: override of ``[trigger] ancillary`` (the ancillary feedback between
             solves, :mod:`drake_etnmpc.nmpc.ancillary`).
+        robust: override of ``[nmpc] robust`` (the robust variant: estimator, offset-free
+            prediction, trigger on the estimate, feedback between solves; docs/robust.md).
         progress: show a progress bar on stderr.
         log_period: logger sample period (s); a multiple of the controllers'
             period, so logging adds no integration steps.
@@ -173,7 +179,7 @@ def simulate(
     Returns:
         :class:`~drake_etnmpc.analysis.results.SimulationResult`.
     """
-    scenario = prepare_scenario(scenario, solver=solver, trigger=trigger, ancillary=ancillary)
+    scenario = prepare_scenario(scenario, solver=solver, trigger=trigger, ancillary=ancillary, robust=robust)
     if duration is None:
         duration = scenario.simulation.duration
     if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
@@ -251,6 +257,7 @@ def simulate(
             injected_solver_failures=int(sum(1 for s in solves if not s["success"] and (
                 str(s["status"]).startswith("injected failure") or str(s["status"]).startswith("time limit")))),
         )
+        extra["robust"] = robust_metrics(scenario, traj, stats) if scenario.nmpc.robust else None
         if diagram.HasSubsystemNamed("plan_channel"):
             channel = diagram.GetSubsystemByName("plan_channel")
             sent = [s["t"] for s in solves if s["success"]]
@@ -301,4 +308,7 @@ def collect_trajectory(diagram, context, scenario: Scenario) -> dict:
     }
     if "payload_state_measured" in logs:
         traj["payload_state_measured"] = aligned("payload_state_measured")
+    for name in ("payload_estimate", "estimate_std", "disturbance_estimate"):
+        if name in logs:
+            traj[name] = aligned(name)
     return traj

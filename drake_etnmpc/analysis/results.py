@@ -32,6 +32,9 @@ Metric definitions (all on the logged samples, period ``log_period``):
   (see :func:`fault_metrics`).
 * ``finite``: every logged payload and quadrotor state, cable tension and command is
   finite (no NaN/inf).
+* ``robust``: ``null`` unless the robust variant ran (``[nmpc] robust``); then
+  :func:`robust_metrics` (the estimator's errors against the truth, its final disturbance
+  estimate, the trigger's threshold count).
 """
 from __future__ import annotations
 
@@ -46,7 +49,7 @@ from drake_etnmpc.core.plain import jsonable
 from drake_etnmpc.core.rotations import quat_error_vector, quat_to_rot
 from drake_etnmpc.config.scenario import Scenario
 
-__all__ = ["SimulationResult", "compute_summary", "fault_metrics", "SUMMARY_KEYS"]
+__all__ = ["SimulationResult", "compute_summary", "fault_metrics", "robust_metrics", "SUMMARY_KEYS"]
 
 SUMMARY_KEYS = (
     "scenario", "controller", "solver", "n_quads", "duration_s", "wall_time_s", "realtime_factor",
@@ -264,6 +267,41 @@ def fault_metrics(scenario: Scenario, traj: dict, err: np.ndarray, sat_mask: np.
         off = np.asarray(m.attachment_offsets, dtype=float).reshape(-1, 3)
         out["mismatch"] = {"payload_mass_factor": m.payload_mass_factor,
                            "max_attachment_offset_m": float(np.linalg.norm(off, axis=1).max()) if off.size else 0.0}
+    return out
+
+
+def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
+    """The summary's ``robust`` entry of a robust-variant run (docs/robust.md).
+
+    ``feedback``: the feedback between solves was on (off under ``[comm]``); ``measurement``;
+    ``kappa``; ``threshold_triggers`` and ``trigger_checks``; the estimate's errors against the
+    logged truth, RMS over the run of ``|p̂ − p|``, ``|v̂ − v|``, the geodesic attitude and
+    ``|Ω̂ − Ω|`` (``estimate_*_error_rms_*``); ``estimate_within_3sigma``: the share of (sample,
+    axis) pairs of position and of velocity with ``|error| ≤ 3σ``; ``disturbance_estimate_final``
+    (6, ``[F_d world (N), M_d body (N m)]``, the last sample) and, with ``[disturbance]``
+    active, ``disturbance_true`` (the constant wrench of that section).
+    """
+    est, std, dist = traj.get("payload_estimate"), traj.get("estimate_std"), traj.get("disturbance_estimate")
+    out = {"feedback": bool(scenario.trigger.ancillary or not scenario.comm.active),
+           "measurement": scenario.noise.measurement, "kappa": scenario.trigger.kappa,
+           "threshold_triggers": sum(1 for r in stats.get("solves", []) if r["cause"] == "threshold"),
+           "trigger_checks": int(stats.get("trigger_checks", 0))}
+    if est is None or not len(est):
+        return out
+    x = traj["payload_state"]
+    ep, ev, ew = est[:, 0:3] - x[:, 0:3], est[:, 7:10] - x[:, 7:10], est[:, 10:13] - x[:, 10:13]
+    att = 2.0 * np.linalg.norm(quat_error_vector(est[:, 3:7], x[:, 3:7], exact=True), axis=1)
+
+    def rms(e):
+        return float(np.sqrt(np.mean(np.sum(e * e, axis=-1)))) if e.ndim > 1 else float(np.sqrt(np.mean(e * e)))
+
+    out.update(estimate_position_error_rms_m=rms(ep), estimate_velocity_error_rms_mps=rms(ev),
+               estimate_attitude_error_rms_rad=rms(att), estimate_angular_velocity_error_rms_radps=rms(ew),
+               estimate_within_3sigma={"position": float(np.mean(np.abs(ep) <= 3.0 * std[:, 0:3])),
+                                       "velocity": float(np.mean(np.abs(ev) <= 3.0 * std[:, 6:9]))},
+               disturbance_estimate_final=[float(v) for v in dist[-1]])
+    if scenario.disturbance.active:
+        out["disturbance_true"] = [float(v) for v in (*scenario.disturbance.force, *scenario.disturbance.moment)]
     return out
 
 

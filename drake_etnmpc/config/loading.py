@@ -15,7 +15,8 @@ here need several keys; each raises :class:`ScenarioError` naming a key and its 
 * time windows that do not end before they start, a nonzero ``[wind] direction``, a
   ``[thrust_loss] quad`` of the team, one ``[mismatch]`` offset per attachment point, a true
   payload (mismatch, mass change) the team can still lift;
-* the payload starts outside every obstacle's keep-out; no ancillary feedback with ``[comm]``.
+* the payload starts outside every obstacle's keep-out; no ancillary feedback with ``[comm]``; no
+  velocity noise on a pose-only measurement.
 
 The two geometric checks: the payload's start is the reference's own
 (:mod:`drake_etnmpc.control.reference`, numpy only, which imports just ``config.params`` and
@@ -33,7 +34,7 @@ import numpy as np
 
 from drake_etnmpc.config.params import (
     DEFAULT_CABLE_LENGTH, GRAVITY, TRIGGER_PRESETS, CablesSection, CommParams, ControllerParams, DisturbanceParams,
-    MassChangeParams, MismatchParams, NmpcParams, NoiseParams, Obstacle, PayloadSection, PhysicsSection,
+    EstimatorParams, MassChangeParams, MismatchParams, NmpcParams, NoiseParams, Obstacle, PayloadSection, PhysicsSection,
     QuadrotorSection, ReferenceParams, ScenarioError, SimulationParams, SolverFaultParams, SystemParams,
     ThrustLossParams, TopLevelKeys, TriggerParams, WindParams, box_inertia,
 )
@@ -103,6 +104,7 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
         reference=reference,
         nmpc=nmpc,
         trigger=trigger,
+        estimator=_section(EstimatorParams, clean, "estimator"),
         controller=_section(ControllerParams, clean, "controller"),
         obstacles=obstacles,
         simulation=_section(SimulationParams, clean, "simulation"),
@@ -264,7 +266,13 @@ def _fault_sections(clean: dict, system: SystemParams) -> dict:
         val = mass_change.mass_factor if mass_change.mass_factor > 1.0 else mismatch.payload_mass_factor
         raise ScenarioError(f"{key} = {val}: a {k * system.payload_mass:.3f} kg payload is more than "
                             f"{n} quadrotors can lift ({n * system.thrust_max:.2f} N < {weight:.2f} N)")
-    return dict(wind=wind, mass_change=mass_change, thrust_loss=loss, noise=_section(NoiseParams, clean, "noise"),
+    noise = _section(NoiseParams, clean, "noise")
+    if noise.measurement == "pose":
+        for key in ("velocity_std", "angular_velocity_std"):
+            if getattr(noise, key) > 0.0:
+                raise ScenarioError(f"[noise] {key} = {getattr(noise, key)}: not with measurement = \"pose\" "
+                                    "(only p and q are measured; v and Ω are derived from them)")
+    return dict(wind=wind, mass_change=mass_change, thrust_loss=loss, noise=noise,
                 comm=_section(CommParams, clean, "comm"), solver_faults=solver_faults, mismatch=mismatch)
 
 

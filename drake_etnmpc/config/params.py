@@ -24,6 +24,8 @@ NMPC_CONTROLLERS = ("etnmpc", "periodic-nmpc")
 SOLVERS = ("snopt", "ipopt", "osqp")
 #: Bounds a :func:`param` may carry (elementwise on lists).
 BOUNDS = (">0", ">=0", "[0,1]", "(0,1]")
+#: What the payload measurement delivers (``[noise] measurement``): the state, or the pose only.
+MEASUREMENTS = ("full", "pose")
 #: Cable length (m) of every cable when a file gives attachment points but no lengths.
 DEFAULT_CABLE_LENGTH = 1.0
 
@@ -209,6 +211,8 @@ class NmpcParams:
     sqp_iterations: int = param(1, ">0", doc="QPs per real-time-iteration solve (osqp)")
     obstacle_margin: float = param(0.1, ">=0", unit="m",
                                    doc="least clearance the NMPC keeps from an obstacle: max(its margin, this)")
+    robust: bool = param(False, doc="the robust variant: payload estimator, offset-free prediction, a trigger on "
+                                    "the estimate, feedback between solves (docs/robust.md)")
 
 
 #: The trigger condition sets (α, β, σ), loose to tight (paper §IV; tuning: docs/tuning.md).
@@ -243,6 +247,8 @@ class TriggerParams:
     ancillary_q_scale: float = param(3.0, ">0", doc="the feedback's LQR weights: this × q_position, q_velocity")
     constrained_sqp_iterations: int = param(
         3, ">0", doc="QPs of an osqp solve whose look-ahead is not admissible (active clearance constraints)")
+    kappa: float = param(3.0, ">=0", doc="robust variant: the threshold grows by kappa x the estimate's weighted "
+                                         "standard deviation")
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:
@@ -403,11 +409,20 @@ class NoiseParams:
     angular_velocity_std: float = param(0.0, ">=0", unit="rad/s",
                                         doc="standard deviation of the angular velocity, per axis")
     rate_hz: float = param(0.0, ">=0", unit="Hz", doc="sample rate of the noise (0: [controller] rate_hz)")
+    measurement: str = param("full", choices=MEASUREMENTS,
+                             doc="full: the noisy state; pose: p and q only, v and Ω by a filtered finite difference")
+    velocity_cutoff_hz: float = param(10.0, ">0", unit="Hz",
+                                      doc="pose measurement: cutoff of the finite-difference velocity filter")
 
     @property
     def active(self) -> bool:
-        return any(v > 0.0 for v in (self.position_std, self.attitude_std, self.velocity_std,
-                                     self.angular_velocity_std))
+        return self.measurement == "pose" or any(v > 0.0 for v in (
+            self.position_std, self.attitude_std, self.velocity_std, self.angular_velocity_std))
+
+    @property
+    def std(self) -> np.ndarray:
+        """The standard deviations (12,) of ``[p, θ, v, Ω]``, per axis."""
+        return np.repeat([self.position_std, self.attitude_std, self.velocity_std, self.angular_velocity_std], 3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -455,6 +470,32 @@ class MismatchParams:
     @property
     def active(self) -> bool:
         return self.payload_mass_factor != 1.0 or bool(np.any(np.asarray(self.attachment_offsets, dtype=float)))
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatorParams:
+    """``[estimator]``: the payload estimator of the robust variant (``nmpc/estimator.py``).
+
+    An EKF on the payload rigid body with a random-walk force and moment disturbance, fed the
+    commanded cable wrench. The noise densities are of continuous white noise (√ of the power
+    spectral density); the measurement noise is the ``[noise]`` section's, at least
+    ``measurement_std_floor``. Tuning: docs/robust.md.
+    """
+
+    acceleration_noise: float = param(0.3, ">0", unit="m/s²/√Hz",
+                                      doc="unmodelled acceleration (what the cable layer does not deliver exactly)")
+    angular_acceleration_noise: float = param(3.0, ">0", unit="rad/s²/√Hz", doc="unmodelled angular acceleration")
+    force_rate_noise: tuple[float, float, float] = param((0.15, 0.15, 0.15), ">0", unit="N/s/√Hz",
+                                                         doc="random walk of the force disturbance, per world axis")
+    moment_rate_noise: float = param(0.002, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
+    initial_force_std: float = param(0.2, ">0", unit="N", doc="initial standard deviation of the force disturbance")
+    initial_moment_std: float = param(0.005, ">0", unit="N m",
+                                      doc="initial standard deviation of the moment disturbance")
+    initial_rate_std: tuple[float, float] = param((0.5, 0.5), ">0", unit="m/s, rad/s",
+                                                  doc="pose measurement: initial std of the unmeasured v, Ω")
+    measurement_std_floor: tuple[float, float, float, float] = param(
+        (1e-5, 1e-5, 1e-4, 1e-4), ">0", unit="m, rad, m/s, rad/s",
+        doc="least measurement standard deviation of p, θ, v, Ω (noise-free runs)")
 
 
 #: Scenario attribute -> TOML section of the fault/uncertainty sections.

@@ -9,9 +9,9 @@ import numpy as np
 import tomli_w
 
 from drake_etnmpc.config.params import (
-    FAULT_SECTIONS, GRAVITY, CommParams, ControllerParams, DisturbanceParams, MassChangeParams, MismatchParams,
-    NmpcParams, NoiseParams, ReferenceParams, SimulationParams, SolverFaultParams, SystemParams, ThrustLossParams,
-    TriggerParams, WindParams,
+    FAULT_SECTIONS, GRAVITY, CommParams, ControllerParams, DisturbanceParams, EstimatorParams, MassChangeParams,
+    MismatchParams, NmpcParams, NoiseParams, ReferenceParams, SimulationParams, SolverFaultParams, SystemParams,
+    ThrustLossParams, TriggerParams, WindParams,
 )
 from drake_etnmpc.core.plain import plain
 
@@ -25,6 +25,7 @@ class Scenario:
     reference: ReferenceParams = field(default_factory=ReferenceParams)
     nmpc: NmpcParams = field(default_factory=NmpcParams)
     trigger: TriggerParams = field(default_factory=TriggerParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
     obstacles: tuple = ()
     simulation: SimulationParams = field(default_factory=SimulationParams)
@@ -89,7 +90,7 @@ class Scenario:
             "thrust_max": s.thrust_max,
         }
         d["cables"] = {"attachments": s.attachments.tolist(), "lengths": s.cable_lengths.tolist()}
-        for key in ("reference", "nmpc", "trigger", "controller", "simulation", "disturbance"):
+        for key in ("reference", "nmpc", "trigger", "estimator", "controller", "simulation", "disturbance"):
             d[key] = {k: plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}
         for key in self.active_faults():  # fault sections only when they do something
             d[key] = {k: plain(v) for k, v in dataclasses.asdict(getattr(self, key)).items()}

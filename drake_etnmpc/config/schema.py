@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from drake_etnmpc.config.params import (
-    CablesSection, CommParams, ControllerParams, DisturbanceParams, MassChangeParams, MismatchParams, NmpcParams,
-    NoiseParams, Obstacle, PayloadSection, PhysicsSection, QuadrotorSection, ReferenceParams, ScenarioError,
+    CablesSection, CommParams, ControllerParams, DisturbanceParams, EstimatorParams, MassChangeParams, MismatchParams,
+    NmpcParams, NoiseParams, Obstacle, PayloadSection, PhysicsSection, QuadrotorSection, ReferenceParams, ScenarioError,
     SimulationParams, SolverFaultParams, ThrustLossParams, TopLevelKeys, TriggerParams, WindParams,
 )
 
@@ -38,6 +38,7 @@ SECTIONS = {
     "reference": ReferenceParams,
     "nmpc": NmpcParams,
     "trigger": TriggerParams,
+    "estimator": EstimatorParams,
     "controller": ControllerParams,
     "obstacles": Obstacle,
     "simulation": SimulationParams,

@@ -27,6 +27,7 @@ from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
 from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan
+from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.nmpc.trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
@@ -65,9 +66,19 @@ class EtNmpcParams:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
+        """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on,
+        except under ``[comm]`` (the team does not receive the NMPC's outputs; docs/robust.md)."""
         sysp = scenario.system
-        return cls(trigger=scenario.trigger, nmpc=scenario.nmpc, reference=scenario.reference,
+        trigger = scenario.trigger
+        if scenario.nmpc.robust and not scenario.comm.active and not trigger.ancillary:
+            trigger = dataclasses.replace(trigger, ancillary=True)
+        return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
                    payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments)
+
+    @property
+    def robust(self) -> bool:
+        """The robust variant (``[nmpc] robust``): estimate, disturbance and covariance inputs."""
+        return bool(self.nmpc.robust)
 
     @property
     def hover_wrench(self) -> np.ndarray:
@@ -155,6 +166,10 @@ class NmpcRunState(SharedWhenCopied):
     #: The ancillary corrections sent lately, ``((t_k, ΔF (6,)), ...)`` oldest first: what
     #: the payload receives ``L`` later under the input-delay model.
     correction_log: tuple = ()
+    #: Robust variant: the disturbance estimate (6,) the current plan was solved with, and the
+    #: offset parts ``((t_k, −ΔF̂_d (6,)), ...)`` of the corrections in ``correction_log``.
+    plan_disturbance: np.ndarray | None = None
+    offset_log: tuple = ()
     #: Checks that set an ancillary correction, and the largest |ΔF| (N) among them.
     corrections: int = 0
     corrections_limited: int = 0
@@ -163,7 +178,8 @@ class NmpcRunState(SharedWhenCopied):
 
 @dataclass(frozen=True)
 class _Check:
-    """One trigger check at ``t = k h``: the measurement against the plan's prediction."""
+    """One trigger check at ``t = k h``: the measurement (robust: the estimate) against the plan's
+    prediction."""
 
     t: float
     k: int
@@ -171,7 +187,9 @@ class _Check:
     m: int  # steps since the plan's solve, -1 without a plan
     x_pred: np.ndarray | None
     error: float  # ‖ξ ⊖ ξ*‖_W, nan without a plan
-    bound: float  # α‖ξ‖_W + β, nan without a plan
+    bound: float  # α‖ξ‖_W + β (robust: + κ σ_W), nan without a plan
+    std: np.ndarray | None = None  # robust: the estimate's standard deviations (18,)
+    disturbance: np.ndarray | None = None  # robust: the disturbance estimate (6,)
 
 
 @dataclass(frozen=True)
@@ -196,6 +214,8 @@ class EventTriggeredNmpc(LeafSystem):
         name: EventTriggeredNmpc
         input_ports:
         - payload_state
+        - estimate_std (robust)
+        - disturbance_estimate (robust)
         output_ports:
         - wrench
         - lambda
@@ -204,7 +224,11 @@ class EventTriggeredNmpc(LeafSystem):
 
     Ports:
         payload_state (13): measured payload state ``[p (m), q wxyz,
-            v world (m/s), Ω body (rad/s)]``; read only in the update event.
+            v world (m/s), Ω body (rad/s)]`` (robust: the estimate); read only in the update event.
+        estimate_std (18), disturbance_estimate (6): robust variant only
+            (``params.robust``): the estimator's standard deviations (the trigger's bound grows by
+            ``κ σ_W``) and ``[F_d, M_d]`` (the offset-free prediction and the feedback's offset);
+            read only in the update event.
         wrench (6): the plan's input at the context time (zero-order hold),
             ``[F world (N), M body (N m)]``, the total cable wrench on the
             payload (plus the held ancillary correction, when on).
@@ -289,6 +313,10 @@ class EventTriggeredNmpc(LeafSystem):
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
+        self._robust = params.robust
+        if self._robust:
+            self._std_port = self.DeclareVectorInputPort("estimate_std", ERROR_SIZE)
+            self._disturbance_port = self.DeclareVectorInputPort("disturbance_estimate", DISTURBANCE_SIZE)
         prereqs = {self.time_ticket(), self.abstract_state_ticket(self._state_index)}
         # The input sent at the context's time ([F, M, λ], ancillary correction included),
         # computed once for both the wrench and the lambda outputs.
@@ -394,10 +422,10 @@ class EventTriggeredNmpc(LeafSystem):
         t = context.get_time()
         k = int(round(t / self._period))
         s = self._propagate_lag(self._run_state(context), t)
-        check = self._check(s, t, k, self._measure(context))
+        check = self._check(s, t, k, *self._measure(context))
         decision = self._decide(s, check)
         if decision is None:
-            s = dataclasses.replace(self._with_correction(s, t, check.x_meas, check.x_pred), checks=s.checks + 1)
+            s = dataclasses.replace(self._with_correction(s, check), checks=s.checks + 1)
         else:
             s = self._solve_and_record(s, check, decision, self._request(s, check, decision))
         state.get_mutable_abstract_state(self._state_index).set_value(s)
@@ -419,17 +447,26 @@ class EventTriggeredNmpc(LeafSystem):
         plan_lag.flags.writeable = False
         return dataclasses.replace(s, lag_state=lag, plan_lag_state=plan_lag)
 
-    def _measure(self, context) -> np.ndarray:
-        """The payload state (13,) the trigger and the solve use: the measurement."""
-        return np.asarray(self._payload_state_port.Eval(context), dtype=float).copy()
+    def _measure(self, context) -> tuple:
+        """``(x (13,), std, disturbance)``: the payload state the trigger and the solve use (the
+        measurement; robust: the estimate), and the estimate's standard deviations (18,) and
+        disturbance (6,) (None unless robust)."""
+        x = np.asarray(self._payload_state_port.Eval(context), dtype=float).copy()
+        if not self._robust:
+            return x, None, None
+        return (x, np.asarray(self._std_port.Eval(context), dtype=float).copy(),
+                np.asarray(self._disturbance_port.Eval(context), dtype=float).copy())
 
-    def _check(self, s: NmpcRunState, t: float, k: int, x_meas: np.ndarray) -> _Check:
-        """The measurement against the plan's prediction ``ξ*(k|k_j)`` (eq. 16's two sides)."""
+    def _check(self, s: NmpcRunState, t: float, k: int, x_meas: np.ndarray, std=None, disturbance=None) -> _Check:
+        """The measurement against the plan's prediction ``ξ*(k|k_j)`` (eq. 16's two sides; robust:
+        the bound grows with the estimate's uncertainty, ``trigger.trigger_error``)."""
         if s.plan is None:
-            return _Check(t=t, k=k, x_meas=x_meas, m=-1, x_pred=None, error=math.nan, bound=math.nan)
+            return _Check(t=t, k=k, x_meas=x_meas, m=-1, x_pred=None, error=math.nan, bound=math.nan, std=std,
+                          disturbance=disturbance)
         x_pred = np.asarray(s.plan.state_at(t), dtype=float)
-        error, bound = trigger_error(x_meas, x_pred, self._trigger)
-        return _Check(t=t, k=k, x_meas=x_meas, m=k - s.plan_step, x_pred=x_pred, error=error, bound=bound)
+        error, bound = trigger_error(x_meas, x_pred, self._trigger, std)
+        return _Check(t=t, k=k, x_meas=x_meas, m=k - s.plan_step, x_pred=x_pred, error=error, bound=bound, std=std,
+                      disturbance=disturbance)
 
     def _decide(self, s: NmpcRunState, c: _Check) -> _Decision | None:
         """Whether to solve (None: hold the plan), and the cause and horizon of the solve."""
@@ -439,7 +476,7 @@ class EventTriggeredNmpc(LeafSystem):
         # The plan is used up when it has no fresh input left to send: with the lead L its
         # delayed channels reach the end of the horizon L earlier.
         N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)) if has_plan else 0
-        fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger)
+        fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std)
         if not fire:
             return None
         admissible = bool(self._nmpc.reference_admissible(c.t, self._max_horizon))
@@ -465,7 +502,8 @@ class EventTriggeredNmpc(LeafSystem):
         return SolveRequest(
             t=t, x0=c.x_meas, horizon=d.horizon, u_prev=received(hist, log, t - self._dt, t),
             u_committed=u_committed, lag_state=s.lag_state if self._lag is not None else None,
-            sqp_iterations=None if d.admissible else self._trigger.constrained_sqp_iterations)
+            sqp_iterations=None if d.admissible else self._trigger.constrained_sqp_iterations,
+            disturbance=c.disturbance)
 
     def _solve_and_record(self, s: NmpcRunState, c: _Check, d: _Decision, request: SolveRequest) -> NmpcRunState:
         """Solve ``request``; keep the plan if accepted (else the previous one and its feedback)."""
@@ -480,18 +518,18 @@ class EventTriggeredNmpc(LeafSystem):
             iterations=int(plan.iterations), cost=float(plan.cost) if plan.cost is not None else math.nan,
             steps_since_last=int(c.m), error=float(c.error), bound=float(c.bound), constrained=not d.admissible)
         if ok:
-            changes = self._accepted(s, plan, c.k)
+            changes = self._accepted(s, plan, c.k, c.disturbance)
             record = dataclasses.replace(record, horizon=int(changes["plan"].horizon))  # what was broadcast
         else:  # the previous plan stays in use, and so does the feedback about it
             changes = dict(failures=s.failures + 1)
             if s.plan is not None:
-                s = self._with_correction(s, c.t, c.x_meas, c.x_pred)
+                s = self._with_correction(s, c)
         changes.update(records=s.records + (record,), checks=s.checks + 1, solves=s.solves + 1)
         return dataclasses.replace(s, **changes)
 
-    def _accepted(self, s: NmpcRunState, plan, k: int) -> dict:
+    def _accepted(self, s: NmpcRunState, plan, k: int, disturbance=None) -> dict:
         """The state changes of a new plan: frozen (and led by ``L``), its predicted errors, the
-        broadcast counters; the ancillary correction cleared."""
+        broadcast counters, the disturbance it was solved with; the ancillary correction cleared."""
         plan = frozen_plan(plan)
         if self._lead:
             plan = LeadPlan(plan, self._lead, self._broadcast.lead_mask)
@@ -501,12 +539,17 @@ class EventTriggeredNmpc(LeafSystem):
         errors.flags.writeable = False
         return dict(plan=plan, plan_step=k, plan_errors=errors, history=(s.history + (plan,))[-self._history_len:],
                     messages_sent=s.messages_sent + 1, floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
-                    plan_lag_state=s.lag_state, feedback=None)
+                    plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)
 
-    def _with_correction(self, s: NmpcRunState, t_now: float, x_meas: np.ndarray, x_pred: np.ndarray) -> NmpcRunState:
-        """``s`` with the ancillary correction to hold from now (unchanged without the feedback)."""
+    def _with_correction(self, s: NmpcRunState, c: _Check) -> NmpcRunState:
+        """``s`` with the ancillary correction to hold from now (unchanged without the feedback).
+
+        Robust variant: plus the offset ``−(F̂_d − F̂_d,plan)`` of the force disturbance estimated
+        since the plan's solve, so that between solves the compensation stays offset-free; the
+        feedback's own state (the corrections in flight) counts the feedback parts only."""
         if self._ancillary is None:
             return s
+        t_now, x_meas, x_pred = c.t, c.x_meas, c.x_pred
         if self._lag is not None:
             fb = self._ancillary.correction(x_meas, x_pred, lag_state=s.lag_state, plan_lag_state=s.plan_lag_state)
         else:  # the corrections sent since the plan's solve, newest first (older ones it knows of)
@@ -517,14 +560,25 @@ class EventTriggeredNmpc(LeafSystem):
                     fb_i = self._broadcast.correction_at(s.correction_log, ti)
                     if fb_i is not None:
                         past[i] = fb_i[:2]
+                    off_i = self._broadcast.correction_at(s.offset_log, ti)
+                    if off_i is not None:
+                        past[i] -= off_i[:2]
             fb = self._ancillary.correction(x_meas, x_pred, past=past)
+        offset = None
+        if c.disturbance is not None and s.plan_disturbance is not None:
+            offset = np.zeros(WRENCH_SIZE)
+            offset[:3] = s.plan_disturbance[:3] - c.disturbance[:3]
+            fb = fb + offset
         # Scaled down where the commanded cable forces would leave the NMPC's tension bounds.
         fb, scale = self._ancillary.limited(fb, self._broadcast.sent_input(s.plan, t_now), quat_to_rot(x_meas[3:7]),
                                             self._alloc, self._params.nmpc.tension_min,
                                             self._params.nmpc.tension_max)
         fb.flags.writeable = False
-        log = (s.correction_log + ((t_now, fb),))[-(self._ancillary.n_past + 3):]
-        return dataclasses.replace(s, feedback=fb, correction_log=log, corrections=s.corrections + 1,
+        keep = self._ancillary.n_past + 3
+        log = (s.correction_log + ((t_now, fb),))[-keep:]
+        offsets = s.offset_log if offset is None else (s.offset_log + ((t_now, scale * offset),))[-keep:]
+        return dataclasses.replace(s, feedback=fb, correction_log=log, offset_log=offsets,
+                                   corrections=s.corrections + 1,
                                    corrections_limited=s.corrections_limited + (scale < 1.0),
                                    correction_max_n=max(s.correction_max_n, float(np.linalg.norm(fb[:3]))))
 

@@ -35,6 +35,8 @@ class SolveRequest:
             force the payload receives at ``t``; None otherwise.
         sqp_iterations: real-time QPs of this solve where the reference ahead is not
             admissible (OSQP; other solvers ignore it); None: the NMPC's own number.
+        disturbance: the robust variant's estimated disturbance wrench ``[F_d world (N),
+            M_d body (N m)]`` (6,) for the offset-free prediction; None: none.
     """
 
     t: float
@@ -44,6 +46,7 @@ class SolveRequest:
     u_committed: np.ndarray | None = None
     lag_state: np.ndarray | None = None
     sqp_iterations: int | None = None
+    disturbance: np.ndarray | None = None
 
 
 class NmpcInterface:

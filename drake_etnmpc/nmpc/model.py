@@ -75,6 +75,10 @@ class PayloadModel:
             [np.full(self.n, params.tension_max), np.full(self.n_pairs, params.separation_max),
              np.full(self.n * self.n_obs, np.inf)]
         )
+        # The disturbance wrench of the offset-free prediction (set_disturbance), zero by default.
+        self.force_offset = np.zeros(3)
+        self.moment_offset = np.zeros(3)
+        self.has_offset = False
         self._B = np.zeros((7, 3))
         self._B[4:] = self.Jinv
         self._eye7 = np.eye(7)
@@ -94,6 +98,13 @@ class PayloadModel:
         for j in range(7):
             T[:, j, :] = (self._rot_quadratic(E7[j] + E7) - f0[j] - f0).T
         self._T = T
+
+    def set_disturbance(self, d) -> None:
+        """Add the constant wrench ``d = [F_d world, M_d body]`` (6,) to the model's input:
+        ``v̇ = (F + F_d)/m − g e3``, ``Ω̇ = J⁻¹(M + M_d − Ω × JΩ)`` (zero: the plain model)."""
+        d = np.asarray(d, dtype=float).ravel()
+        self.force_offset, self.moment_offset = d[:3].copy(), d[3:6].copy()
+        self.has_offset = bool(np.any(d[:6] != 0.0))
 
     # ---- rotational dynamics ------------------------------------------------
 
@@ -124,7 +135,7 @@ class PayloadModel:
             ``S⁺`` (K, 7) and, with ``jac``, ``∂S⁺/∂[S, M]`` (K, 7, 10).
         """
         h = self.dt
-        JinvM = M @ self.Jinv.T
+        JinvM = (M + self.moment_offset if self.has_offset else M) @ self.Jinv.T
         f = self._rot_f
         if not jac:
             k1 = f(S, JinvM, False)
@@ -152,7 +163,8 @@ class PayloadModel:
         X = np.atleast_2d(X)
         U = np.atleast_2d(U)
         h = self.dt
-        a = U[:, :3] / self.mass - np.array([0.0, 0.0, self.g])
+        F = U[:, :3] + self.force_offset if self.has_offset else U[:, :3]
+        a = F / self.mass - np.array([0.0, 0.0, self.g])
         Xn = np.empty_like(X)
         Xn[:, P_SLICE] = X[:, P_SLICE] + h * X[:, V_SLICE] + 0.5 * h * h * a
         Xn[:, V_SLICE] = X[:, V_SLICE] + h * a

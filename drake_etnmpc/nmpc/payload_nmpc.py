@@ -212,7 +212,8 @@ class PayloadNmpc(NmpcInterface):
         under ``U`` (and the cable lag from ``y0``), in place, so that every point on a step
         from it does too."""
         h = self.dt
-        a = U[:, :3] / self.model.mass - np.array([0.0, 0.0, self.model.g])
+        m = self.model
+        a = (U[:, :3] + m.force_offset if m.has_offset else U[:, :3]) / m.mass - np.array([0.0, 0.0, m.g])
         v = X[0, V_SLICE] + h * np.cumsum(a, axis=0)
         X[1:, V_SLICE] = v
         vk = np.vstack([X[0, V_SLICE], v[:-1]])
@@ -222,6 +223,10 @@ class PayloadNmpc(NmpcInterface):
             pv, _ = self.cable_lag.roll(pv0, y0, U[:, :2], h)
             X[1:, 0:2] = pv[1:, :, 0]
             X[1:, 7:9] = pv[1:, :, 1]
+            if m.has_offset:  # the disturbance force acts directly (superposed on the lag's response)
+                tk = h * np.arange(1, U.shape[0] + 1)[:, None]
+                X[1:, 0:2] += 0.5 * tk * tk * m.force_offset[:2] / m.mass
+                X[1:, 7:9] += tk * m.force_offset[:2] / m.mass
 
     def lag_state(self, y0=None, u_prev=None) -> np.ndarray | None:
         """The lag state ``y0`` (``cable_lag.size``,) a solve starts from: ``y0`` when given, else the rest
@@ -248,7 +253,8 @@ class PayloadNmpc(NmpcInterface):
         return np.concatenate([Uref[0], np.zeros(self.n_lambda)])
 
     def solve(self, t: float, x0, horizon: int | None = None, *, converge: bool = False,
-              u_prev=None, u_committed=None, lag_state=None, sqp_iterations: int | None = None) -> Plan:
+              u_prev=None, u_committed=None, lag_state=None, sqp_iterations: int | None = None,
+              disturbance=None) -> Plan:
         """Solve the OCP from state ``x0`` at time ``t``.
 
         Args:
@@ -271,6 +277,10 @@ class PayloadNmpc(NmpcInterface):
             lag_state: with a cable-lag model (``cable_lag_wn > 0``), the lag state
                 (:class:`CableLag`, ``[f_x, f_y, f'_x, f'_y, ...]``) of the horizontal force
                 the payload receives at ``t``; default: at rest under ``u_prev``.
+            disturbance: the estimated disturbance wrench ``[F_d world, M_d body]`` (6,), held
+                over the horizon (offset-free prediction, docs/robust.md): the model's input is
+                the cable wrench plus it, and the input cost pulls towards the reference wrench
+                minus it. Default None: none (the paper's model).
 
         Returns:
             A :class:`Plan`; ``success`` is False (and ``status`` says why)
@@ -284,6 +294,13 @@ class PayloadNmpc(NmpcInterface):
             raise ValueError(f"sqp_iterations = {sqp_iterations}: must be at least 1")
         x0 = np.asarray(x0, dtype=float).copy()
         Xref, Uref = self.references(t, H)
+        d = np.zeros(6)
+        if disturbance is not None:
+            d = np.asarray(disturbance, dtype=float).ravel()
+            if d.shape != (6,) or not np.all(np.isfinite(d)):
+                raise ValueError(f"disturbance: {d.size} values, 6 finite expected ([F_d, M_d])")
+            Uref = Uref - d
+        self.model.set_disturbance(d)
         if u_prev is None:
             u_prev = self.applied_input(t, Uref)
         u_prev = np.asarray(u_prev, dtype=float).ravel()
@@ -313,6 +330,7 @@ class PayloadNmpc(NmpcInterface):
         try:
             prog.set_x0(x0)
             prog.set_lag(y0)
+            prog.set_force_offset(d[:3])
             prog.set_committed(committed)
             prog.set_relaxed(0 if committed is None else prog.d)
             prog.update_costs(Xref, Uref, u_prev)
@@ -361,7 +379,7 @@ class PayloadNmpc(NmpcInterface):
         """:meth:`solve` for a request of the event-triggered system."""
         return self.solve(request.t, request.x0, request.horizon, u_prev=request.u_prev,
                           u_committed=request.u_committed, lag_state=request.lag_state,
-                          sqp_iterations=request.sqp_iterations)
+                          sqp_iterations=request.sqp_iterations, disturbance=request.disturbance)
 
     #: Largest constraint violation of a successful NLP / converged SQP solution.
     feasibility_tolerance = 1e-4

@@ -199,6 +199,9 @@ class ProgramBase:
         self.trans_A = A
         self.trans_b0 = beq
         self.trans_b = beq.copy()
+        self.trans_y0 = None  # the lag state and the force offset the right-hand side is set for
+        self.trans_force = np.zeros(3)
+        self.trans_zoh = zoh
         self.trans_con = prog.AddLinearEqualityConstraint(A @ sp.diags(self.scale), beq, self.z)
         # Per-stage quadratic costs, [X_k, U_k] for k < H and X_H. (Splitting them into 3- to
         # 6-variable diagonal groups for SNOPT/IPOPT made no measurable difference.)
@@ -380,7 +383,22 @@ class ProgramBase:
         """Right-hand side of the translational rows for the lag state ``y0`` (CableLag)."""
         if self.trans_Y is None:
             return
-        b = self.trans_b0 + self.trans_Y @ np.asarray(y0, dtype=float)
+        self.trans_y0 = np.asarray(y0, dtype=float)
+        self._set_trans_b()
+
+    def set_force_offset(self, force) -> None:
+        """Right-hand side of the translational rows with the constant world force ``force`` (3,)
+        added to every stage's input (the offset-free prediction; zero: none)."""
+        self.trans_force = np.asarray(force, dtype=float).ravel()[:3]
+        self._set_trans_b()
+
+    def _set_trans_b(self) -> None:
+        b = self.trans_b0
+        if self.trans_Y is not None and self.trans_y0 is not None:
+            b = b + self.trans_Y @ self.trans_y0
+        if np.any(self.trans_force != 0.0):
+            c0, c1 = self.trans_zoh  # dt²/2m, dt/m: a constant force over the step
+            b = b + np.tile(np.concatenate([c0 * self.trans_force, c1 * self.trans_force]), self.H)
         if not np.array_equal(b, self.trans_b):
             self.trans_b = b
             self.trans_con.evaluator().set_bounds(b, b)

@@ -30,6 +30,13 @@ Trigger rule (:func:`should_trigger`), first match wins:
    (paper eq. 16 with eq. 28's minimum inter-execution time ``σ``);
 4. otherwise no trigger (cause ``None``).
 
+Robust variant (``[nmpc] robust``, docs/robust.md): ``ξ(k)`` is the estimator's estimate and the
+bound of rule 3 grows by ``κ σ_W``, ``σ_W = sqrt(tr(W P)) = ‖σ‖_W`` of the estimate's standard
+deviations ``σ`` (the p, θ, v, Ω blocks of its covariance ``P``). For the estimate's own error
+``ẽ`` (mean zero, covariance ``P``), ``E‖ẽ‖²_W = tr(W P)``, so by Markov's inequality
+``P(‖ẽ‖_W > κ σ_W) ≤ 1/κ²`` (Gaussian: far less); by the triangle inequality a true deviation
+within ``α‖ξ‖_W + β`` then fires the trigger with at most that probability: noise alone does not.
+
 Predicted tracking error ``e*``. For the plan computed at ``k_j`` with states
 ``X_i`` at times ``t_j + i dt``, ``e*(k_j + i|k_j) = ‖X_i ⊖ ξ_ref(t_j + i dt)‖_W``
 (predicted state against the reference, the same weighted norm), see
@@ -156,28 +163,32 @@ def weighted_state_norm(x: np.ndarray, weights, x_ref: np.ndarray | None = None)
     return weighted_tangent_norm(e, weights)
 
 
-def trigger_error(x_meas: np.ndarray, x_pred: np.ndarray, params) -> tuple[float, float]:
-    """Both sides of the threshold test (paper eq. 16).
+def trigger_error(x_meas: np.ndarray, x_pred: np.ndarray, params, std=None) -> tuple[float, float]:
+    """Both sides of the threshold test (paper eq. 16; with ``std``, the robust variant's).
 
     Args:
-        x_meas: measured payload state ξ(k) (13,).
+        x_meas: measured (or estimated) payload state ξ(k) (13,).
         x_pred: the plan's prediction ξ*(k|k_j) (13,).
-        params: an object with ``alpha``, ``beta`` and ``weights``
+        params: an object with ``alpha``, ``beta``, ``weights`` and (with ``std``) ``kappa``
             (:class:`~drake_etnmpc.config.params.TriggerParams`).
+        std: the estimate's standard deviations (at least 12: ``[p, θ, v, Ω]`` per axis), or None.
 
     Returns:
-        ``(error, bound)`` with ``error = ‖ξ ⊖ ξ*‖_W`` and
-        ``bound = α ‖ξ‖_W + β``.
+        ``(error, bound)`` with ``error = ‖ξ ⊖ ξ*‖_W`` and ``bound = α ‖ξ‖_W + β``, plus
+        ``κ σ_W`` with ``σ_W = ‖std‖_W = sqrt(tr(W P))`` when ``std`` is given (the
+        root-mean-square weighted norm of the estimate's own error, module docstring).
     """
     w = params.weights
     error = weighted_state_norm(x_meas, w, x_pred)
     bound = params.alpha * weighted_state_norm(x_meas, w) + params.beta
+    if std is not None:
+        bound += params.kappa * weighted_tangent_norm(np.asarray(std, dtype=float)[:12], w)
     return float(error), float(bound)
 
 
 def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pred: np.ndarray | None,
-                   params) -> tuple[bool, str | None]:
-    """The event-trigger rule (module docstring, rules 1–3).
+                   params, std=None) -> tuple[bool, str | None]:
+    """The event-trigger rule (module docstring, rules 1–3; ``std``: :func:`trigger_error`).
 
     Args:
         k: current step (trigger checks counted from 0).
@@ -198,7 +209,7 @@ def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pre
     if m >= N_kj:
         return True, "forced"
     if m >= params.sigma:
-        error, bound = trigger_error(x_meas, x_pred, params)
+        error, bound = trigger_error(x_meas, x_pred, params, std)
         if error > bound:
             return True, "threshold"
     return False, None

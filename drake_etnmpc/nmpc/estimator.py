@@ -1,0 +1,183 @@
+"""PayloadEstimator: the robust variant's payload state and disturbance estimator (docs/robust.md).
+
+An extended Kalman filter (:mod:`~drake_etnmpc.nmpc.ekf`) on the payload rigid body with a force
+and moment disturbance, run at the measurement rate, fed the commanded cable wrench
+(:class:`~drake_etnmpc.control.allocation.CommandedCableWrench`: the allocator's cable forces on
+the actual cables, which the cable controllers realise).
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from drake_etnmpc.config.params import EstimatorParams, NoiseParams, SystemParams
+from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE, WRENCH_SIZE
+from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE, ESTIMATE_SIZE, PayloadEkf
+
+__all__ = ["PayloadEstimator"]
+
+# The discrete state: [estimate (19), P (18 x 18), held wrench (6), time of the estimate, initialised].
+_X = slice(0, ESTIMATE_SIZE)
+_P = slice(_X.stop, _X.stop + ERROR_SIZE * ERROR_SIZE)
+_U = slice(_P.stop, _P.stop + WRENCH_SIZE)
+_T, _INIT = _U.stop, _U.stop + 1
+_STATE_SIZE = _INIT + 1
+_GIVEN = 0.5  # the _INIT flag of an initial estimate given to the constructor (no update yet)
+
+
+class PayloadEstimator(LeafSystem):
+    """EKF of the payload state and of a force and moment disturbance on it.
+
+    .. pydrake_system::
+
+        name: PayloadEstimator
+        input_ports:
+        - measurement
+        - wrench
+        output_ports:
+        - payload_estimate
+        - estimate_std
+        - disturbance_estimate
+
+    Ports:
+        measurement (13): the measured ``[p, q, v, Ω]``; with ``[noise] measurement = "pose"``
+            only ``p`` and ``q`` are used.
+        wrench (6): the commanded cable wrench ``[F world (N), M body (N m)]``
+            (``CommandedCableWrench``), sampled at each update. The prediction to an update
+            takes the mean of the samples at its ends (the cable forces turn with the cables
+            between samples: holding the first sample biased the force estimate by 0.02 mN on
+            paper-circle, and the closed loop's compliance, about 1.5 m/N, made that 0.04 mm);
+            the outputs between updates hold the last sample.
+        payload_estimate (13): the estimate ``[p, q, v, Ω]`` at the context time.
+        estimate_std (18): standard deviations of ``[δp, δθ, δv, δΩ, δF_d, δM_d]`` (m, rad, m/s,
+            rad/s, N, N m; ``δθ`` body frame) of the last update (the prediction to the context
+            time, less than one period, is not added: its white acceleration noise is a tuning
+            device for the slower real mismatch, and would swamp the velocity's).
+        disturbance_estimate (6): ``[F_d world (N), M_d body (N m)]``.
+
+    State: one discrete vector (estimate, covariance, held wrench, time of the estimate, a flag),
+    updated every ``period`` seconds (offset 0): prediction from the last update under the held
+    wrench, then the correction with the measurement. The first update initialises the estimate
+    from the measurement (zero disturbance; pose only: zero velocities). The outputs are the last
+    update's estimate predicted to the context time (no input feedthrough, except before the
+    first update, when they are the measurement itself).
+
+    Args:
+        system: the controllers' model of the team (payload mass and inertia, gravity).
+        estimator: the ``[estimator]`` section (noise densities, initial disturbance std, floors).
+        noise: the ``[noise]`` section (measurement standard deviations and kind).
+        period: the update period (s), the measurement's.
+        initial_estimate: (19,) ``[p, q, v, Ω, F_d, M_d]`` to start from instead of the first
+            measurement (its covariance the initial one).
+    """
+
+    def __init__(self, system: SystemParams, estimator: EstimatorParams, noise: NoiseParams, *, period: float,
+                 initial_estimate=None):
+        super().__init__()
+        if not period > 0.0:
+            raise ValueError(f"period = {period}: must be > 0")
+        self._period = float(period)
+        self._pose_only = noise.measurement == "pose"
+        e = estimator
+        self._ekf = PayloadEkf(system.payload_mass, system.payload_inertia, system.gravity, np.concatenate([
+            np.full(3, e.acceleration_noise), np.full(3, e.angular_acceleration_noise),
+            np.asarray(e.force_rate_noise, dtype=float), np.full(3, e.moment_rate_noise)]))
+        self._R_std = np.maximum(noise.std, np.repeat(np.asarray(e.measurement_std_floor, dtype=float), 3))
+        p0 = np.concatenate([self._R_std, np.full(3, e.initial_force_std), np.full(3, e.initial_moment_std)])
+        if self._pose_only:
+            p0[6:12] = np.repeat(np.asarray(e.initial_rate_std, dtype=float), 3)
+        self._P0 = np.diag(p0**2)
+        x0 = np.zeros(_STATE_SIZE)
+        if initial_estimate is not None:
+            xe = np.asarray(initial_estimate, dtype=float).ravel()
+            if xe.shape != (ESTIMATE_SIZE,) or not np.all(np.isfinite(xe)):
+                raise ValueError(f"initial_estimate: {xe.size} values, {ESTIMATE_SIZE} finite expected")
+            x0[_X] = xe
+            x0[3:7] /= np.linalg.norm(xe[3:7])
+            x0[_P] = self._P0.ravel()
+            x0[_INIT] = _GIVEN
+        self._state_index = self.DeclareDiscreteState(x0)
+        self._measurement_port = self.DeclareVectorInputPort("measurement", RIGID_BODY_STATE_SIZE)
+        self._wrench_port = self.DeclareVectorInputPort("wrench", WRENCH_SIZE)
+        prereqs = {self.time_ticket(), self.discrete_state_ticket(self._state_index),
+                   self._measurement_port.ticket()}
+        self._now = self.DeclareCacheEntry(
+            "estimate_now", ValueProducer(allocate=lambda: AbstractValue.Make((np.zeros(ESTIMATE_SIZE),
+                                                                               np.zeros(ERROR_SIZE))),
+                                          calc=self._calc_now), prereqs)
+        self._estimate_port = self.DeclareVectorOutputPort(
+            "payload_estimate", RIGID_BODY_STATE_SIZE, self.CalcPayloadEstimate, prerequisites_of_calc=prereqs)
+        self._std_port = self.DeclareVectorOutputPort(
+            "estimate_std", ERROR_SIZE, self.CalcEstimateStd, prerequisites_of_calc=prereqs)
+        self._disturbance_port = self.DeclareVectorOutputPort(
+            "disturbance_estimate", DISTURBANCE_SIZE, self.CalcDisturbanceEstimate, prerequisites_of_calc=prereqs)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    @property
+    def pose_only(self) -> bool:
+        return self._pose_only
+
+    @property
+    def ekf(self) -> PayloadEkf:
+        return self._ekf
+
+    @property
+    def measurement_std(self) -> np.ndarray:
+        """The measurement noise standard deviations (12,) the filter assumes."""
+        return self._R_std.copy()
+
+    def _from_measurement(self, z: np.ndarray) -> np.ndarray:
+        x = np.zeros(ESTIMATE_SIZE)
+        x[:RIGID_BODY_STATE_SIZE] = z
+        x[3:7] /= np.linalg.norm(z[3:7])
+        if self._pose_only:
+            x[7:13] = 0.0
+        return x
+
+    # ------------------------------------------------------------------ outputs
+
+    def _calc_now(self, context, value):
+        s = context.get_discrete_state(self._state_index).value()
+        if s[_INIT] == 0.0:
+            x = self._from_measurement(np.asarray(self._measurement_port.Eval(context), dtype=float))
+            value.set_value((x, np.sqrt(np.diag(self._P0))))
+            return
+        x = self._ekf.propagate(s[_X], s[_U], context.get_time() - s[_T])
+        value.set_value((x, np.sqrt(np.maximum(np.diag(s[_P].reshape(ERROR_SIZE, ERROR_SIZE)), 0.0))))
+
+    def CalcPayloadEstimate(self, context, output: BasicVector):
+        output.SetFromVector(self._now.Eval(context)[0][:RIGID_BODY_STATE_SIZE])
+
+    def CalcEstimateStd(self, context, output: BasicVector):
+        output.SetFromVector(self._now.Eval(context)[1])
+
+    def CalcDisturbanceEstimate(self, context, output: BasicVector):
+        output.SetFromVector(self._now.Eval(context)[0][RIGID_BODY_STATE_SIZE:])
+
+    # ------------------------------------------------------------------ update
+
+    def _update(self, context, discrete_state):
+        s = np.array(context.get_discrete_state(self._state_index).value())
+        t = context.get_time()
+        z = np.asarray(self._measurement_port.Eval(context), dtype=float)
+        u = np.asarray(self._wrench_port.Eval(context), dtype=float)
+        if s[_INIT] == 0.0:
+            x, P = self._from_measurement(z), self._P0
+        else:
+            x, P = s[_X], s[_P].reshape(ERROR_SIZE, ERROR_SIZE)
+            if s[_INIT] != _GIVEN:  # a given initial estimate is of now: no prediction
+                x, P = self._ekf.predict(x, P, 0.5 * (s[_U] + u), t - s[_T])
+            x, P, _ = self._ekf.correct(x, P, z, self._R_std, self._pose_only)
+        s[_X], s[_P], s[_U] = x, P.ravel(), u
+        s[_T], s[_INIT] = t, 1.0
+        discrete_state.get_mutable_vector(self._state_index).SetFromVector(s)
+
+    def get_covariance(self, context) -> np.ndarray:
+        """The covariance (18, 18) of the last update in ``context`` (this system's)."""
+        s = context.get_discrete_state(self._state_index).value()
+        return np.array(s[_P]).reshape(ERROR_SIZE, ERROR_SIZE)
