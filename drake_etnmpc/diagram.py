@@ -43,7 +43,8 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from drake_etnmpc.config.params import DisturbanceParams
 from drake_etnmpc.core.state import P_SLICE, Q_SLICE, WRENCH_SIZE, plant_state_size, split_state
-from drake_etnmpc.control.reference import ReferenceSource, make_reference
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.control.reference_source import ReferenceSource
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.config.params import CONTROLLERS, NMPC_CONTROLLERS, ScenarioError
 from drake_etnmpc.config.scenario import Scenario

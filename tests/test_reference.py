@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from drake_etnmpc.control.reference import ReferenceSource, make_reference
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.control.reference_source import ReferenceSource
 from drake_etnmpc.config.params import ReferenceParams
 from drake_etnmpc.diagram import initial_state
 

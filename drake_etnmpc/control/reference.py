@@ -25,13 +25,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_etnmpc.config.params import ReferenceParams
 from drake_etnmpc.core.rotations import quat_from_yaw
-from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["RefSample", "Reference", "make_reference", "ReferenceSource"]
+__all__ = ["RefSample", "Reference", "make_reference"]
 
 
 @dataclass
@@ -192,29 +190,3 @@ def make_reference(params: ReferenceParams) -> Reference:
     """The reference trajectory described by a scenario's ``[reference]``."""
     return Reference(params)
 
-
-class ReferenceSource(LeafSystem):
-    """A scenario's ``[reference]`` as a signal.
-
-    .. pydrake_system::
-
-        name: ReferenceSource
-        output_ports:
-        - payload_reference
-        - reference_acceleration
-
-    ``payload_reference`` (13): the reference as a state ``[p, q, v, Ω]``;
-    ``reference_acceleration`` (3): its translational acceleration (m/s²).
-    """
-
-    def __init__(self, reference: ReferenceParams):
-        super().__init__()
-        self._ref = make_reference(reference)
-        self.DeclareVectorOutputPort("payload_reference", RIGID_BODY_STATE_SIZE, self.CalcPayloadReference)
-        self.DeclareVectorOutputPort("reference_acceleration", 3, self.CalcReferenceAcceleration)
-
-    def CalcPayloadReference(self, context, output: BasicVector):
-        output.SetFromVector(self._ref.state(context.get_time()))
-
-    def CalcReferenceAcceleration(self, context, output: BasicVector):
-        output.SetFromVector(self._ref.evaluate(context.get_time()).acceleration)
