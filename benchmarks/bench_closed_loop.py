@@ -6,7 +6,7 @@
 Configurations, interleaved per repeat: ``baseline`` (allocator at every 256 Hz
 quadrotor update), ``default`` (what ``simulate`` runs) and ``hold_128hz``; with
 ``--baseline-rev`` also the package at that git revision, which then becomes the
-baseline of the ratios. See drake_etnmpc/loop_bench.py.
+baseline of the ratios. See drake_etnmpc/analysis/loop_bench.py.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_plant.py [--n 4 16] [--duration 5] [--repeats 3]
 
-See drake_etnmpc/plant_bench.py for the cases and integrator settings.
+See drake_etnmpc/analysis/plant_bench.py for the cases and integrator settings.
 """
 from __future__ import annotations
 

@@ -87,7 +87,7 @@ def _make_parser() -> argparse.ArgumentParser:
     s.add_argument("--trigger", choices=tuple(TRIGGER_PRESETS),
                    help="trigger condition preset of --controller etnmpc (default: the scenario's, medium)")
     s.add_argument("--ancillary", action="store_const", const=True, default=None,
-                   help="ancillary feedback between solves ([trigger] ancillary; see drake_etnmpc/ancillary.py)")
+                   help="ancillary feedback between solves ([trigger] ancillary; see drake_etnmpc/nmpc/ancillary.py)")
     s.add_argument("--duration", type=_positive_float("--duration"),
                    help="simulated seconds (default: the scenario's [simulation] duration, 15)")
     s.add_argument("--no-replay", dest="replay", action="store_false",
@@ -122,7 +122,7 @@ def _make_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per --loop run (default 15) or --plant run (default 5)")
     b.add_argument("--quiet", action="store_true", help="no progress on stderr (--loop)")
 
-    w = sub.add_parser("sweep", help="a grid of seeded runs on dask.distributed (see drake_etnmpc/sweep.py)")
+    w = sub.add_parser("sweep", help="a grid of seeded runs on dask.distributed (see drake_etnmpc/analysis/sweep.py)")
     w.add_argument("--suite", help="a built-in sweep: " + ", ".join(_suite_names()))
     w.add_argument("--scenario", help="base scenario, built-in name or .toml (default paper-circle)")
     w.add_argument("--param", action="append", default=[], metavar="PATH=VALUES",

@@ -137,7 +137,7 @@ def build_diagram(
     """Build the closed-loop diagram for ``scenario``.
 
     Args:
-        scenario: a loaded :class:`~drake_etnmpc.config.params.Scenario`.
+        scenario: a loaded :class:`~drake_etnmpc.config.scenario.Scenario`.
         controller: ``"etnmpc"`` (event-triggered NMPC, the paper's method),
             ``"periodic-nmpc"`` (NMPC solved every step, the baseline) or
             ``"geometric"`` (PD + feed-forward payload controller).

@@ -15,7 +15,7 @@ assertions.
   summary's RMSE over the whole run (``payload_position_rmse_m``) every preset meets the
   1.25x. With the RMSE after 2 s, the paper's open-loop scheme (paper-circle) misses it for
   loose and medium (strict xfails of that ratio test only); the same checks run on ``paper-circle-ancillary`` (cable-lag model and the
-  ancillary feedback between solves, drake_etnmpc/ancillary.py), where all three meet it, and
+  ancillary feedback between solves, drake_etnmpc/nmpc/ancillary.py), where all three meet it, and
   on paper-circle with only the feedback (input-delay model), where medium and tight meet it
   and loose does not (strict xfail).
 * Input-to-state stability (default preset, on paper-circle and paper-circle-ancillary): a

@@ -177,7 +177,7 @@ def test_shrink_keeps_new_horizon_end_beyond_old():
         errors = rng.uniform(0, 1, N + 1)
         N_next = shrink_horizon(N, m, errors, 0.3, 1)
         assert 1 <= N_next <= N
-        assert m + N_next > N  # k_{j+1} + N_{k_{j+1}} > k_j + N_{k_j} (paper eq. 30)
+        assert m + N_next > N  # k_{j+1} + N_{k_{j+1}} > k_j + N_{k_j} (paper eq. 32)
 
 
 def test_grow_back_rules():

@@ -17,7 +17,7 @@ split along and across the cable:
       u⊥ = m_i l_i ξ̂_i (−k_ξ e_ξ − k_ω e_ω − (ξ_i·ω_des) ξ̇_des − ξ̂_i² ω̇_des) − m_i ξ̂_i² a_i,c
 
   gives ``ω̇_i = −k_ξ e_ξ − k_ω e_ω + …``, Lee's S² tracking dynamics, with
-  ``e_ξ = ξ_des × ξ_i`` and ``e_ω = ω_i + ξ̂_i² ω_des``. (The paper's eq. 42 prints
+  ``e_ξ = ξ_des × ξ_i`` and ``e_ω = ω_i + ξ̂_i² ω_des``. (The paper's eq. 41 prints
   ``ω_des`` where Lee has ``ω̇_des``; Lee's form is used.)
 
 Thrust ``f_i = u_iᵀ R_i e3``; desired attitude ``b3 = u_i/|u_i|``, ``b1`` from yaw 0

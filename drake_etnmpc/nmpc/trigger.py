@@ -42,7 +42,7 @@ at ``k_{j+1} = k_j + m`` with the previous plan's errors:
     n = min(m − 1, N_kj − N̂)                             (n ≥ 0)
     N_next = max(N_min, N_kj − n)
 
-so that ``k_{j+1} + N_next > k_j + N_kj`` (paper eq. 30, the end of the new
+so that ``k_{j+1} + N_next > k_j + N_kj`` (paper eq. 32, the end of the new
 horizon lies beyond the old one) whenever ``N_min`` does not bind.
 
 Grow-back (:func:`next_horizon`; the paper's rule only ever shrinks, so a
