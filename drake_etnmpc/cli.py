@@ -3,10 +3,13 @@
 Every user error (a bad flag, a bad scenario file, an unavailable solver, an
 ``--out`` that is a file, a bad ``--param``) ends with one line on stderr and
 exit status 2, never a traceback. A run stopped with Ctrl-C still writes what it
-computed (exit 130). Anything unexpected is one line ``drake-etnmpc: internal
+computed (exit 130). Anything unexpected is one line ``drake-etnmpc <command>: internal
 error: ...`` and exit status 1; ``simulate`` still writes the partial results
 first (``summary.json`` with ``completed = false``), and so does a simulation
 that Drake stops (an integrator failure), also with exit status 1.
+
+Every message on stderr (errors, notices) has one form, ``drake-etnmpc <command>: ...``
+(:func:`drake_etnmpc.core.text.message`); ``--quiet`` silences the notices and progress bars.
 """
 from __future__ import annotations
 
@@ -17,18 +20,23 @@ import time
 from pathlib import Path
 
 from drake_etnmpc.config.params import CONTROLLERS, NMPC_CONTROLLERS, SOLVERS, TRIGGER_PRESETS, ScenarioError
-from drake_etnmpc.core.text import first_line
+from drake_etnmpc.core.text import first_line, message, notifier
 
 __all__ = ["main"]
 
 
 class UsageError(Exception):
-    """A command-line mistake: reported in one line, exit status 2."""
+    """A command-line mistake: reported in one line, exit status 2. ``command``: the sub-command
+    it concerns, when the parser knows it before the arguments are parsed."""
+
+    def __init__(self, text: str, command: str | None = None):
+        super().__init__(text)
+        self.command = command
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse would print the usage first)
-        raise UsageError(f"{self.prog}: {message}")
+        raise UsageError(message, command=self.prog.partition(" ")[2] or None)
 
 
 def _positive_float(name):
@@ -52,6 +60,19 @@ def _nonnegative_int(name):
             raise argparse.ArgumentTypeError(f"{name} {text!r}: not a whole number") from None
         if v < 0:
             raise argparse.ArgumentTypeError(f"{name} {text!r}: must be 0 or more")
+        return v
+
+    return parse
+
+
+def _nonnegative_float(name):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: not a number") from None
+        if not (v >= 0 and v < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: must be 0 or a positive number")
         return v
 
     return parse
@@ -92,6 +113,11 @@ def _make_parser() -> argparse.ArgumentParser:
                    help="simulated seconds (default: the scenario's [simulation] duration, 15)")
     s.add_argument("--no-replay", dest="replay", action="store_false",
                    help="do not write the 3-D Meshcat replay (replay.html)")
+    s.add_argument("--meshcat", action="store_true",
+                   help="show the run live in Meshcat while it simulates (a server on localhost; its URL is "
+                        "printed on stderr); afterwards the replay stays there, until Enter when run from a terminal")
+    s.add_argument("--realtime", type=_nonnegative_float("--realtime"), metavar="RATE",
+                   help="with --meshcat: pace the run at RATE x real time (default 1; 0 runs as fast as it can)")
 
     c = sub.add_parser("compare", help="periodic NMPC, the three trigger conditions and the geometric baseline")
     common(c, "out/compare")
@@ -219,39 +245,75 @@ def _print_summary(summary: dict, out: Path, *, replay: bool = True) -> None:
     print(f"wrote {out}/summary.json, trajectory.npz, figures" + (" and replay.html" if replay else ""))
 
 
+def _warn(command: str, text: str) -> None:
+    """One line on stderr, whatever ``--quiet`` says (a result the caller must hear of)."""
+    notifier(command)(text)
+
+
+def _notices(args, command: str):
+    """``say(text)`` for the command's notices: a prefixed line on stderr, nothing with ``--quiet``."""
+    return (lambda text: None) if getattr(args, "quiet", False) else notifier(command)
+
+
 def cmd_simulate(args) -> int:
     from drake_etnmpc.simulation import prepare_scenario, simulate
 
     _check_controller_flags(args)
+    if args.realtime is not None and not args.meshcat:
+        raise UsageError("--realtime: paces the --meshcat live view; add --meshcat (or leave --realtime out)")
     scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger, ancillary=args.ancillary)
     if args.controller != "geometric":
         _check_solver(args.solver, scenario)
     out = _check_out_dir(args.out)
-    result = simulate(scenario, args.controller, args.duration, progress=not args.quiet)
+    say = _notices(args, "simulate")
+    meshcat, rate = None, 0.0
+    if args.meshcat:
+        from drake_etnmpc.analysis.team_scene import new_meshcat
+
+        meshcat = new_meshcat()
+        rate = 1.0 if args.realtime is None else args.realtime
+        pace = f"paced at {rate:g}x real time" if rate > 0 else "free-running"
+        _warn("simulate", f"Meshcat live view at {meshcat.web_url()} ({pace})")
+    say(f"building the {args.controller} diagram of {scenario.name} ...")
+    result = simulate(scenario, args.controller, args.duration, progress=not args.quiet, meshcat=meshcat,
+                      realtime_rate=rate)
     try:
+        say("writing figures" + (" and replay.html" if args.replay else "") + " ...")
         result.save(out)
         if args.replay:
             from drake_etnmpc.analysis.replay import save_replay_html
 
-            save_replay_html(result, out / "replay.html")
+            save_replay_html(result, out / "replay.html", meshcat=meshcat)
     except KeyboardInterrupt:  # a second Ctrl-C while saving: keep at least the summary
         result.save(out, figures=False)
         raise
     _print_summary(result.summary, out, replay=args.replay)
     why = result.summary.get("stopped_because")
     if why == "interrupted":
-        print("interrupted: wrote what was computed", file=sys.stderr)
+        _warn("simulate", "interrupted: wrote what was computed")
         return 130
     if why:
         t = result.summary.get("duration_s")
-        print(f"drake-etnmpc: {why} (stopped at t = {t:.3f} s; partial results in {out})", file=sys.stderr)
+        _warn("simulate", f"{why} (stopped at t = {t:.3f} s; partial results in {out})")
         return 1
     solves, failures = result.summary.get("nmpc_solves", 0), result.summary.get("nmpc_failures", 0)
     if solves and failures == solves:
-        print(f"drake-etnmpc: every NMPC solve failed ({failures} of {solves}): the team flew the first plan's "
-              f"fallback; see the solve statuses in {out}/summary.json", file=sys.stderr)
+        _warn("simulate", f"every NMPC solve failed ({failures} of {solves}): the team flew the first plan's "
+                          f"fallback; see the solve statuses in {out}/summary.json")
         return 1
+    if meshcat is not None and sys.stdin.isatty():
+        _hold_meshcat(meshcat, replay=args.replay)
     return 0
+
+
+def _hold_meshcat(meshcat, *, replay: bool) -> None:
+    """Keep the Meshcat server (and what it shows) alive until Enter or Ctrl-C."""
+    what = "the replay" if replay else "the last frame"
+    _warn("simulate", f"Meshcat shows {what} at {meshcat.web_url()}; press Enter to exit")
+    try:
+        input()
+    except (EOFError, KeyboardInterrupt):
+        pass
 
 
 def cmd_compare(args) -> int:
@@ -263,15 +325,15 @@ def cmd_compare(args) -> int:
     _check_solver(args.solver, scenario)
     out = _check_out_dir(args.out)
     try:
-        rows, table = run_compare_summaries(scenario, out, duration=args.duration, progress=not args.quiet)
+        rows, table = run_compare_summaries(scenario, out, duration=args.duration, progress=not args.quiet,
+                                            say=_notices(args, "compare"))
     except CompareInterrupted:
-        print(f"interrupted: wrote the runs so far to {out}", file=sys.stderr)
+        _warn("compare", f"interrupted: wrote the runs so far to {out}")
         return 130
     print(table)
     stopped = [f"{r['run']} ({r['stopped_because']})" for r in rows if r.get("stopped_because")]
     if stopped:
-        print(f"drake-etnmpc: runs that did not finish: {', '.join(stopped)}; partial results in {out}",
-              file=sys.stderr)
+        _warn("compare", f"runs that did not finish: {', '.join(stopped)}; partial results in {out}")
         return 1
     return 0
 
@@ -285,6 +347,11 @@ def cmd_diagram(args) -> int:
     paths = export_diagram(scenario, args.controller, out)
     for p in paths:
         print(f"wrote {p}")
+    if not any(p.suffix == ".svg" for p in paths):
+        dot = paths[0]
+        _warn("diagram", f"Graphviz's dot is not installed, so no SVG was written; get it with "
+                         f"'apt-get install graphviz' (then run this again), or run "
+                         f"'dot -Tsvg {dot} -o {dot.with_suffix('.svg')}' where Graphviz is installed")
     return 0
 
 
@@ -314,12 +381,12 @@ def cmd_bench(args) -> int:
     if args.loop:
         from drake_etnmpc.analysis.loop_bench import realtime_benchmark
 
-        say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+        say = None if args.quiet else notifier("bench")
         res = realtime_benchmark(args.scenario, tuple(args.solver or SOLVERS), args.duration or 15.0,
                                  repeats=args.repeats or 3, progress=say)
         print(json.dumps(res, indent=2))
         if not res["completed"]:
-            print("interrupted: reported the runs that finished", file=sys.stderr)
+            _warn("bench", "interrupted: reported the runs that finished")
             return 130
         return 0
     elif args.plant:
@@ -408,7 +475,7 @@ def cmd_sweep(args) -> int:
               f" mass_factor={_fmt(r['payload_mass_factor'])} gust={_fmt(r['gust_amplitude_n'])}{extra}")
     print(f"wrote {out}/sweep.csv, sweep.json, worst_cases.csv and sweep.png")
     if not finished:
-        print("interrupted: wrote the runs that finished", file=sys.stderr)
+        _warn("sweep", "interrupted: wrote the runs that finished")
         return 130
     return 0
 
@@ -448,26 +515,36 @@ COMMANDS = {"simulate": cmd_simulate, "compare": cmd_compare, "diagram": cmd_dia
             "sweep": cmd_sweep, "scenarios": cmd_scenarios}
 
 
+def _command_in(argv) -> str | None:
+    """The sub-command named in ``argv`` (for a message about arguments the parser refused)."""
+    words = sys.argv[1:] if argv is None else argv
+    return next((w for w in words if w in COMMANDS), None)
+
+
 def main(argv=None) -> int:
     """Entry point of ``drake-etnmpc``; returns the exit status."""
+    from drake_etnmpc.core.compiled import compilation_notice
+
     parser = _make_parser()
+    command = None
     try:
         args = parser.parse_args(argv)
-        return COMMANDS[args.command](args)
+        command = args.command
+        with compilation_notice(_notices(args, command)):
+            return COMMANDS[command](args)
     except UsageError as e:
-        msg = str(e)  # the parser's own messages already start with the program's name
-        print(msg if msg.startswith("drake-etnmpc") else f"drake-etnmpc: {msg}", file=sys.stderr)
+        print(message(e.command or command or _command_in(argv), str(e)), file=sys.stderr)
         return 2
     except ScenarioError as e:
-        print(f"drake-etnmpc: {e}", file=sys.stderr)
+        print(message(command, str(e)), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("drake-etnmpc: interrupted", file=sys.stderr)
+        print(message(command, "interrupted"), file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
     except Exception as e:  # noqa: BLE001 - never a traceback: one line, exit 1
-        print(f"drake-etnmpc: internal error: {type(e).__name__}: {first_line(e, if_empty='')}", file=sys.stderr)
+        print(message(command, f"internal error: {type(e).__name__}: {first_line(e, if_empty='')}"), file=sys.stderr)
         return 1
 
 

@@ -35,6 +35,7 @@ from pydrake.systems.analysis import Simulator, SimulatorStatus
 from pydrake.systems.framework import EventStatus
 
 from drake_etnmpc.diagram import build_diagram, diagram_loggers, payload_controller_of
+from drake_etnmpc.analysis.live_view import LiveView
 from drake_etnmpc.analysis.results import SimulationResult, compute_summary
 from drake_etnmpc.config.params import NMPC_CONTROLLERS, SOLVERS, ScenarioError
 from drake_etnmpc.config.scenario import Scenario
@@ -125,14 +126,16 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
     return simulator
 
 
-def _monitor(diagram, interrupted, bar):
+def _monitor(diagram, interrupted, bar, view=None):
     """The simulator's monitor: ends the run after a step once SIGINT is pending; moves the
-    progress bar every 0.1 s of simulated time."""
+    progress bar every 0.1 s of simulated time; draws the live ``view`` (when there is one)."""
     shown = [0.0]
 
     def monitor(context):
         if interrupted():
             return EventStatus.ReachedTermination(diagram, "interrupted")
+        if view is not None:
+            view(context)
         t = context.get_time()
         if bar is not None and t >= shown[0] + 0.1:
             shown[0] = t
@@ -152,8 +155,11 @@ def simulate(
     trigger: str | None = None,
     ancillary: bool | None = None,
     progress: bool = False,
+    progress_label: str | None = None,
     log_period: float = 1.0 / 64.0,
     nmpc=None,
+    meshcat=None,
+    realtime_rate: float = 0.0,
 ) -> SimulationResult:
     """Simulate the closed loop and return its results.
 
@@ -166,9 +172,14 @@ def simulate(
         ancillary: override of ``[trigger] ancillary`` (the ancillary feedback between
             solves, :mod:`drake_etnmpc.nmpc.ancillary`).
         progress: show a progress bar on stderr.
+        progress_label: the progress bar's label (default ``"<scenario> <controller>"``).
         log_period: logger sample period (s); a multiple of the controllers'
             period, so logging adds no integration steps.
         nmpc: a ``PayloadNmpc`` to reuse across runs (saves build time).
+        meshcat: a ``pydrake.geometry.Meshcat`` to draw the team in while it is simulated
+            (:class:`~drake_etnmpc.analysis.live_view.LiveView`, 30 frames per simulated second).
+        realtime_rate: the simulator's target real-time rate (``Simulator.set_target_realtime_rate``);
+            0 runs as fast as it can.
 
     Returns:
         :class:`~drake_etnmpc.analysis.results.SimulationResult`.
@@ -180,7 +191,9 @@ def simulate(
         raise ScenarioError(f"duration {duration!r}: must be a positive number of seconds")
     diagram = build_diagram(scenario, controller, log_period=log_period, nmpc=nmpc)
     simulator = make_simulator(diagram, scenario)
+    simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
+    view = LiveView(meshcat, diagram, scenario, duration) if meshcat is not None else None
 
     stopped_because = None
     wall0 = time.perf_counter()
@@ -189,10 +202,10 @@ def simulate(
         from tqdm import tqdm
 
         bar = tqdm(total=round(duration, 3), unit="sim-s", file=_sys.stderr, leave=False,
-                   desc=f"{scenario.name} {controller}", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+                   desc=progress_label or f"{scenario.name} {controller}", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
     try:
         with _sigint_deferred() as interrupted:
-            simulator.set_monitor(_monitor(diagram, interrupted, bar))
+            simulator.set_monitor(_monitor(diagram, interrupted, bar, view))
             status = simulator.AdvanceTo(duration)
             if status.reason() == SimulatorStatus.ReturnReason.kReachedTerminationCondition or interrupted():
                 raise KeyboardInterrupt

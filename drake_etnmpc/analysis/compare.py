@@ -5,23 +5,25 @@ conditions (loose, medium, tight) and the geometric baseline, and writes
 
 * ``compare.json``: the list of the runs' summaries;
 * ``compare.md``: one table row per run;
-* figures ``compare_paths.png``, ``compare_errors.png``, ``compare_solve_raster.png``,
-  ``compare_horizons.png``, ``compare_tensions.png``;
+* the figures of :mod:`drake_etnmpc.analysis.compare_figures`: the paper's Figs. 4-7
+  (``payload_path_3d_triggers.png``, ``payload_position_triggers.png``,
+  ``payload_velocity_triggers.png``, ``inter_robot_distances_triggers.png``) and
+  ``compare_paths.png``, ``compare_errors.png``, ``compare_solve_raster.png``,
+  ``compare_horizons.png``, ``compare_tensions.png``, each with its caption in ``compare.md``;
 * each run's own output in a sub-folder (``periodic-nmpc/``, ``etnmpc-loose/``, ...).
 """
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from drake_etnmpc.config.scenario import Scenario  # noqa: E402
-from drake_etnmpc.core.plain import jsonable  # noqa: E402
+from drake_etnmpc.analysis.compare_figures import figure_captions, save_compare_figures
+from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.core.plain import jsonable
+from drake_etnmpc.core.text import notifier
 
 __all__ = ["RUNS", "CompareInterrupted", "run_compare", "run_compare_summaries", "compare_table"]
 
@@ -83,7 +85,7 @@ def compare_table(rows: list[dict]) -> str:
 
 
 def run_compare(scenario: Scenario, out_dir, *, duration: float | None = None, progress: bool = True,
-                runs=RUNS) -> str:
+                runs=RUNS, say: Callable[[str], None] | None = None) -> str:
     """Run every comparison run, write the files, return the Markdown table.
 
     A run that Drake or a bug stops is kept (its row says so under ``completed`` in
@@ -92,7 +94,7 @@ def run_compare(scenario: Scenario, out_dir, *, duration: float | None = None, p
     :class:`CompareInterrupted` (a ``KeyboardInterrupt``) is raised. See
     :func:`run_compare_summaries` for the rows as well.
     """
-    return run_compare_summaries(scenario, out_dir, duration=duration, progress=progress, runs=runs)[1]
+    return run_compare_summaries(scenario, out_dir, duration=duration, progress=progress, runs=runs, say=say)[1]
 
 
 class CompareInterrupted(KeyboardInterrupt):
@@ -100,25 +102,32 @@ class CompareInterrupted(KeyboardInterrupt):
 
 
 def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None = None, progress: bool = True,
-                          runs=RUNS) -> tuple[list[dict], str]:
-    """:func:`run_compare`, returning ``(summaries, table)``."""
+                          runs=RUNS, say: Callable[[str], None] | None = None) -> tuple[list[dict], str]:
+    """:func:`run_compare`, returning ``(summaries, table)``.
+
+    ``progress``: a progress bar per run, labelled with the run's name, and ``say(text)`` (default:
+    a ``drake-etnmpc compare:`` line on stderr) after each run and while the figures are written.
+    """
     from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
     from drake_etnmpc.simulation import prepare_scenario, simulate
 
+    if say is None:
+        say = notifier("compare") if progress else (lambda text: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    length = f"{duration:g} s" if duration is not None else f"{scenario.simulation.duration:g} s"
+    say(f"{len(runs)} runs of {length} on {scenario.name}: " + ", ".join(label for label, _, _ in runs))
     nmpc = PayloadNmpc(scenario)
     results = []
     interrupted = False
-    for label, controller, preset in runs:
+    for k, (label, controller, preset) in enumerate(runs, start=1):
         sc = prepare_scenario(scenario, trigger=preset) if preset else scenario
-        if progress:
-            import sys
-
-            print(f"compare: {label}", file=sys.stderr)
-        res = simulate(sc, controller, duration, progress=progress, nmpc=nmpc if controller != "geometric" else None)
+        res = simulate(sc, controller, duration, progress=progress, progress_label=f"{label} ({k}/{len(runs)})",
+                       nmpc=nmpc if controller != "geometric" else None)
         res.summary["run"] = label
         results.append(res)
+        if res.summary.get("stopped_because") != "interrupted":
+            say(f"{label} ({k}/{len(runs)}): {_run_line(res.summary)}; writing its figures ...")
         try:
             res.save(out / label)
         except KeyboardInterrupt:  # Ctrl-C while saving: keep this run's summary and the table
@@ -130,59 +139,23 @@ def run_compare_summaries(scenario: Scenario, out_dir, *, duration: float | None
     rows = [r.summary for r in results]
     (out / "compare.json").write_text(json.dumps(jsonable(rows), indent=2) + "\n")
     table = compare_table(rows)
-    (out / "compare.md").write_text(f"# {scenario.name}: controller comparison\n\n" + table)
+    head = f"# {scenario.name}: controller comparison\n\n"
+    (out / "compare.md").write_text(head + table)
     if interrupted:
         raise CompareInterrupted()
-    save_compare_figures(results, out)
+    say("writing the comparison figures ...")
+    paths = save_compare_figures(results, out)
+    captions = figure_captions(results)
+    figures = "".join(f"\n### {p.name}\n\n![{p.stem}]({p.name})\n\n{captions[p.name]}\n" for p in paths)
+    (out / "compare.md").write_text(head + table + "\n## Figures\n" + figures)
     return rows, table
 
 
-def save_compare_figures(results, out: Path) -> list[Path]:
-    paths = []
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ref = results[0].trajectory["payload_reference"]
-    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
-    for r in results:
-        x = r.trajectory["payload_state"]
-        ax.plot(x[:, 0], x[:, 1], lw=1.2, label=r.summary["run"])
-    ax.set_aspect("equal"), ax.set_xlabel("x [m]"), ax.set_ylabel("y [m]"), ax.legend(fontsize=8)
-    ax.grid(alpha=0.3), ax.set_title("payload path")
-    paths.append(out / "compare_paths.png")
-    fig.tight_layout(), fig.savefig(paths[-1], dpi=110), plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7.5, 3.8))
-    for r in results:
-        tr = r.trajectory
-        e = np.linalg.norm(tr["payload_state"][:, :3] - tr["payload_reference"][:, :3], axis=1)
-        ax.plot(tr["t"], 100 * e, lw=1, label=r.summary["run"])
-    ax.set_xlabel("t [s]"), ax.set_ylabel("position error [cm]"), ax.legend(fontsize=8), ax.grid(alpha=0.3)
-    paths.append(out / "compare_errors.png")
-    fig.tight_layout(), fig.savefig(paths[-1], dpi=110), plt.close(fig)
-
-    nmpc_runs = [r for r in results if len(r.trajectory.get("solve_t", ()))]
-    fig, ax = plt.subplots(figsize=(7.5, 0.6 + 0.5 * max(1, len(nmpc_runs))))
-    for j, r in enumerate(nmpc_runs):
-        st = r.trajectory["solve_t"]
-        ax.vlines(st, j - 0.4, j + 0.4, lw=1, color=f"C{j}")
-    ax.set_yticks(range(len(nmpc_runs)), [f"{r.summary['run']} ({len(r.trajectory['solve_t'])})" for r in nmpc_runs])
-    ax.set_xlabel("t [s]"), ax.set_title("NMPC solve instants")
-    paths.append(out / "compare_solve_raster.png")
-    fig.tight_layout(), fig.savefig(paths[-1], dpi=110), plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7.5, 3.4))
-    for j, r in enumerate(nmpc_runs):
-        ax.step(r.trajectory["solve_t"], r.trajectory["horizon"], where="post", label=r.summary["run"], color=f"C{j}")
-    ax.set_xlabel("t [s]"), ax.set_ylabel("horizon [steps]"), ax.legend(fontsize=8), ax.grid(alpha=0.3)
-    paths.append(out / "compare_horizons.png")
-    fig.tight_layout(), fig.savefig(paths[-1], dpi=110), plt.close(fig)
-
-    fig, axes = plt.subplots(len(results), 1, figsize=(7.5, 1.8 * len(results)), sharex=True, squeeze=False)
-    for ax, r in zip(axes[:, 0], results):
-        ax.plot(r.trajectory["t"], r.trajectory["cable_tension"], lw=0.8)
-        ax.axhline(r.scenario.nmpc.tension_min, color="k", ls=":", lw=0.8)
-        ax.axhline(r.scenario.nmpc.tension_max, color="k", ls=":", lw=0.8)
-        ax.set_ylabel("T [N]"), ax.set_title(r.summary["run"], fontsize=9)
-    axes[-1, 0].set_xlabel("t [s]")
-    paths.append(out / "compare_tensions.png")
-    fig.tight_layout(), fig.savefig(paths[-1], dpi=110), plt.close(fig)
-    return paths
+def _run_line(summary: dict) -> str:
+    """A finished run in a few words: its solves and position RMSE."""
+    rmse = summary.get("payload_position_rmse_m")
+    words = [f"{summary.get('nmpc_solves', 0)} solves"] if summary.get("nmpc_solves") else []
+    words.append(f"position RMSE {100 * rmse:.2f} cm" if isinstance(rmse, float) else "no samples")
+    if summary.get("stopped_because"):
+        words.append(f"stopped: {summary['stopped_because']}")
+    return ", ".join(words)

@@ -7,6 +7,7 @@ Every metric is computed here from the logged arrays, in one place, so the CLI,
 
 Metric definitions (all on the logged samples, period ``log_period``):
 
+* ``duration_s``: the last sample's time less the first's, rounded to 1e-9 s.
 * position errors: ``|p − p_ref|`` of the payload CoM; ``*_rmse_m`` over the
   whole run and ``payload_position_rmse_after_settle_m`` from ``settle_time_s``
   (2 s) on; attitude error: the geodesic angle of ``R_refᵀ R``.
@@ -56,6 +57,8 @@ SUMMARY_KEYS = (
     "thrust_saturation_fraction", "max_cable_length_error_m",
 )
 SETTLE_TIME_S = 2.0
+#: ``duration_s`` is rounded to this many decimals (1 ns).
+DURATION_DIGITS = 9
 SLACK_TOL_N = 1e-9
 #: After a gust ends, errors this long (s) still count as the gust's.
 GUST_RECOVERY_S = 2.0
@@ -91,7 +94,8 @@ def compute_summary(scenario: Scenario, traj: dict, *, controller: str, solver: 
     quads = traj["quad_state"]
     ten = traj["cable_tension"]
     T = t.shape[0]
-    duration = float(t[-1] - t[0]) if T > 1 else 0.0
+    # The sample times are sums of steps (14.999999999999963 for 15 s): 1e-9 s is far below any step.
+    duration = round(float(t[-1] - t[0]), DURATION_DIGITS) if T > 1 else 0.0
 
     err = np.linalg.norm(x[:, :3] - ref[:, :3], axis=1) if T else np.zeros(0)
     att = 2.0 * np.linalg.norm(quat_error_vector(x[:, 3:7], ref[:, 3:7], exact=True), axis=1) if T else err

@@ -10,19 +10,51 @@ reference the compiled form is tested against.
 Kernels: the cable plant's derivative and cable length errors (:mod:`drake_etnmpc.plant.kernel`),
 the allocator's outputs (:mod:`drake_etnmpc.control.allocation`) and the cable controllers'
 law (:mod:`drake_etnmpc.control.cable_controller`).
+
+Compiling them all takes about 15 s (a minute on a busy machine), once per cache: inside
+:func:`compilation_notice` the first compilation of a process (numba's ``numba:compile`` event,
+which fires only when no cached machine code was found) says so in one line.
 """
 from __future__ import annotations
 
-from numba import njit
+import contextlib
+from typing import Callable
 
-__all__ = ["compile_kernel", "compile_inline"]
+import numba.core.event  # binds numba too: one import of numba in the package
+
+__all__ = ["compile_kernel", "compile_inline", "compilation_notice", "COMPILING_NOTICE"]
+
+COMPILING_NOTICE = "compiling the numerical kernels (first run only, ~15 s) ..."
 
 
 def compile_kernel(fn):
     """``fn`` compiled in nopython mode, cached on disk."""
-    return njit(cache=True)(fn)
+    return numba.njit(cache=True)(fn)
 
 
 def compile_inline(fn):
     """A helper of kernels: compiled, cached, and inlined into every kernel that calls it."""
-    return njit(cache=True, inline="always")(fn)
+    return numba.njit(cache=True, inline="always")(fn)
+
+
+class _FirstCompile(numba.core.event.Listener):
+    """Calls ``say(COMPILING_NOTICE)`` at the start of the first compilation it hears of."""
+
+    def __init__(self, say: Callable[[str], None]):
+        self.say, self.heard = say, False
+
+    def on_start(self, ev):
+        if not self.heard:
+            self.heard = True
+            self.say(COMPILING_NOTICE)
+
+    def on_end(self, ev):
+        pass
+
+
+@contextlib.contextmanager
+def compilation_notice(say: Callable[[str], None]):
+    """Within the block, the first kernel that numba compiles (not loads from its cache) calls
+    ``say(COMPILING_NOTICE)``, once; a warm cache says nothing."""
+    with numba.core.event.install_listener("numba:compile", _FirstCompile(say)):
+        yield

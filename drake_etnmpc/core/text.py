@@ -1,7 +1,14 @@
-"""One-line descriptions of exceptions, for the one-line error messages of the CLI and the results."""
+"""The one-line messages of the command line: one prefix format for every notice, warning and
+error, and the first line of an exception's text."""
 from __future__ import annotations
 
-__all__ = ["first_line"]
+import sys
+from typing import Callable
+
+__all__ = ["PROGRAM", "first_line", "message", "notifier"]
+
+#: The command's name, the prefix of every message.
+PROGRAM = "drake-etnmpc"
 
 
 def first_line(exc: BaseException, if_empty: str | None = None) -> str:
@@ -11,3 +18,16 @@ def first_line(exc: BaseException, if_empty: str | None = None) -> str:
     if lines:
         return lines[0]
     return type(exc).__name__ if if_empty is None else if_empty
+
+
+def message(command: str | None, text: str) -> str:
+    """``"drake-etnmpc <command>: <text>"`` (``"drake-etnmpc: <text>"`` without a command)."""
+    return f"{PROGRAM} {command}: {text}" if command else f"{PROGRAM}: {text}"
+
+
+def notifier(command: str | None) -> Callable[[str], None]:
+    """A ``say(text)`` that prints :func:`message` ``(command, text)`` on stderr at once."""
+    def say(text: str) -> None:
+        print(message(command, text), file=sys.stderr, flush=True)
+
+    return say
