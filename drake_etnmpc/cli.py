@@ -274,7 +274,6 @@ def cmd_simulate(args) -> int:
         rate = 1.0 if args.realtime is None else args.realtime
         pace = f"paced at {rate:g}x real time" if rate > 0 else "free-running"
         _warn("simulate", f"Meshcat live view at {meshcat.web_url()} ({pace})")
-    say(f"building the {args.controller} diagram of {scenario.name} ...")
     result = simulate(scenario, args.controller, args.duration, progress=not args.quiet, meshcat=meshcat,
                       realtime_rate=rate)
     try:

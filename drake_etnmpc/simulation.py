@@ -126,6 +126,17 @@ def make_simulator(diagram, scenario: Scenario) -> Simulator:
     return simulator
 
 
+def _progress_bar(duration: float, label: str):
+    """The run's progress bar on stderr, in simulated seconds; shown at once, so that building
+    the diagram (and compiling the kernels on a first run) is not a silent pause."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(duration, 3), unit="sim-s", file=_sys.stderr, leave=False, desc=label,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+    bar.refresh()
+    return bar
+
+
 def _monitor(diagram, interrupted, bar, view=None):
     """The simulator's monitor: ends the run after a step once SIGINT is pending; moves the
     progress bar every 0.1 s of simulated time; draws the live ``view`` (when there is one)."""
@@ -189,20 +200,24 @@ def simulate(
         duration = scenario.simulation.duration
     if not (isinstance(duration, (int, float)) and np.isfinite(duration) and duration > 0):
         raise ScenarioError(f"duration {duration!r}: must be a positive number of seconds")
-    diagram = build_diagram(scenario, controller, log_period=log_period, nmpc=nmpc)
+    label = progress_label or f"{scenario.name} {controller}"
+    bar = _progress_bar(duration, f"{label}: building the diagram") if progress else None
+    try:
+        diagram = build_diagram(scenario, controller, log_period=log_period, nmpc=nmpc)
+    except BaseException:
+        if bar is not None:
+            bar.close()
+        raise
     simulator = make_simulator(diagram, scenario)
     simulator.set_target_realtime_rate(realtime_rate)
     context = simulator.get_mutable_context()
     view = LiveView(meshcat, diagram, scenario, duration) if meshcat is not None else None
 
     stopped_because = None
+    if bar is not None:  # the simulation starts: the bar's label and clock too
+        bar.set_description_str(label, refresh=False)
+        bar.reset(total=round(duration, 3))
     wall0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(duration, 3), unit="sim-s", file=_sys.stderr, leave=False,
-                   desc=progress_label or f"{scenario.name} {controller}", bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
     try:
         with _sigint_deferred() as interrupted:
             simulator.set_monitor(_monitor(diagram, interrupted, bar, view))

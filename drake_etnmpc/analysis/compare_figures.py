@@ -243,7 +243,8 @@ def figure_captions(results) -> dict[str, str]:
 
 
 def save_compare_figures(results, out) -> list[Path]:
-    """Write every figure the runs have into ``out``; returns their paths."""
+    """Write every figure the runs have into ``out`` (created when missing); returns their paths."""
+    Path(out).mkdir(parents=True, exist_ok=True)
     paths = []
     for name, (make, _) in COMPARE_FIGURES.items():
         fig = make(results)

@@ -4,7 +4,7 @@
 the team (:class:`~drake_etnmpc.analysis.team_scene.TeamScene`) from the plant's output ports
 every ``1/rate_hz`` s of simulated time; it only reads the context, as a publish would. The
 camera frames the reference path with the team around it (the quadrotors' offsets from the
-payload at the start).
+payload at the start), from a little farther than the replay's: the team passes nearer the camera.
 """
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ class LiveView:
         quads = np.array([port.Eval(context) for port in self.quad_ports])
         if not self.frames:  # frame the reference with the team around it
             offsets = np.vstack([np.zeros(3), quads[:, :3] - x[:3]])
-            self.scene.frame((self.reference[:, None, :] + offsets[None]).reshape(-1, 3))
+            self.scene.frame((self.reference[:, None, :] + offsets[None]).reshape(-1, 3), margin=1.3)
         self.scene.draw(x, quads)
         self.frames += 1
         self.next_time = t + self.period

@@ -147,8 +147,9 @@ FIGURE_NAMES = tuple(RUN_FIGURES)
 
 
 def save_run_figures(result, out_dir) -> list[Path]:
-    """Write the run's figures into ``out_dir``; returns their paths."""
+    """Write the run's figures into ``out_dir`` (created when missing); returns their paths."""
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name, make in RUN_FIGURES.items():
         fig = make(result)

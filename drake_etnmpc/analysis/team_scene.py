@@ -24,6 +24,8 @@ __all__ = ["TeamScene", "new_meshcat", "camera_pose", "CAMERA_FOV_DEG"]
 CAMERA_FOV_DEG = 75.0
 #: Camera direction from the target: from the front right, above (x forward, y left, z up).
 _VIEW_DIRECTION = np.array([1.0, -1.2, 0.8]) / np.linalg.norm([1.0, -1.2, 0.8])
+#: The camera is never nearer its target than this (m): a still team is framed with some room.
+_MIN_DISTANCE_M = 2.0
 
 
 def new_meshcat(port: int | None = None):
@@ -48,16 +50,22 @@ def _align_z(n: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
-def camera_pose(points: np.ndarray, *, margin: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Camera position and target (m, world) that frame ``points`` (K, 3): the target at the
-    centre of their bounding box, the camera on :data:`_VIEW_DIRECTION` at ``margin`` times the
-    distance where the box's enclosing sphere (radius at least 0.5 m) spans the vertical field
-    of view."""
+def camera_pose(points: np.ndarray, *, margin: float = 1.05) -> tuple[np.ndarray, np.ndarray]:
+    """Camera position and target (m, world) that frame ``points`` (K, 3).
+
+    The target is the centre of their bounding box; the camera looks at it from
+    :data:`_VIEW_DIRECTION`, at ``margin`` times the least distance that puts every point inside
+    the vertical field of view (the horizontal one is wider), and at least
+    :data:`_MIN_DISTANCE_M`. A point ``u`` from the target, ``s = u·dir`` towards the camera and
+    ``r`` off the view axis, is in view from distance ``d`` when ``r ≤ (d − s) tan(fov/2)``.
+    """
     p = np.asarray(points, dtype=float).reshape(-1, 3)
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    target = 0.5 * (lo + hi)
-    radius = max(0.5 * float(np.linalg.norm(hi - lo)), 0.5)
-    distance = margin * radius / np.tan(np.radians(CAMERA_FOV_DEG) / 2)
+    target = 0.5 * (p.min(axis=0) + p.max(axis=0))
+    u = p - target
+    along = u @ _VIEW_DIRECTION
+    off = np.linalg.norm(u - along[:, None] * _VIEW_DIRECTION, axis=1)
+    need = float(np.max(along + off / np.tan(np.radians(CAMERA_FOV_DEG) / 2)))
+    distance = max(margin * need, _MIN_DISTANCE_M)
     return target + distance * _VIEW_DIRECTION, target
 
 
@@ -92,9 +100,10 @@ class TeamScene:
                 meshcat.SetObject(f"obstacle_{j}", Sphere(o.radius), Rgba(0.8, 0.1, 0.1, 0.5))
                 meshcat.SetTransform(f"obstacle_{j}", RigidTransform(list(o.center)))
 
-    def frame(self, points: np.ndarray) -> None:
-        """Point the camera at ``points`` (K, 3), e.g. every position the team takes."""
-        position, target = camera_pose(points)
+    def frame(self, points: np.ndarray, *, margin: float = 1.05) -> None:
+        """Point the camera at ``points`` (K, 3), e.g. every position the team takes (see
+        :func:`camera_pose` for ``margin``)."""
+        position, target = camera_pose(points, margin=margin)
         self.meshcat.SetCameraPose(position, target)
 
     def draw(self, payload_state: np.ndarray, quad_states: np.ndarray, time: float | None = None) -> None:

@@ -26,8 +26,12 @@ def message(command: str | None, text: str) -> str:
 
 
 def notifier(command: str | None) -> Callable[[str], None]:
-    """A ``say(text)`` that prints :func:`message` ``(command, text)`` on stderr at once."""
+    """A ``say(text)`` that prints :func:`message` ``(command, text)`` on stderr at once, on a
+    line of its own above a progress bar that is showing (``tqdm.write``)."""
     def say(text: str) -> None:
-        print(message(command, text), file=sys.stderr, flush=True)
+        from tqdm import tqdm
+
+        tqdm.write(message(command, text), file=sys.stderr)
+        sys.stderr.flush()
 
     return say

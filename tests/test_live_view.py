@@ -1,0 +1,169 @@
+"""`simulate --meshcat`: while the run simulates, a Meshcat page on localhost shows the team (a
+headless Chromium loads it and sees the orange payload), the URL is printed on stderr, and the
+run is paced to real time. Also the camera framing shared with replay.html."""
+import contextlib
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from drake_etnmpc.analysis.team_scene import CAMERA_FOV_DEG, camera_pose
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def chromium_screenshot(url, png, tmp_path, *, attempts=3, wait_s=90.0):
+    """Headless Chromium's screenshot of ``url`` into ``png``; returns the tail of its log. The
+    browser is killed (its process group) as soon as the file is written and stops growing: a
+    page kept open by a live websocket never lets Chromium end by itself."""
+    log = tmp_path / "chromium.log"
+    for attempt in range(attempts):
+        cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+               "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
+               f"--user-data-dir={tmp_path / f'chromium{attempt}'}", "--window-size=800,600",
+               "--virtual-time-budget=5000", f"--screenshot={png}", url]
+        with open(log, "ab") as err:
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        deadline, size = time.monotonic() + wait_s, -1
+        try:
+            while time.monotonic() < deadline:
+                exited = proc.poll() is not None
+                now = png.stat().st_size if png.is_file() else -1
+                if (now > 0 and (exited or now == size)) or exited:
+                    break
+                size = now
+                time.sleep(0.5)
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        if png.is_file() and png.stat().st_size > 0:
+            break
+    return log.read_text(errors="replace")[-2000:] if log.is_file() else ""
+
+
+class Run:
+    """``drake-etnmpc args`` in the background, its stderr collected as it comes."""
+
+    def __init__(self, args):
+        def child():  # SIGINT at its default, so that Python turns it into KeyboardInterrupt
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+        self.proc = subprocess.Popen([sys.executable, "-m", "drake_etnmpc", *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, preexec_fn=child)
+        self.err = bytearray()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self):
+        while chunk := os.read(self.proc.stderr.fileno(), 4096):
+            self.err.extend(chunk)
+
+    def text(self):
+        return bytes(self.err).decode(errors="replace")
+
+    def wait_for(self, pattern, limit_s=240.0):
+        deadline = time.monotonic() + limit_s
+        while time.monotonic() < deadline:
+            m = re.search(pattern, self.text())
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.2)
+        self.stop()
+        pytest.fail(f"never saw {pattern!r} on stderr: {self.text()[-3000:]}")
+
+    def simulated(self):
+        found = re.findall(r"([0-9.]+)/600\.0 s", self.text())
+        return float(found[-1]) if found else 0.0
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            rc = self.proc.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            rc = self.proc.wait()
+        self.reader.join(timeout=10)
+        return rc
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium installed (.ci/run installs Debian's chromium)")
+def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "o"
+    run = Run(["simulate", "--controller", "geometric", "--duration", "600", "--meshcat", "--no-replay",
+               "--out", str(out)])
+    try:
+        m = run.wait_for(r"drake-etnmpc simulate: Meshcat live view at (http://localhost:\d+) \(paced at 1x real time\)")
+        url = m.group(1)
+        run.wait_for(r"[1-9][0-9.]*/600\.0 s")  # simulating (and drawing) for a second at least
+        wall0, sim0 = time.monotonic(), run.simulated()
+        png = tmp_path / "live.png"
+        log = chromium_screenshot(url, png, tmp_path)
+        wall, sim = time.monotonic() - wall0, run.simulated() - sim0
+        assert run.proc.poll() is None, run.text()[-2000:]  # still running while the page was loaded
+    finally:
+        rc = run.stop()
+    assert rc == 130, run.text()[-2000:]  # Ctrl-C: partial results written
+    assert png.is_file(), f"chromium wrote no screenshot of {url}; its log ends with:\n{log}"
+    img = np.asarray(Image.open(png).convert("RGB")).astype(float)
+    assert img.std() > 10.0, "blank page"
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    orange = (r > 150) & (g > 70) & (g < 190) & (b < 110) & (r - b > 80)  # the payload box (0.85, 0.55, 0.2)
+    assert orange.sum() > 50, f"payload not drawn in the live view ({orange.sum()} orange pixels)"
+    # paced at real time: never ahead of the wall clock (the progress bar lags by < 0.1 s + a refresh)
+    assert sim <= wall + 0.5, (sim, wall)
+    assert (out / "summary.json").is_file()
+
+
+def test_realtime_needs_meshcat(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", "simulate", "--realtime", "2", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
+    assert p.stderr.startswith("drake-etnmpc simulate: --realtime") and "--meshcat" in p.stderr
+
+
+def test_help_names_meshcat_and_realtime():
+    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", "simulate", "--help"], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0 and "--meshcat" in p.stdout and "--realtime RATE" in p.stdout
+
+
+@pytest.mark.parametrize("points", [
+    np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 1.0]]),
+    np.array([[-1.3, -1.3, 0.3], [1.3, 1.3, 1.7], [0.0, 0.0, 1.0], [1.3, -1.3, 0.3], [-1.3, 1.3, 1.7]]),
+    np.random.default_rng(0).uniform(-3.0, 3.0, size=(200, 3)),
+])
+def test_camera_frames_every_point_and_fills_the_view(points):
+    """Every point lies inside the camera's vertical field of view, and without a margin the
+    outermost one on its edge: the team fills the view instead of sitting small in a corner."""
+    half = np.radians(CAMERA_FOV_DEG) / 2
+
+    def angles(position, target):
+        axis = (target - position) / np.linalg.norm(target - position)
+        v = points - position
+        return np.arccos(np.clip(v @ axis / np.linalg.norm(v, axis=1), -1.0, 1.0))
+
+    position, target = camera_pose(points)
+    np.testing.assert_allclose(target, 0.5 * (points.min(axis=0) + points.max(axis=0)))
+    assert angles(position, target).max() < half
+    position, target = camera_pose(points, margin=1.0)
+    if np.linalg.norm(position - target) > 2.0 + 1e-9:  # not at the minimum distance
+        assert angles(position, target).max() == pytest.approx(half, rel=1e-9)
+
+
+def test_a_still_team_is_framed_from_the_minimum_distance():
+    position, target = camera_pose(np.array([[1.0, 0.0, 0.5]]))
+    assert np.linalg.norm(position - target) == pytest.approx(2.0, rel=1e-12)
