@@ -39,14 +39,15 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message, command=self.prog.partition(" ")[2] or None)
 
 
-def _positive_float(name):
+def _positive_float(name, *, or_zero: bool = False):
     def parse(text):
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r}: not a number") from None
-        if not (v > 0 and v < float("inf")):
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: must be a positive number")
+        if not ((v > 0 or (or_zero and v == 0)) and v < float("inf")):
+            what = "0 or a positive number" if or_zero else "a positive number"
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: must be {what}")
         return v
 
     return parse
@@ -60,19 +61,6 @@ def _nonnegative_int(name):
             raise argparse.ArgumentTypeError(f"{name} {text!r}: not a whole number") from None
         if v < 0:
             raise argparse.ArgumentTypeError(f"{name} {text!r}: must be 0 or more")
-        return v
-
-    return parse
-
-
-def _nonnegative_float(name):
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: not a number") from None
-        if not (v >= 0 and v < float("inf")):
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: must be 0 or a positive number")
         return v
 
     return parse
@@ -116,7 +104,7 @@ def _make_parser() -> argparse.ArgumentParser:
     s.add_argument("--meshcat", action="store_true",
                    help="show the run live in Meshcat while it simulates (a server on localhost; its URL is "
                         "printed on stderr); afterwards the replay stays there, until Enter when run from a terminal")
-    s.add_argument("--realtime", type=_nonnegative_float("--realtime"), metavar="RATE",
+    s.add_argument("--realtime", type=_positive_float("--realtime", or_zero=True), metavar="RATE",
                    help="with --meshcat: pace the run at RATE x real time (default 1; 0 runs as fast as it can)")
 
     c = sub.add_parser("compare", help="periodic NMPC, the three trigger conditions and the geometric baseline")

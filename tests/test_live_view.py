@@ -1,10 +1,8 @@
 """`simulate --meshcat`: while the run simulates, a Meshcat page on localhost shows the team (a
 headless Chromium loads it and sees the orange payload), the URL is printed on stderr, and the
 run is paced to real time. Also the camera framing shared with replay.html."""
-import contextlib
 import os
 import re
-import shutil
 import signal
 import subprocess
 import sys
@@ -13,41 +11,9 @@ import time
 
 import numpy as np
 import pytest
+from chromium import CHROMIUM, orange_pixels, screenshot
 
 from drake_etnmpc.analysis.team_scene import CAMERA_FOV_DEG, camera_pose
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def chromium_screenshot(url, png, tmp_path, *, attempts=3, wait_s=90.0):
-    """Headless Chromium's screenshot of ``url`` into ``png``; returns the tail of its log. The
-    browser is killed (its process group) as soon as the file is written and stops growing: a
-    page kept open by a live websocket never lets Chromium end by itself."""
-    log = tmp_path / "chromium.log"
-    for attempt in range(attempts):
-        cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-               "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
-               "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
-               f"--user-data-dir={tmp_path / f'chromium{attempt}'}", "--window-size=800,600",
-               "--virtual-time-budget=5000", f"--screenshot={png}", url]
-        with open(log, "ab") as err:
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
-        deadline, size = time.monotonic() + wait_s, -1
-        try:
-            while time.monotonic() < deadline:
-                exited = proc.poll() is not None
-                now = png.stat().st_size if png.is_file() else -1
-                if (now > 0 and (exited or now == size)) or exited:
-                    break
-                size = now
-                time.sleep(0.5)
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        if png.is_file() and png.stat().st_size > 0:
-            break
-    return log.read_text(errors="replace")[-2000:] if log.is_file() else ""
 
 
 class Run:
@@ -111,7 +77,7 @@ def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
         run.wait_for(r"[1-9][0-9.]*/600\.0 s")  # simulating (and drawing) for a second at least
         wall0, sim0 = time.monotonic(), run.simulated()
         png = tmp_path / "live.png"
-        log = chromium_screenshot(url, png, tmp_path)
+        log = screenshot(url, png, tmp_path, wait_s=90.0, budget_ms=5000)
         wall, sim = time.monotonic() - wall0, run.simulated() - sim0
         assert run.proc.poll() is None, run.text()[-2000:]  # still running while the page was loaded
     finally:
@@ -120,9 +86,8 @@ def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
     assert png.is_file(), f"chromium wrote no screenshot of {url}; its log ends with:\n{log}"
     img = np.asarray(Image.open(png).convert("RGB")).astype(float)
     assert img.std() > 10.0, "blank page"
-    r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    orange = (r > 150) & (g > 70) & (g < 190) & (b < 110) & (r - b > 80)  # the payload box (0.85, 0.55, 0.2)
-    assert orange.sum() > 50, f"payload not drawn in the live view ({orange.sum()} orange pixels)"
+    orange = orange_pixels(png)
+    assert orange > 50, f"payload not drawn in the live view ({orange} orange pixels)"
     # paced at real time: never ahead of the wall clock (the progress bar lags by < 0.1 s + a refresh)
     assert sim <= wall + 0.5, (sim, wall)
     assert (out / "summary.json").is_file()

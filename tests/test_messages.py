@@ -44,16 +44,19 @@ def test_errors_name_the_command(args, prefix, words, capsys, tmp_path):
         assert w in line, (w, line)
 
 
-def test_internal_errors_name_the_command(monkeypatch, capsys, tmp_path):
+@pytest.mark.parametrize("exc, rc, line", [
+    (KeyError("no such thing"), 1, "drake-etnmpc simulate: internal error: KeyError: 'no such thing'"),
+    (KeyboardInterrupt(), 130, "drake-etnmpc simulate: interrupted"),
+])
+def test_what_escapes_a_command_names_it(exc, rc, line, monkeypatch, capsys, tmp_path):
     from drake_etnmpc import simulation
 
-    def boom(*a, **k):
-        raise KeyError("no such thing")
+    def raising(*a, **k):
+        raise exc
 
-    monkeypatch.setattr(simulation, "simulate", boom)
-    rc = main(["simulate", "--controller", "geometric", "--out", str(tmp_path / "o")])
-    err = capsys.readouterr().err
-    assert rc == 1 and err == "drake-etnmpc simulate: internal error: KeyError: 'no such thing'\n", err
+    monkeypatch.setattr(simulation, "simulate", raising)
+    got = main(["simulate", "--controller", "geometric", "--quiet", "--out", str(tmp_path / "o")])
+    assert (got, capsys.readouterr().err) == (rc, line + "\n")
 
 
 def test_a_runs_messages_all_carry_the_prefix_and_the_figures_are_announced(tmp_path):
