@@ -132,3 +132,49 @@ def test_camera_frames_every_point_and_fills_the_view(points):
 def test_a_still_team_is_framed_from_the_minimum_distance():
     position, target = camera_pose(np.array([[1.0, 0.0, 0.5]]))
     assert np.linalg.norm(position - target) == pytest.approx(2.0, rel=1e-12)
+
+
+def packed_transform(meshcat, path):
+    """The 4x4 pose Meshcat holds for ``path`` (Drake's own test hook, msgpack column-major)."""
+    import msgpack
+
+    packed = meshcat._GetPackedTransform(path)
+    assert packed, f"no transform set for {path}"
+    return np.array(msgpack.unpackb(packed, raw=False)["matrix"]).reshape(4, 4).T
+
+
+def test_live_view_draws_the_plants_state_30_times_a_simulated_second():
+    """The live view as the simulator's monitor over 0.5 s of the geometric run: about 15 frames
+    (30 Hz), and a frame puts the payload, every quadrotor and every cable where the plant's
+    state says (a cable's cylinder centred half its length below its quadrotor, towards its
+    attachment point)."""
+    from drake_etnmpc import build_diagram, load_scenario, make_simulator
+    from drake_etnmpc.analysis.live_view import LiveView
+    from drake_etnmpc.analysis.team_scene import new_meshcat
+    from drake_etnmpc.core.rotations import quat_to_rot
+
+    sc = load_scenario("paper-circle")
+    diagram = build_diagram(sc, "geometric")
+    simulator = make_simulator(diagram, sc)
+    meshcat = new_meshcat()
+    view = LiveView(meshcat, diagram, sc, 0.5)
+    simulator.set_monitor(view)
+    simulator.AdvanceTo(0.5)
+    assert 0.5 * 30 - 1 <= view.frames <= 0.5 * 30 + 1, view.frames
+    view.next_time = -np.inf  # a frame now, at the final state
+    view(simulator.get_context())
+    plant = diagram.GetSubsystemByName("plant")
+    pc = plant.GetMyContextFromRoot(simulator.get_context())
+    x = plant.GetOutputPort("payload_state").Eval(pc)
+    assert np.linalg.norm(x[:3]) > 0.5  # away from the origin, where an undrawn object sits
+    X = packed_transform(meshcat, "payload")
+    np.testing.assert_allclose(X[:3, 3], x[:3], atol=1e-12)
+    np.testing.assert_allclose(X[:3, :3], quat_to_rot(x[3:7]), atol=1e-9)
+    a = x[:3] + sc.system.attachments @ quat_to_rot(x[3:7]).T
+    for i in range(sc.n_quads):
+        q = plant.GetOutputPort(f"quad_{i}_state").Eval(pc)
+        np.testing.assert_allclose(packed_transform(meshcat, f"quad_{i}")[:3, 3], q[:3], atol=1e-12)
+        n = (q[:3] - a[i]) / np.linalg.norm(q[:3] - a[i])
+        C = packed_transform(meshcat, f"cable_{i}")
+        np.testing.assert_allclose(C[:3, 3], q[:3] - 0.5 * sc.system.cable_lengths[i] * n, atol=1e-12)
+        np.testing.assert_allclose(C[:3, 2], n, atol=1e-9)  # the cylinder's axis along the cable
