@@ -208,7 +208,7 @@ COMPARE_FIGURES = {
         'over time under the three trigger conditions, the reference dashed.')),
     "inter_robot_distances_triggers.png": (trigger_distances_figure, (
         'The paper\'s Fig. 7, "Inter-robot distance in the circular trajectory tracking in simulation, staying '
-        'at the boundary of 1 m": the distance of each pair of quadrotors (0-1 ... ) [m] under each trigger '
+        'at the boundary of 1 m": the distance of each pair of quadrotors (0-1, 0-2, ...) [m] under each trigger '
         'condition, with the NMPC\'s separation bounds ([nmpc] separation_min {separation_min:g} m, '
         'separation_max {separation_max:g} m; the paper draws a 1 m line). At the start adjacent quadrotors '
         'are {adjacent:.2f} m apart and diagonal ones {diagonal:.2f} m (the paper\'s 0.6 and 0.86 m).')),

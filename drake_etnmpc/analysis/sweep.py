@@ -637,9 +637,7 @@ def write_sweep(rows: list[dict], out_dir, *, meta: dict, figure: bool = True) -
 
 
 def _figure(rows: list[dict], path: Path, *, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
+    from drake_etnmpc.analysis.style import save_figure  # matplotlib, Agg, loaded for the figure only
     import matplotlib.pyplot as plt
 
     group_cols = [c for c in _columns(rows) if c.startswith("param:") and c not in ("param:seed",)
@@ -660,7 +658,7 @@ def _figure(rows: list[dict], path: Path, *, title: str) -> None:
         ax.boxplot(data, showfliers=True)
         ax.set_xticks(range(1, len(names) + 1), names, rotation=20 if len(names) > 3 else 0, ha="right"
                       if len(names) > 3 else "center", fontsize=8)
-    ax.set_ylabel("payload position RMSE (m)")
+    ax.set_ylabel("payload position RMSE [m]")
     crashed = sum(1 for r in rows if r["crashed"])
     ax.set_title(f"{len(rows)} runs, {crashed} crashed, {sum(1 for r in rows if r['has_nan'])} with NaN")
     ax.grid(alpha=0.3)
@@ -669,13 +667,11 @@ def _figure(rows: list[dict], path: Path, *, title: str) -> None:
         xs = [r["payload_position_rmse_m"] for r in groups[g]]
         ys = [r["payload_position_max_error_m"] for r in groups[g]]
         ax.scatter(xs, ys, s=14, label=g, alpha=0.75)
-    ax.set_xlabel("position RMSE (m)")
-    ax.set_ylabel("max position error (m)")
+    ax.set_xlabel("position RMSE [m]")
+    ax.set_ylabel("max position error [m]")
     ax.set_title("every run")
     if 1 < len(names) <= 12:
         ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
