@@ -13,6 +13,7 @@ from drake_etnmpc.config.params import NmpcParams, SystemParams
 from drake_etnmpc.control.allocation import allocation_matrices
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative
 from drake_etnmpc.core.state import P_SLICE, V_SLICE
+from drake_etnmpc.nmpc import kernels
 
 __all__ = ["PayloadModel", "ROT_COLS"]
 
@@ -38,9 +39,11 @@ class PayloadModel:
         system: the team (payload mass and inertia, attachments, cable lengths, gravity).
         params: the NMPC's parameters (``dt``, tension, separation and obstacle bounds).
         obstacles: the scenario's obstacles (spheres or vertical cylinders).
+        compiled: evaluate :meth:`rot_step` and :meth:`stage` with the compiled kernels of
+            :mod:`~drake_etnmpc.nmpc.kernels`; False: the batched numpy below (the reference).
     """
 
-    def __init__(self, system: SystemParams, params: NmpcParams, obstacles=()):
+    def __init__(self, system: SystemParams, params: NmpcParams, obstacles=(), *, compiled: bool = True):
         self.mass = float(system.payload_mass)
         self.J = np.asarray(system.payload_inertia, dtype=float)
         self.Jinv = np.linalg.inv(self.J)
@@ -94,6 +97,19 @@ class PayloadModel:
         for j in range(7):
             T[:, j, :] = (self._rot_quadratic(E7[j] + E7) - f0[j] - f0).T
         self._T = T
+        self.compiled = bool(compiled)
+        # The kernels' arguments, contiguous.
+        self._kernel_stage = (self._C, np.ascontiguousarray(self.AF), np.ascontiguousarray(self.AM),
+                              np.ascontiguousarray(self.Nl), np.ascontiguousarray(self.r), np.ascontiguousarray(self.l),
+                              self.pi.astype(np.int64), self.pj.astype(np.int64), np.ascontiguousarray(self.obs_c),
+                              np.ascontiguousarray(self.obs_mask), _NORM_EPS)
+        if self.compiled:  # compile (or load from numba's cache) now, not in the first solve
+            S1 = np.zeros((1, 7))
+            S1[0, 0] = 1.0
+            self.rot_step(S1, np.zeros((1, 3)))
+            U1 = np.zeros((1, self.nu))
+            U1[0, 2] = 1.0
+            self.stage(np.zeros((1, 3)), S1[:, :4], U1)
 
     # ---- rotational dynamics ------------------------------------------------
 
@@ -123,6 +139,12 @@ class PayloadModel:
         Returns:
             ``S⁺`` (K, 7) and, with ``jac``, ``∂S⁺/∂[S, M]`` (K, 7, 10).
         """
+        if self.compiled:
+            S = np.ascontiguousarray(S, dtype=float)
+            Sn = np.empty_like(S)
+            G = np.empty((S.shape[0], 7, 10)) if jac else np.empty((0, 7, 10))
+            kernels.rot_step(S, np.ascontiguousarray(M, dtype=float), self.Jinv, self._T, self.dt, jac, Sn, G)
+            return (Sn, G) if jac else Sn
         h = self.dt
         JinvM = M @ self.Jinv.T
         f = self._rot_f
@@ -172,6 +194,13 @@ class PayloadModel:
             (K, n_stage, 7 + nu). Rows: ``|μ_i|`` (N), ``|x_i - x_j|``
             (pairs), then per obstacle the clearance ``|S (x_i - c)|`` of every quad.
         """
+        if self.compiled:
+            K = p.shape[0]
+            g = np.empty((K, self.n_stage))
+            Jb = np.empty((K, self.n_stage, 7 + self.nu)) if jac else np.empty((0, self.n_stage, 7 + self.nu))
+            kernels.stage_rows(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(q, dtype=float),
+                               np.ascontiguousarray(U, dtype=float), *self._kernel_stage, jac, g, Jb)
+            return (g, Jb) if jac else g
         K = p.shape[0]
         n, nu = self.n, self.nu
         F, M, lam = U[:, :3], U[:, 3:6], U[:, 6:]

@@ -176,7 +176,7 @@ class NlpProgram(ProgramBase):
     def solve(self, z_init: np.ndarray, max_iterations: int):
         self.counter[0] = 0
         result = self.solver.Solve(self.prog, z_init / self.scale, self.solver_options)
-        z = result.GetSolution(self.z) * self.scale
+        z = result.get_x_val() * self.scale  # the program's variables are self.z, in order
         if self.solver_name == "snopt":
             info = int(result.get_solver_details().info)
             ok = info in (1, 2, 3)

@@ -193,10 +193,9 @@ class PayloadNmpc(NmpcInterface):
         # reference wrench (and the last λ) rolled out beyond its end.
         t_end = plan.t0 + plan.horizon * dt
         n_keep = min(H, int(math.floor((t_end - t) / dt + 1e-9)))
-        for k in range(n_keep + 1):
-            X[k] = plan.state_at(t + k * dt)
-        for k in range(n_keep):
-            U[k] = plan.input_at(t + k * dt)
+        ks = np.arange(n_keep + 1)
+        X[: n_keep + 1] = plan.states_at(t + ks * dt)
+        U[:n_keep] = plan.inputs_at(t + ks[:-1] * dt)
         lam = plan.inputs[-1, 6:]
         if np.dot(X[0, Q_SLICE], x0[Q_SLICE]) < 0:
             X[: n_keep + 1, Q_SLICE] *= -1.0

@@ -70,6 +70,20 @@ class Plan:
         x[Q_SLICE] = quat_normalize(x[Q_SLICE])
         return x
 
+    def states_at(self, ts: np.ndarray) -> np.ndarray:
+        """:meth:`state_at` of every time in ``ts`` (T,): (T, 13), the same arithmetic batched."""
+        s = np.clip((np.asarray(ts, dtype=float) - self.t0) / self.dt, 0.0, float(self.horizon))
+        k = np.minimum(np.floor(s).astype(int), self.horizon - 1)
+        a = (s - k)[:, None]
+        x = (1.0 - a) * self.states[k] + a * self.states[k + 1]
+        x[:, Q_SLICE] = quat_normalize(x[:, Q_SLICE])
+        return x
+
+    def inputs_at(self, ts: np.ndarray) -> np.ndarray:
+        """:meth:`input_at` of every time in ``ts`` (T,): (T, nu)."""
+        k = np.floor((np.asarray(ts, dtype=float) - self.t0) / self.dt + 1e-9).astype(int)
+        return self.inputs[np.clip(k, 0, self.horizon - 1)]
+
 
 def wrench_reference(system, ref) -> np.ndarray:
     """Reference wrench ``[mL(a + g e3), JL α + Ω × JL Ω]`` (T, 6) of a RefSample batch."""

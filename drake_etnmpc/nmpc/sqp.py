@@ -38,7 +38,7 @@ class SqpProgram(ProgramBase):
     """The QP of one SQP iteration (OSQP) of one horizon: exact cost, linearised constraints."""
 
     def __init__(self, model: PayloadModel, options: ProgramOptions, horizon: int):
-        super().__init__(model, options, horizon)
+        super().__init__(model, options, horizon, linear_cost_apart=True)
         m = self.model
         H, nu = self.H, self.nu
         prog = self.prog
@@ -75,18 +75,18 @@ class SqpProgram(ProgramBase):
         """Update the QP's constraints to the linearisation about ``z``."""
         m = self.model
         d, blk = self.rot_defects(z, True)
-        A = self.rot_pattern.matrix(blk)
+        A = self.rot_pattern.refill(blk)
         self.rot_con.evaluator().UpdateCoefficients(A, A @ z - d.ravel())
         X = z[self.Xi]
         U = z[self.Ui]
         g, Jb = m.stage(X[:-1, P_SLICE], X[:-1, Q_SLICE], U)
-        A = self.stage_pattern.matrix(Jb[self.stage_keep])
+        A = self.stage_pattern.refill(Jb[self.stage_keep])
         off = A @ z - g.ravel()
         self.stage_con.evaluator().UpdateCoefficients(A, self.stage_lb_eff.ravel() + off,
                                                       self.stage_ub_eff.ravel() + off)
         if m.n_obs:
             gp, Jp = m.payload_clearance(X[1:, P_SLICE])
-            A = self.pay_pattern.matrix(Jp)
+            A = self.pay_pattern.refill(Jp)
             off = A @ z - gp.ravel()
             self.pay_con.evaluator().UpdateCoefficients(A, self.pay_lb_eff.ravel() + off, np.full(off.size, np.inf))
 
@@ -143,7 +143,9 @@ class SqpProgram(ProgramBase):
             T = (V * np.maximum(lam, 0.0)) @ V.T
             T = 0.5 * (T + T.T)  # exactly symmetric: a solver reading one triangle sees the same PSD matrix
             Wp = T - Q
-            binding.evaluator().UpdateCoefficients(T, self.cost_b[k] - Wp @ z[idx], 0.0, True)
+            b = -(Wp @ z[idx]) if self.lin_cost is not None else self.cost_b[k] - Wp @ z[idx]
+            binding.evaluator().UpdateCoefficients(T, b, 0.0, True)
+        self.hessians_stale = True
 
     def solve(self, z_init: np.ndarray, min_qps: int, max_qps: int, converge: bool, step_tol: float,
               viol_tol: float):
@@ -178,7 +180,7 @@ class SqpProgram(ProgramBase):
                 ok = False
                 status = f"osqp qp {n_qp} failed ({result.get_solution_result().name})"
                 break
-            dz = result.GetSolution(self.z) - z
+            dz = result.get_x_val() - z  # the program's variables are self.z, in order
             step = float(np.abs(dz).max())
             if not converge:
                 z = z + dz
@@ -204,9 +206,12 @@ class SqpProgram(ProgramBase):
                 alpha *= 0.5
             z = zt
             worst = None
-        if converge:  # back to the plain cost for the next (real-time) solve
+        if converge and self.hessians_stale:  # back to the plain cost for the next (real-time) solve
             for k, (binding, idx) in enumerate(self.costs):
-                binding.evaluator().UpdateCoefficients(self.cost_Q[k], self.cost_b[k], self.cost_c[k], True)
+                b = np.zeros(idx.size) if self.lin_cost is not None else self.cost_b[k]
+                c = 0.0 if self.lin_cost is not None else self.cost_c[k]
+                binding.evaluator().UpdateCoefficients(self.cost_Q[k], b, c, True)
+            self.hessians_stale = False
         if ok:
             status = f"osqp sqp: {n_qp} qp, last step {step:.2e}" + ("" if alpha == 1.0 else f" (α {alpha:.2g})")
         return z, ok, status, n_qp, worst

@@ -141,10 +141,15 @@ class ProgramBase:
         options: what the program takes of the NMPC (:class:`ProgramOptions`).
         horizon: stages ``H``.
         scale: per-variable scale ``s`` of the program's variables ``y = z / s`` (default 1).
+        linear_cost_apart: keep the costs' linear terms in one ``LinearCost`` over every
+            variable, the quadratic costs with ``b = 0``: a solve then updates one binding, and
+            the quadratic ones only when their Hessians change. (For OSQP the sum of the linear
+            terms is the same to the bit: each entry has one nonzero term besides a curvature
+            correction; the NLP keeps the per-stage form, whose objective sums in that order.)
     """
 
     def __init__(self, model: PayloadModel, options: ProgramOptions, horizon: int,
-                 scale: np.ndarray | None = None):
+                 scale: np.ndarray | None = None, *, linear_cost_apart: bool = False):
         self.model = model
         self.options = options
         self.H = H = horizon
@@ -210,6 +215,8 @@ class ProgramBase:
             self.costs.append((b, idx))
         b = prog.AddQuadraticCost(np.eye(NX), np.zeros(NX), 0.0, self.z[self.Xi[H]], is_convex=True)
         self.costs.append((b, self.Xi[H]))
+        self.lin_cost = prog.AddLinearCost(np.zeros(self.nz), 0.0, self.z) if linear_cost_apart else None
+        self.hessians_stale = True  # the quadratic costs' Hessians must be (re)written
         # Input rate |U_k - U_(k-1)|²_W for k = 1 .. H-1: constant convex costs on [U_(k-1), U_k]
         # (the k = 0 term, against the applied input, is part of stage 0's cost).
         self.rate_w = options.rate_weights
@@ -229,6 +236,7 @@ class ProgramBase:
         self.scale_stacked = sc
         self.scale_outer = sc[:, :, None] * sc[:, None, :]
         self._cost_key = None
+        self._pushed_key = None
         self.counter = [0]
         # Committed inputs: the delayed channels of the first d stages may be fixed to the inputs already sent to the
         # lower layer (input delay, docs/nmpc.md); free (only the wrench bounds)
@@ -304,9 +312,21 @@ class ProgramBase:
             c[0] += float(np.sum(self.rate_w * u_prev * u_prev))
         self.bs, self.cs = b, c
         bsc = b * self.scale_stacked
-        for k, (binding, idx) in enumerate(self.costs):
-            n = idx.size
-            binding.evaluator().UpdateCoefficients(self.Qs_scaled[k, :n, :n], bsc[k, :n], float(c[k]), True)
+        if self.lin_cost is None:
+            for k, (binding, idx) in enumerate(self.costs):
+                n = idx.size
+                binding.evaluator().UpdateCoefficients(self.Qs_scaled[k, :n, :n], bsc[k, :n], float(c[k]), True)
+        else:
+            if self.hessians_stale or self._pushed_key != key:
+                for k, (binding, idx) in enumerate(self.costs):
+                    n = idx.size
+                    binding.evaluator().UpdateCoefficients(self.Qs_scaled[k, :n, :n], np.zeros(n), 0.0, True)
+                self._pushed_key = key
+                self.hessians_stale = False
+            b_all = np.zeros(self.nz)
+            b_all[self.cidx] = bsc[:H]
+            b_all[self.Xi[H]] = bsc[H, :NX]
+            self.lin_cost.evaluator().UpdateCoefficients(b_all, float(c.sum()))
         self.cost_Q = [self.Qs[k, :idx.size, :idx.size] for k, (_, idx) in enumerate(self.costs)]
         self.cost_b = [b[k, :idx.size] for k, (_, idx) in enumerate(self.costs)]
         self.cost_c = c
@@ -441,7 +461,18 @@ class CscPattern:
         counts = np.bincount(cols, minlength=n_cols)
         self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
 
+        self._shared = None
+
     def matrix(self, values) -> sp.csc_matrix:
         data = np.asarray(values, dtype=float).ravel()[self.order]
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+    def refill(self, values) -> sp.csc_matrix:
+        """:meth:`matrix` into one matrix kept by the pattern (its values overwritten in place:
+        no new matrix and no format check per call). Valid until the next ``refill``."""
+        if self._shared is None:
+            self._shared = self.matrix(values)
+        else:
+            np.take(np.asarray(values, dtype=float).ravel(), self.order, out=self._shared.data)
+        return self._shared
 
