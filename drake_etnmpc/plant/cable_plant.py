@@ -57,13 +57,13 @@ class CableSuspendedPayloadPlant(LeafSystem):
     Taut and slack (hysteresis, one mode flag per cable in discrete state):
 
     * a *slack* cable becomes taut where ``|d_i| − l_i`` crosses 0 from
-      below: witness ``cable_i_taut`` on ``|d_i| − l_i`` (negative then
-      non-negative). Its unrestricted update applies the inelastic jerk
+      below (negative then non-negative; the plant's one witness, ``cable_mode_change``,
+      is the smallest of every cable's margin to its next mode change). Its unrestricted update applies the inelastic jerk
       (:meth:`apply_cable_impulse`: the velocity-level LCP on ``G`` over the
       taut cables, so that afterwards none stretches and total linear
       momentum is unchanged) and marks the cable taut;
     * a *taut* cable becomes slack where ``|d_i| − l_i`` falls below
-      ``−slack_tolerance`` (witness ``cable_i_slack``, default 1e-5 m; an
+      ``−slack_tolerance`` (default 1e-5 m; an
       update that only changes the flag). While its tension is zero (LCP
       ``w_i > 0``) it may shorten inside that band without an event;
     * inside a derivative evaluation a taut cable stays in the LCP down to
@@ -248,19 +248,19 @@ class CableSuspendedPayloadPlant(LeafSystem):
                 calc=lambda context, value: value.set_value(
                     self._length_errors(context.get_continuous_state_vector().CopyToVector()))),
             {self.xc_ticket()})
-        event = UnrestrictedUpdateEvent(self._on_cable_event)
-        self._taut_witnesses = [
-            self.MakeWitnessFunction(
-                f"cable_{i}_taut", WitnessFunctionDirection.kNegativeThenNonNegative,
-                lambda context, i=i: self._error_cache.Eval(context)[i], event)
-            for i in range(n)
-        ]
-        self._slack_witnesses = [
-            self.MakeWitnessFunction(
-                f"cable_{i}_slack", WitnessFunctionDirection.kPositiveThenNonPositive,
-                lambda context, i=i: self._error_cache.Eval(context)[i] + self.slack_tolerance, event)
-            for i in range(n)
-        ]
+        # One witness for every cable: the smallest margin to a mode change, per cable
+        # -(|d_i| - l_i) while slack (taut at 0) and |d_i| - l_i + slack_tolerance while taut,
+        # falling through 0. Its crossings and their isolation are the per-cable witnesses'
+        # (each cable's margin crosses where its own witness would), for one Python call per
+        # evaluation instead of N (docs/speed.md).
+        self._margin_cache = self.DeclareCacheEntry(
+            "cable_mode_margin", ValueProducer(
+                allocate=lambda: AbstractValue.Make(0.0),
+                calc=lambda context, value: value.set_value(self._mode_margin(context))),
+            {self.xc_ticket(), self.xd_ticket()})
+        self._witness = self.MakeWitnessFunction(
+            "cable_mode_change", WitnessFunctionDirection.kPositiveThenNonPositive,
+            lambda context: self._margin_cache.Eval(context), UnrestrictedUpdateEvent(self._on_cable_event))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._on_initialize)
 
     # ------------------------------------------------------------------ outputs
@@ -421,10 +421,13 @@ class CableSuspendedPayloadPlant(LeafSystem):
     # ------------------------------------------------------------------ taut <-> slack
 
     def DoGetWitnessFunctions(self, context):
-        # Drake's Simulator asks for the active witnesses at initialisation and
-        # after every unrestricted update, which is exactly when the flags change.
-        flags = self.cable_taut_flags(context)
-        return [ws if f else wt for f, wt, ws in zip(flags, self._taut_witnesses, self._slack_witnesses)]
+        return [self._witness]
+
+    def _mode_margin(self, context) -> float:
+        """The witness value: the smallest of the cables' margins (see ``__init__``)."""
+        err = self._error_cache.Eval(context)
+        taut = context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
+        return float(np.min(np.where(taut, err + self.slack_tolerance, -err)))
 
     def _on_initialize(self, context, state):
         x = context.get_continuous_state_vector().CopyToVector()
