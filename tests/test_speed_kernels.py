@@ -122,3 +122,24 @@ def test_csc_refill_matches_a_fresh_matrix():
         assert np.array_equal(A.toarray(), B.toarray())
         z = rng.normal(size=40)
         assert np.array_equal(A @ z, B @ z)
+
+
+def test_plant_witness_margin_compiled_matches_numpy():
+    """The plant's one witness (cable_mode_change): the compiled margin against the numpy form,
+    and its zero crossings are the per-cable ones (slack: |d| - l from below 0, taut: from
+    above -slack_tolerance)."""
+    from drake_etnmpc.plant import kernel
+
+    rng = np.random.default_rng(5)
+    tol = 1e-5
+    for _ in range(50):
+        n = int(rng.integers(3, 9))
+        err = rng.normal(scale=1e-4, size=n)
+        flags = np.concatenate([rng.integers(0, 2, size=n).astype(float), [3.0, 7.0]])  # + the two counters
+        want = float(np.min(np.where(flags[:n] > 0.5, err + tol, -err)))
+        assert kernel.mode_margin(err, flags, tol) == want
+    assert kernel.mode_margin.targetoptions["nopython"] is True
+    # A slack cable reaching its length and a taut one shortening past the tolerance both bring
+    # the margin to zero from above.
+    assert kernel.mode_margin(np.array([-1e-6, 0.0]), np.array([0.0, 1.0, 0.0, 0.0]), tol) == 1e-6
+    assert kernel.mode_margin(np.array([0.0, -1e-5]), np.array([0.0, 1.0, 0.0, 0.0]), tol) == 0.0

@@ -197,6 +197,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
                                    self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
+            kernel.mode_margin(np.zeros(n), np.ones(n + 2), 1e-5)
 
         x0 = hover_state(system) if initial_state is None else np.array(initial_state, dtype=float)
         if x0.shape != (plant_state_size(n),):
@@ -426,7 +427,10 @@ class CableSuspendedPayloadPlant(LeafSystem):
     def _mode_margin(self, context) -> float:
         """The witness value: the smallest of the cables' margins (see ``__init__``)."""
         err = self._error_cache.Eval(context)
-        taut = context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
+        flags = context.get_discrete_state_vector().value()
+        if self._kernel is not None:
+            return kernel.mode_margin(err, flags, self.slack_tolerance)
+        taut = flags[: self._n] > 0.5
         return float(np.min(np.where(taut, err + self.slack_tolerance, -err)))
 
     def _on_initialize(self, context, state):

@@ -24,7 +24,7 @@ velocity, ``r_i`` its attachment point, ``l_i`` the cable length)::
     t     = G⁻¹ b,  [a_L,cables; α_L,cables] = JMᵀ t
 
 and the state derivative as in ``_dynamics``. :func:`length_errors` is the witness
-functions' cable length errors.
+function's cable length errors, :func:`mode_margin` the witness value from them.
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ import numpy as np
 from drake_etnmpc.core.compiled import compile_inline, compile_kernel
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["taut_dynamics", "length_errors"]
+__all__ = ["taut_dynamics", "length_errors", "mode_margin"]
 
 
 @compile_inline
@@ -217,3 +217,16 @@ def length_errors(x, r, l, out):
         dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
         dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
         out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) - l[i]
+
+
+@compile_kernel
+def mode_margin(err, flags, tol):
+    """The plant's witness value: the smallest margin of the cables to a mode change,
+    ``err_i + tol`` for a taut cable (``flags_i > 0.5``, the discrete state's flag) and ``−err_i``
+    for a slack one, ``err`` the length errors (N)."""
+    m = np.inf
+    for i in range(err.shape[0]):
+        v = err[i] + tol if flags[i] > 0.5 else -err[i]
+        if v < m:
+            m = v
+    return m
