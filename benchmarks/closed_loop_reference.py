@@ -2,13 +2,17 @@
 
     PYTHONPATH=$PWD python benchmarks/closed_loop_reference.py [--out tests/data/closed_loop_reference.json]
                                                                [--scenario NAME ...] [--jobs 2]
+    PYTHONPATH=$PWD python benchmarks/closed_loop_reference.py --check [--scenario NAME ...] [--run LABEL]
 
 For every built-in scenario, two runs of the scenario's own duration (15 s unless it says
 otherwise): the geometric controller and the event-triggered NMPC with the ``medium`` trigger
 and OSQP. Each run records the position RMSE (whole run and after the 2 s settle), the
 attitude RMSE, the largest cable length error, the tension range and the NMPC's solve and
 failure counts. tests/test_closed_loop_reference.py re-runs a few fast entries and checks
-them within 1 % (counts exactly), so a speed change that moves the physics shows.
+them within 1 % (counts exactly), so a speed change that moves the physics shows; ``--check``
+runs the given entries (default all) again and compares them with the file the same way,
+printing the largest relative difference of each (exit status 1 when one is off; the
+fields of ``INFO`` are printed, not compared).
 """
 from __future__ import annotations
 
@@ -40,6 +44,37 @@ def run_entry(scenario: str, label: str) -> dict:
     return out
 
 
+#: Relative tolerance of the recorded floats; absolute floors for numbers recorded as ~0.
+RTOL = 0.01
+ATOL = {"max_cable_length_error_m": 1e-7, "payload_position_rmse_after_settle_m": 1e-6,
+        "payload_position_rmse_m": 1e-6, "payload_attitude_rmse_rad": 1e-6}
+#: Fields compared exactly.
+EXACT = ("nmpc_solves", "nmpc_failures", "completed")
+#: Fields recorded and printed but not compared: the 64 Hz log's count of taut-to-slack
+#: transitions, which the chattering cables of thrust-loss make sensitive to rounding (the
+#: compiled NMPC kernels' 1e-12 differences moved it from 120 to 123 there, every other number
+#: within 2.3e-4; with the numpy model the run is bitwise the reference).
+INFO = ("slack_events",)
+
+
+def compare(got: dict, want: dict) -> tuple[list, float]:
+    """The fields of ``got`` off the recorded ``want`` and the largest relative difference."""
+    bad, worst = [], 0.0
+    for key, w in want.items():
+        g = got[key]
+        if key in INFO:
+            continue
+        if key in EXACT or not isinstance(w, float):
+            if g != w:
+                bad.append((key, g, w))
+            continue
+        diff = abs(g - w)
+        worst = max(worst, diff / abs(w) if w else 0.0 if diff == 0 else float("inf"))
+        if diff > max(RTOL * abs(w), ATOL.get(key, 0.0)):
+            bad.append((key, g, w))
+    return bad, worst
+
+
 def main(argv=None) -> int:
     from drake_etnmpc.config.loading import builtin_scenarios
 
@@ -48,11 +83,23 @@ def main(argv=None) -> int:
                                              / "closed_loop_reference.json"))
     parser.add_argument("--scenario", action="append", help="repeatable; default every built-in scenario")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes")
+    parser.add_argument("--check", action="store_true", help="compare with the file instead of writing it")
+    parser.add_argument("--run", action="append", choices=tuple(RUNS), help="repeatable; default both")
     args = parser.parse_args(argv)
     names = args.scenario or sorted(builtin_scenarios())
-    jobs = [(n, label) for n in names for label in RUNS]
+    jobs = [(n, label) for n in names for label in (args.run or RUNS)]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_entry, *zip(*jobs)))
+    if args.check:
+        ref = json.loads(Path(args.out).read_text())["scenarios"]
+        failed = 0
+        for (n, label), r in zip(jobs, results):
+            bad, worst = compare(r, ref[n][label])
+            failed += bool(bad)
+            info = " ".join(f"{k} {r[k]} (was {ref[n][label][k]})" for k in INFO if r[k] != ref[n][label][k])
+            print(f"{n:24s} {label:20s} {'OK ' if not bad else 'OFF'} largest relative difference {worst:.2e}"
+                  + ("" if not bad else f"  {bad}") + (f"  [{info}]" if info else ""))
+        return 1 if failed else 0
     table: dict = {}
     for (n, label), r in zip(jobs, results):
         table.setdefault(n, {})[label] = r

@@ -177,6 +177,42 @@ def summarise_pyspy(path: str, under: str | None = None, depth: int = 1) -> dict
     return {"samples": total, "shares": {k: v / total for k, v in sorted(counts.items(), key=lambda kv: -kv[1])}}
 
 
+def summarise_solve(path: str) -> dict:
+    """Shares of a py-spy profile of ``solve --plain`` inside ``PayloadNmpc.solve``, grouped by
+    what the time is spent on: the step of ``solve`` (warm start, cost update, linearisation,
+    violation, ...) and, inside the program's ``solve``, Drake's ``Solve`` (the solver and
+    Drake's per-solve program set-up) apart from the Python constraint callbacks it makes."""
+    counts: dict = {}
+    total = 0
+
+    def fname(f):
+        return f.rpartition(" (")[0].strip().split(".")[-1]
+
+    for line in open(path):
+        stack, _, n = line.rstrip().rpartition(" ")
+        n = int(n)
+        frames = stack.split(";")
+        top = [i for i, f in enumerate(frames) if "PayloadNmpc.solve " in f]
+        if not top:
+            continue
+        total += n
+        own = [f for f in frames[top[0] + 1:] if "drake_etnmpc/" in f]
+        if not own:
+            key = "PayloadNmpc.solve itself"
+        elif fname(own[0]) == "solve":  # SqpProgram.solve / NlpProgram.solve
+            inner = [fname(f) for f in own[1:]]
+            if "__call__" in inner:
+                key = "constraint callbacks (BlockEvaluator, model)"
+            elif inner:
+                key = inner[0]
+            else:
+                key = "Drake Solve: solver + Drake's program set-up"
+        else:
+            key = fname(own[0])
+        counts[key] = counts.get(key, 0) + n
+    return {"samples": total, "shares": {k: v / total for k, v in sorted(counts.items(), key=lambda kv: -kv[1])}}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -197,9 +233,10 @@ def main(argv=None) -> int:
     sm.add_argument("path")
     sm.add_argument("--under", help="only stacks with a frame containing this text")
     sm.add_argument("--depth", type=int, default=1, help="project frames per key")
+    sm.add_argument("--solve", action="store_true", help="group a solve profile (summarise_solve)")
     a = p.parse_args(argv)
     if a.what == "pyspy":
-        res = summarise_pyspy(a.path, a.under, a.depth)
+        res = summarise_solve(a.path) if a.solve else summarise_pyspy(a.path, a.under, a.depth)
     elif a.plain:
         res = run_plain(a)
     elif a.what == "solve":

@@ -120,7 +120,14 @@ def _make_parser() -> argparse.ArgumentParser:
                         "solver, against the geometric controller (one core, medians)")
     b.add_argument("--duration", type=_positive_float("--duration"),
                    help="simulated seconds per --loop run (default 15) or --plant run (default 5)")
-    b.add_argument("--quiet", action="store_true", help="no progress on stderr (--loop)")
+    b.add_argument("--quiet", action="store_true", help="no progress on stderr (--loop, --figures)")
+    b.add_argument("--figures", action="store_true",
+                   help="the speed figures of docs/speed.md: each solver and the closed loop against its anchor "
+                        "(CasADi, the baseline revision) measured in the same call")
+    b.add_argument("--anchors", metavar="DIR",
+                   help="folder of casadi_payload_ocp.py (--figures; default shared/anchors above the working directory)")
+    b.add_argument("--baseline-rev", metavar="REV", default="5299ad4",
+                   help="git revision the closed loop is compared with (--figures; default 5299ad4)")
 
     w = sub.add_parser("sweep", help="a grid of seeded runs on dask.distributed (see drake_etnmpc/sweep.py)")
     w.add_argument("--suite", help="a built-in sweep: " + ", ".join(_suite_names()))
@@ -290,15 +297,18 @@ def cmd_diagram(args) -> int:
 
 #: The flags each bench mode does not use (refused rather than ignored).
 _BENCH_UNUSED = {"--plant": ("--scenario", "--solver", "--horizon"), "--loop": ("--horizon", "--quads"),
-                 "solves": ("--duration",)}
+                 "solves": ("--duration",),
+                 "--figures": ("--scenario", "--solver", "--horizon", "--quads", "--duration")}
 
 
 def cmd_bench(args) -> int:
     from drake_etnmpc.simulation import prepare_scenario
 
-    if args.plant and args.loop:
-        raise UsageError("--plant and --loop: choose one benchmark")
-    mode = "--plant" if args.plant else "--loop" if args.loop else "solves"
+    if sum((args.plant, args.loop, args.figures)) > 1:
+        raise UsageError("--plant, --loop and --figures: choose one benchmark")
+    mode = "--plant" if args.plant else "--loop" if args.loop else "--figures" if args.figures else "solves"
+    if mode != "--figures" and (args.anchors is not None or args.baseline_rev != "5299ad4"):
+        raise UsageError("--anchors and --baseline-rev: only with --figures; see drake-etnmpc bench --help")
     given = {"--scenario": args.scenario != "paper-circle", "--solver": bool(args.solver),
              "--horizon": bool(args.horizon), "--quads": bool(args.quads), "--duration": args.duration is not None}
     for flag in _BENCH_UNUSED[mode]:
@@ -311,6 +321,16 @@ def cmd_bench(args) -> int:
     scenario = prepare_scenario(args.scenario)
     for s in args.solver or ():
         _check_solver(s, scenario)
+    if args.figures:
+        from drake_etnmpc.analysis.speed_figures import speed_figures
+
+        if args.anchors is not None and not Path(args.anchors).is_dir():
+            raise UsageError(f"--anchors {args.anchors}: not a folder")
+        say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+        res = speed_figures(anchors=args.anchors, repeats=args.repeats or 40, baseline_rev=args.baseline_rev,
+                            progress=say)
+        print(json.dumps(res, indent=2))
+        return 0
     if args.loop:
         from drake_etnmpc.analysis.loop_bench import realtime_benchmark
 

@@ -8,8 +8,9 @@ the first simulation step) and take ``compiled=False`` to run the Python source 
 reference the compiled form is tested against.
 
 Kernels: the cable plant's derivative and cable length errors (:mod:`drake_etnmpc.plant.kernel`),
-the allocator's outputs (:mod:`drake_etnmpc.control.allocation`) and the cable controllers'
-law (:mod:`drake_etnmpc.control.cable_controller`).
+the allocator's outputs (:mod:`drake_etnmpc.control.allocation`), the cable controllers'
+law (:mod:`drake_etnmpc.control.cable_controller`) and the NMPC model's rotational step and
+stage rows (:mod:`drake_etnmpc.nmpc.kernels`, whose reference is the model's numpy form).
 """
 from __future__ import annotations
 

@@ -1,0 +1,61 @@
+"""The closed loop's numbers against the reference recorded before the speed work.
+
+tests/data/closed_loop_reference.json is written by benchmarks/closed_loop_reference.py (every
+built-in scenario, the geometric controller and the ET-NMPC with the medium trigger and OSQP,
+the scenario's duration). A speed change must not change what is computed: here a few fast
+entries are run again and every recorded number must agree within 1 % (the issue's bound), the
+solve and failure counts exactly (``compare`` of the script, which ``--check`` uses for the whole
+table).
+"""
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+REFERENCE = Path(__file__).resolve().parent / "data" / "closed_loop_reference.json"
+
+#: Entries that cover the NMPC, a fault section, the smallest team and cable events (slack and
+#: jerk: thrust-loss).
+CASES = [("wind-gust", "geometric"), ("wind-gust", "etnmpc-medium-osqp"), ("triangle-3", "geometric"),
+         ("paper-circle", "etnmpc-medium-osqp"), ("thrust-loss", "geometric")]
+
+
+def _load():
+    return json.loads(REFERENCE.read_text())
+
+
+def test_reference_covers_every_builtin_scenario():
+    from drake_etnmpc.config.loading import builtin_scenarios
+
+    ref = _load()
+    assert sorted(ref["scenarios"]) == sorted(builtin_scenarios())
+    for name, runs in ref["scenarios"].items():
+        assert set(runs) == set(ref["runs"]), name
+        for label, r in runs.items():
+            assert r["completed"], (name, label)
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location(
+        "closed_loop_reference", Path(__file__).resolve().parents[1] / "benchmarks" / "closed_loop_reference.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_compare_flags_a_changed_number():
+    mod = _script()
+    want = _load()["scenarios"]["paper-circle"]["etnmpc-medium-osqp"]
+    assert mod.compare(dict(want), want) == ([], 0.0)
+    moved = dict(want, payload_position_rmse_after_settle_m=want["payload_position_rmse_after_settle_m"] * 1.02)
+    assert [b[0] for b in mod.compare(moved, want)[0]] == ["payload_position_rmse_after_settle_m"]
+    assert [b[0] for b in mod.compare(dict(want, nmpc_solves=want["nmpc_solves"] + 1), want)[0]] == ["nmpc_solves"]
+
+
+@pytest.mark.parametrize("name, label", CASES, ids=[f"{n}-{lab}" for n, lab in CASES])
+def test_closed_loop_matches_reference(name, label):
+    mod = _script()
+    want = _load()["scenarios"][name][label]
+    bad, _ = mod.compare(mod.run_entry(name, label), want)
+    assert bad == []
