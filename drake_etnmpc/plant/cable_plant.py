@@ -197,7 +197,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
                                    self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
-            kernel.mode_margin(np.zeros(n), np.ones(n + 2), 1e-5)
+            flags = np.ones(n + 2)
+            flags.flags.writeable = False  # as the discrete state's value() arrives
+            kernel.mode_margin(np.zeros(n), flags, 1e-5)
 
         x0 = hover_state(system) if initial_state is None else np.array(initial_state, dtype=float)
         if x0.shape != (plant_state_size(n),):
