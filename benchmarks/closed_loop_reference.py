@@ -55,6 +55,11 @@ EXACT = ("nmpc_solves", "nmpc_failures", "completed")
 #: compiled NMPC kernels' 1e-12 differences moved it from 120 to 123 there, every other number
 #: within 2.3e-4; with the numpy model the run is bitwise the reference).
 INFO = ("slack_events",)
+#: A recorded run whose position RMSE after the settle exceeds this (m) diverged in the
+#: reference itself (comm-delay with the ET-NMPC: 86 m, 76 of 113 solves failed): a chaotic
+#: trajectory that rounding differences move by more than 1 %, so it is compared for
+#: information only (``--check`` prints it, and says so).
+DIVERGED_M = 1.0
 
 
 def compare(got: dict, want: dict) -> tuple[list, float]:
@@ -95,7 +100,10 @@ def main(argv=None) -> int:
         failed = 0
         for (n, label), r in zip(jobs, results):
             bad, worst = compare(r, ref[n][label])
-            failed += bool(bad)
+            diverged = ref[n][label]["payload_position_rmse_after_settle_m"] > DIVERGED_M
+            if diverged:
+                label += " (diverged in the reference: not compared)"
+            failed += bool(bad) and not diverged
             info = " ".join(f"{k} {r[k]} (was {ref[n][label][k]})" for k in INFO if r[k] != ref[n][label][k])
             print(f"{n:24s} {label:20s} {'OK ' if not bad else 'OFF'} largest relative difference {worst:.2e}"
                   + ("" if not bad else f"  {bad}") + (f"  [{info}]" if info else ""))

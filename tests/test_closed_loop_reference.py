@@ -44,6 +44,14 @@ def _script():
     return mod
 
 
+def test_only_the_diverged_reference_run_is_exempt():
+    """``--check`` compares every entry except runs that diverged in the reference itself."""
+    mod = _script()
+    diverged = [(n, lab) for n, runs in _load()["scenarios"].items() for lab, r in runs.items()
+                if r["payload_position_rmse_after_settle_m"] > mod.DIVERGED_M]
+    assert diverged == [("comm-delay", "etnmpc-medium-osqp")]
+
+
 def test_compare_flags_a_changed_number():
     mod = _script()
     want = _load()["scenarios"]["paper-circle"]["etnmpc-medium-osqp"]
