@@ -60,7 +60,7 @@ def _self_table(prof: cProfile.Profile, total: float, top: int = 25) -> list:
 
 
 def profile_solves(solver: str, n_quads: int, repeats: int, horizon: int | None) -> dict:
-    from drake_etnmpc.analysis.bench import DEFAULT_PERTURBATION, _perturb, team_variant
+    from drake_etnmpc.analysis.bench import DEFAULT_PERTURBATION, perturb_state, team_variant
     from drake_etnmpc.config.loading import load_scenario
     from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 
@@ -71,35 +71,26 @@ def profile_solves(solver: str, n_quads: int, repeats: int, horizon: int | None)
     H = nmpc.max_horizon
     nmpc.program(H)
     rng = np.random.default_rng(0)
-    plan = nmpc.solve(0.0, _perturb(nmpc.reference.state(0.0), rng, DEFAULT_PERTURBATION))
+    plan = nmpc.solve(0.0, perturb_state(nmpc.reference.state(0.0), rng, DEFAULT_PERTURBATION))
     prof = cProfile.Profile()
     t0 = time.perf_counter()
     prof.enable()
     for k in range(1, repeats + 1):
-        plan = nmpc.solve(k * nmpc.dt, _perturb(plan.states[1], rng, DEFAULT_PERTURBATION))
+        plan = nmpc.solve(k * nmpc.dt, perturb_state(plan.states[1], rng, DEFAULT_PERTURBATION))
     prof.disable()
     total = time.perf_counter() - t0
     groups = {
         "solve (total)": [("payload_nmpc.py", "solve")],
-        "solver.Solve (Drake: set-up + solver + callbacks)": [("~", "<method 'Solve' of 'pydrake.solvers.SolverInterface' objects>"),
-                                                              ("~", "<method 'Solve' of 'pydrake.solvers.OsqpSolver' objects>"),
-                                                              ("~", "<method 'Solve' of 'pydrake.solvers.SnoptSolver' objects>"),
-                                                              ("~", "<method 'Solve' of 'pydrake.solvers.IpoptSolver' objects>")],
         "constraint callbacks (BlockEvaluator)": [("transcription.py", "__call__")],
         "model.stage": [("model.py", "stage")],
         "model.rot_step": [("model.py", "rot_step")],
         "SqpProgram.linearise": [("sqp.py", "linearise")],
         "SqpProgram.set_lagrangian_hessian": [("sqp.py", "set_lagrangian_hessian")],
-        "UpdateCoefficients": [("~", "<method 'UpdateCoefficients' of 'pydrake.solvers.LinearConstraint' objects>"),
-                               ("~", "<method 'UpdateCoefficients' of 'pydrake.solvers.LinearEqualityConstraint' objects>"),
-                               ("~", "<method 'UpdateCoefficients' of 'pydrake.solvers.QuadraticCost' objects>")],
         "ProgramBase.update_costs": [("transcription.py", "update_costs")],
         "ProgramBase.violation": [("transcription.py", "violation")],
         "ProgramBase.cost": [("transcription.py", "cost")],
         "warm_start": [("payload_nmpc.py", "warm_start")],
         "references": [("payload_nmpc.py", "references")],
-        "GetSolution / GetDualSolution": [("~", "<method 'GetSolution' of 'pydrake.solvers.MathematicalProgramResult' objects>"),
-                                          ("~", "<method 'GetDualSolution' of 'pydrake.solvers.MathematicalProgramResult' objects>")],
     }
     inside = _callbacks_by_module(prof, "Solve")
     return {"what": "solves", "solver": solver, "n_quads": n_quads, "horizon": H, "repeats": repeats,

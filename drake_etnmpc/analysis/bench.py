@@ -25,7 +25,7 @@ from drake_etnmpc.config.params import SOLVERS, polygon_attachments
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 
-__all__ = ["nmpc_benchmark", "team_variant", "DEFAULT_PERTURBATION"]
+__all__ = ["nmpc_benchmark", "team_variant", "perturb_state", "DEFAULT_PERTURBATION"]
 
 #: Standard deviations of the per-step perturbation: position (m), attitude
 #: (rad, rotation vector), velocity (m/s), angular velocity (rad/s).
@@ -60,7 +60,9 @@ def team_variant(scenario: Scenario, n_quads: int) -> tuple[Scenario, dict]:
     return scenario_from_dict(raw), changes
 
 
-def _perturb(x: np.ndarray, rng: np.random.Generator, sd: dict) -> np.ndarray:
+def perturb_state(x: np.ndarray, rng: np.random.Generator, sd: dict) -> np.ndarray:
+    """``x`` (13) moved by seeded normal noise of standard deviations ``sd`` (keys as
+    :data:`DEFAULT_PERTURBATION`; the attitude as a rotation vector)."""
     y = x.copy()
     y[0:3] += rng.normal(scale=sd["position"], size=3)
     y[3:7] = quat_normalize(quat_multiply(y[3:7], quat_from_axis_angle(rng.normal(scale=sd["attitude"], size=3))))
@@ -84,14 +86,14 @@ def _bench_one(scenario: Scenario, solver: str, horizon: int, repeats: int, seed
     build_s = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     dt = nmpc.dt
-    x = _perturb(nmpc.reference.state(0.0), rng, sd)
+    x = perturb_state(nmpc.reference.state(0.0), rng, sd)
     first = nmpc.solve(0.0, x)
     times, cpu, iters, costs, viol = [], [], [], [], []
     failures = 0
     statuses: dict[str, int] = {}
     plan = first
     for k in range(1, repeats + 1):
-        x = _perturb(plan.states[1], rng, sd)
+        x = perturb_state(plan.states[1], rng, sd)
         c0 = time.process_time()
         plan = nmpc.solve(k * dt, x)
         cpu.append((time.process_time() - c0) * 1e3)
