@@ -97,6 +97,9 @@ def _make_parser() -> argparse.ArgumentParser:
                    help="trigger condition preset of --controller etnmpc (default: the scenario's, medium)")
     s.add_argument("--ancillary", action="store_const", const=True, default=None,
                    help="ancillary feedback between solves ([trigger] ancillary; see drake_etnmpc/nmpc/ancillary.py)")
+    s.add_argument("--robust", action="store_const", const=True, default=None,
+                   help="the robust variant of the NMPC controllers ([nmpc] robust; docs/robust.md): estimator, "
+                        "offset-free prediction, a trigger on the estimate, feedback between solves")
     s.add_argument("--duration", type=_positive_float("--duration"),
                    help="simulated seconds (default: the scenario's [simulation] duration, 15)")
     s.add_argument("--no-replay", dest="replay", action="store_false",
@@ -114,6 +117,11 @@ def _make_parser() -> argparse.ArgumentParser:
     c.add_argument("--ancillary", action="store_const", const=True, default=None,
                    help="ancillary feedback between solves ([trigger] ancillary) for every NMPC run; the "
                         "periodic NMPC uses it only after a failed solve")
+    c.add_argument("--robust", action="store_const", const=True, default=None,
+                   help="the robust variant ([nmpc] robust; docs/robust.md) for every NMPC run")
+    c.add_argument("--suite", choices=("realistic",),
+                   help="realistic: the fault scenarios x periodic, periodic --robust, ET loose/medium/tight, ET "
+                        "loose/medium --robust (realistic.md, .json, .png; not with --scenario or --robust)")
 
     d = sub.add_parser("diagram", help="Graphviz of the whole diagram")
     d.add_argument("--scenario", default="paper-circle", help="built-in name or a .toml file")
@@ -151,6 +159,8 @@ def _make_parser() -> argparse.ArgumentParser:
                         "gust_jitter, force_jitter = a,b,c or start:stop[:step]")
     w.add_argument("--controller", choices=CONTROLLERS, help="default geometric (or the suite's)")
     w.add_argument("--solver", choices=SOLVERS, help="NMPC solver of every run")
+    w.add_argument("--robust", action="store_const", const=True, default=None,
+                   help="the robust variant ([nmpc] robust = true) for every NMPC run")
     w.add_argument("--duration", type=_positive_float("--duration"), help="simulated seconds per run")
     w.add_argument("--scheduler", help="address of a running dask scheduler (default: a LocalCluster)")
     w.add_argument("--workers", type=_nonnegative_int("--workers"), default=2,
@@ -207,6 +217,8 @@ def _check_controller_flags(args) -> None:
                          f"--controller {args.controller} has no trigger (use --controller etnmpc)")
     if args.ancillary and args.controller == "geometric":
         raise UsageError("--ancillary: the feedback between NMPC solves; --controller geometric has no NMPC")
+    if getattr(args, "robust", None) and args.controller == "geometric":
+        raise UsageError("--robust: the robust variant of the NMPC controllers; --controller geometric has no NMPC")
 
 
 def _check_solver(solver: str | None, scenario) -> None:
@@ -256,7 +268,8 @@ def cmd_simulate(args) -> int:
     _check_controller_flags(args)
     if args.realtime is not None and not args.meshcat:
         raise UsageError("--realtime: paces the --meshcat live view; add --meshcat (or leave --realtime out)")
-    scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger, ancillary=args.ancillary)
+    scenario = prepare_scenario(args.scenario, solver=args.solver, trigger=args.trigger, ancillary=args.ancillary,
+                                robust=args.robust)
     if args.controller != "geometric":
         _check_solver(args.solver, scenario)
     out = _check_out_dir(args.out)
@@ -315,7 +328,9 @@ def cmd_compare(args) -> int:
 
     from drake_etnmpc.simulation import prepare_scenario
 
-    scenario = prepare_scenario(args.scenario, solver=args.solver, ancillary=args.ancillary)
+    if args.suite is not None:
+        return _compare_suite(args)
+    scenario = prepare_scenario(args.scenario, solver=args.solver, ancillary=args.ancillary, robust=args.robust)
     _check_solver(args.solver, scenario)
     out = _check_out_dir(args.out)
     try:
@@ -329,6 +344,26 @@ def cmd_compare(args) -> int:
     if stopped:
         _warn("compare", f"runs that did not finish: {', '.join(stopped)}; partial results in {out}")
         return 1
+    return 0
+
+
+def _compare_suite(args) -> int:
+    """``compare --suite realistic`` (:mod:`drake_etnmpc.analysis.realistic`)."""
+    from drake_etnmpc.analysis.realistic import SuiteInterrupted, run_realistic_suite
+
+    for flag, given in (("--scenario", args.scenario != "paper-circle"), ("--robust", args.robust),
+                        ("--ancillary", args.ancillary)):
+        if given:
+            raise UsageError(f"{flag}: not with --suite {args.suite} (the suite names its scenarios and runs)")
+    out = _check_out_dir(args.out)
+    try:
+        rows, table = run_realistic_suite(out, duration=args.duration, solver=args.solver or "osqp",
+                                          progress=not args.quiet,
+                                          say=_notices(args, "compare"))
+    except SuiteInterrupted:
+        _warn("compare", f"interrupted: wrote the runs so far to {out}")
+        return 130
+    print(table)
     return 0
 
 
@@ -445,8 +480,12 @@ def cmd_sweep(args) -> int:
         if importlib.util.find_spec("distributed") is None:
             raise UsageError("sweep: parallel runs need dask.distributed, which is not installed: "
                              "pip install -e \".[sweep]\" (or --workers 0 to run one after another here)")
-    specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver)
+    specs = make_run_specs(scenario, params, controller=controller, duration=duration, solver=args.solver,
+                           robust=args.robust)
     controllers = {s["params"].get("controller", s["controller"]) for s in specs}
+    if args.robust and not controllers & set(NMPC_CONTROLLERS):
+        raise UsageError(f"--robust: the robust variant of the NMPC controllers; the sweep runs only "
+                         f"{', '.join(sorted(controllers))} (use --controller etnmpc or periodic-nmpc)")
     if controllers & set(NMPC_CONTROLLERS):
         from drake_etnmpc.simulation import prepare_scenario
 
@@ -460,7 +499,7 @@ def cmd_sweep(args) -> int:
     meta = {"title": f"sweep of {scenario} ({args.suite or 'custom'})", "suite": args.suite, "scenario": scenario,
             "controller": controller, "duration_s": dur, "params": {p: v for p, v in params},
             "runs_planned": len(specs), "scheduler": where,
-            "command": _sweep_command(scenario, controller, dur, params, args.solver)}
+            "command": _sweep_command(scenario, controller, dur, params, args.solver, args.robust)}
     wall0 = time.perf_counter()
     try:
         rows, finished = run_sweep(specs, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
@@ -487,7 +526,7 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _sweep_command(scenario, controller, duration, params, solver) -> str:
+def _sweep_command(scenario, controller, duration, params, solver, robust=None) -> str:
     """The ``drake-etnmpc sweep`` command line that repeats these runs (stored in sweep.json)."""
     def values(v):
         if len(v) > 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v) and \
@@ -498,6 +537,8 @@ def _sweep_command(scenario, controller, duration, params, solver) -> str:
     parts = ["drake-etnmpc sweep", f"--scenario {scenario}", f"--controller {controller}"]
     if solver:
         parts.append(f"--solver {solver}")
+    if robust:
+        parts.append("--robust")
     if duration is not None:
         parts.append(f"--duration {duration:g}")
     parts += [f"--param {p}={values(v)}" for p, v in params]

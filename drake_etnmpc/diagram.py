@@ -196,10 +196,8 @@ def build_diagram(
     payload_state = plant.GetOutputPort("payload_state")
     measured_state = faults.add_measurement_noise(builder, scenario.noise, payload_state, seed=scenario.seed,
                                                   rate_hz=scenario.controller.rate_hz)
-    estimator = None
-    if controller in NMPC_CONTROLLERS and scenario.nmpc.robust:
-        estimator = _add_estimator(builder, scenario, measured_state, payload_ctrl, allocator, payload_state)
-    else:
+    robust = controller in NMPC_CONTROLLERS and scenario.nmpc.robust
+    if not robust:
         builder.Connect(measured_state, payload_ctrl.GetInputPort("payload_state"))
     builder.Connect(payload_state, allocator.GetInputPort("payload_state"))
     if controller in NMPC_CONTROLLERS:
@@ -210,6 +208,10 @@ def build_diagram(
     else:
         wrench_port = payload_ctrl.GetOutputPort("wrench")
     builder.Connect(wrench_port, allocator.GetInputPort("wrench"))
+    estimator = None
+    if robust:  # under [comm] the team's received wrench (the NMPC does not know what was lost)
+        expected = wrench_port if scenario.comm.active else payload_ctrl.GetOutputPort("expected_wrench")
+        estimator = _add_estimator(builder, scenario, measured_state, payload_ctrl, expected)
 
     # The allocator (and the payload controller upstream of it) at allocation_rate_hz:
     # the quadrotor controllers read the held cable commands.
@@ -271,20 +273,15 @@ def estimator_period(scenario: Scenario) -> float:
     return 1.0 / scenario.controller.rate_hz
 
 
-def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, allocator, payload_state):
+def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, wrench_port):
     """The robust variant's ``estimator`` (a :class:`~drake_etnmpc.nmpc.estimator.PayloadEstimator`)
-    between the measurement and the NMPC, fed the ``cable_wrench`` of the allocator's commands
-    (:class:`~drake_etnmpc.control.allocation.CommandedCableWrench`)."""
-    from drake_etnmpc.control.allocation import CommandedCableWrench
+    between the measurement and the NMPC, fed ``wrench_port``: the NMPC's ``expected_wrench`` (what
+    its model expects the payload to receive), or under ``[comm]`` the wrench the team received."""
     from drake_etnmpc.nmpc.estimator import PayloadEstimator
 
     est = builder.AddNamedSystem("estimator", PayloadEstimator(
         scenario.system, scenario.estimator, scenario.noise, period=estimator_period(scenario)))
-    wrench = builder.AddNamedSystem("cable_wrench", CommandedCableWrench(scenario.system.attachments))
-    for i in range(scenario.n_quads):
-        builder.Connect(allocator.GetOutputPort(f"cable_{i}_command"), wrench.GetInputPort(f"cable_{i}_command"))
-    builder.Connect(payload_state, wrench.GetInputPort("payload_state"))
-    builder.Connect(wrench.get_output_port(), est.GetInputPort("wrench"))
+    builder.Connect(wrench_port, est.GetInputPort("wrench"))
     builder.Connect(measured_state, est.GetInputPort("measurement"))
     builder.Connect(est.GetOutputPort("payload_estimate"), nmpc.GetInputPort("payload_state"))
     builder.Connect(est.GetOutputPort("estimate_std"), nmpc.GetInputPort("estimate_std"))

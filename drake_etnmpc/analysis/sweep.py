@@ -368,7 +368,8 @@ def run_one(spec: dict) -> dict:
 
 
 def make_run_specs(scenario: str | Scenario, params: list[tuple[str, list]], *, controller: str = "geometric",
-                   duration: float | None = None, solver: str | None = None) -> list[dict]:
+                   duration: float | None = None, solver: str | None = None,
+                   robust: bool | None = None) -> list[dict]:
     """The run specifications of a sweep, every one validated (so bad input fails before any run).
 
     Args:
@@ -377,6 +378,7 @@ def make_run_specs(scenario: str | Scenario, params: list[tuple[str, list]], *, 
         controller: default controller (a ``controller`` parameter overrides it).
         duration: simulated seconds per run (default the scenario's).
         solver: NMPC solver for every run (sets ``nmpc.solver``).
+        robust: the robust variant for every run (sets ``nmpc.robust``; None: the scenario's).
 
     Returns:
         ``[{"index", "base_tree", "params", "controller", "duration"}, ...]``.
@@ -388,6 +390,8 @@ def make_run_specs(scenario: str | Scenario, params: list[tuple[str, list]], *, 
         base["description"] = scen.description
     if solver is not None:
         base["nmpc"] = dict(base.get("nmpc", {}), solver=solver)
+    if robust is not None:
+        base["nmpc"] = dict(base.get("nmpc", {}), robust=bool(robust))
     if duration is None:
         duration = scen.simulation.duration
     if controller not in CONTROLLERS:

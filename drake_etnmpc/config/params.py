@@ -482,10 +482,10 @@ class EstimatorParams:
     ``measurement_std_floor``. Tuning: docs/robust.md.
     """
 
-    acceleration_noise: float = param(0.3, ">0", unit="m/s²/√Hz",
+    acceleration_noise: float = param(0.5, ">0", unit="m/s²/√Hz",
                                       doc="unmodelled acceleration (what the cable layer does not deliver exactly)")
     angular_acceleration_noise: float = param(3.0, ">0", unit="rad/s²/√Hz", doc="unmodelled angular acceleration")
-    force_rate_noise: tuple[float, float, float] = param((0.15, 0.15, 0.15), ">0", unit="N/s/√Hz",
+    force_rate_noise: tuple[float, float, float] = param((0.1, 0.1, 0.1), ">0", unit="N/s/√Hz",
                                                          doc="random walk of the force disturbance, per world axis")
     moment_rate_noise: float = param(0.002, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
     initial_force_std: float = param(0.2, ">0", unit="N", doc="initial standard deviation of the force disturbance")

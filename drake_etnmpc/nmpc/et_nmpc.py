@@ -329,6 +329,9 @@ class EventTriggeredNmpc(LeafSystem):
             "lambda", self._n_lambda, self.CalcLambda, prerequisites_of_calc=prereqs)
         self._predicted_state_port = self.DeclareVectorOutputPort(
             "predicted_state", STATE_SIZE, self.CalcPredictedState, prerequisites_of_calc=prereqs)
+        if self._robust:  # what the payload is expected to receive: the estimator's input
+            self._expected_port = self.DeclareVectorOutputPort(
+                "expected_wrench", WRENCH_SIZE, self.CalcExpectedWrench, prerequisites_of_calc=prereqs)
         self._plan_port = self.DeclareAbstractOutputPort(
             "plan", lambda: AbstractValue.Make(None), self.CalcPlan,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
@@ -403,6 +406,15 @@ class EventTriggeredNmpc(LeafSystem):
 
     def CalcLambda(self, context, output):
         output.SetFromVector(self._sent_cache.Eval(context)[WRENCH_SIZE:])
+
+    def CalcExpectedWrench(self, context, output):
+        """Robust variant: the wrench ``[F, M]`` the NMPC's model expects the payload to receive at
+        the context time, the sent wrench (plan and feedback) with its delayed channels as sent
+        ``input_delay`` earlier (with a cable-lag model: as sent; the estimator's disturbance
+        then holds the lag's error too)."""
+        s = self._run_state(context)
+        t = context.get_time()
+        output.SetFromVector(self._broadcast.received(s.history, s.correction_log, t, t, samples=1)[:WRENCH_SIZE])
 
     def CalcPredictedState(self, context, output):
         plan = self._run_state(context).plan

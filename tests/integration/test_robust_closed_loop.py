@@ -1,0 +1,60 @@
+"""The robust variant in closed loop (short OSQP runs): noise does not fire its trigger, a constant
+push is corrected (offset-free), and the estimate and disturbance are logged."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drake_etnmpc import load_scenario, simulate
+
+
+def _noisy_hover():
+    sc = load_scenario("hover")
+    noise = load_scenario("sensor-noise").noise  # 1 cm, 0.01 rad, 2 cm/s, 0.02 rad/s
+    return sc.replace(noise=noise, seed=0)
+
+
+@pytest.fixture(scope="module")
+def noisy_hover_runs():
+    sc = _noisy_hover()
+    return {robust: simulate(sc, "etnmpc", 4.0, solver="osqp", trigger="tight", robust=robust)
+            for robust in (False, True)}
+
+
+def test_noise_does_not_fire_the_robust_trigger(noisy_hover_runs):
+    s = noisy_hover_runs[True].summary
+    r = s["robust"]
+    assert r["trigger_checks"] == 40
+    assert r["threshold_triggers"] <= r["trigger_checks"] / 10
+    # The paper's trigger on the raw measurement fires on the noise (the issue's "tight solves at
+    # every check"): the test would not notice a robust trigger that fell back to it.
+    paper_threshold = sum(1 for x in noisy_hover_runs[False].solves if x["cause"] == "threshold")
+    assert paper_threshold > r["trigger_checks"] / 4
+
+
+def test_estimate_is_logged_and_inside_its_3_sigma(noisy_hover_runs):
+    res = noisy_hover_runs[True]
+    tr = res.trajectory
+    n = tr["t"].size
+    assert tr["payload_estimate"].shape == (n, 13) and tr["estimate_std"].shape == (n, 18)
+    assert tr["disturbance_estimate"].shape == (n, 6)
+    within = res.summary["robust"]["estimate_within_3sigma"]
+    assert within["position"] >= 0.97
+    # Better than the measurement it filters.
+    err = np.linalg.norm(tr["payload_estimate"][:, :3] - tr["payload_state"][:, :3], axis=1)
+    meas = np.linalg.norm(tr["payload_state_measured"][:, :3] - tr["payload_state"][:, :3], axis=1)
+    assert np.sqrt(np.mean(err[64:] ** 2)) < 0.5 * np.sqrt(np.mean(meas[64:] ** 2))
+
+
+def test_constant_push_is_corrected():
+    """0.47 N along +x from t = 0 (constant-push): the paper's scheme keeps an offset of tens of
+    centimetres; offset-free, the mean error over the last 2 s of 8 is below 2 cm."""
+    res = simulate("constant-push", "etnmpc", 8.0, solver="osqp", trigger="medium", robust=True)
+    tr = res.trajectory
+    t = tr["t"]
+    err = np.linalg.norm(tr["payload_state"][:, :3] - tr["payload_reference"][:, :3], axis=1)
+    assert err[t >= 6.0].mean() < 0.02
+    d = tr["disturbance_estimate"][t >= 6.0, :3].mean(axis=0)
+    assert 0.25 < d[0] < 0.55 and abs(d[1]) < 0.05  # the push along +x, as the NMPC's model sees it

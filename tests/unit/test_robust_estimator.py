@@ -1,0 +1,198 @@
+"""The robust variant's payload estimator (nmpc/ekf.py, nmpc/estimator.py) on analytic rigid-body
+motions: the EKF's Jacobian against finite differences, convergence from a wrong start, the
+disturbance estimate of a known push, its 3σ on a noisy hover, and velocities from the pose only."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_etnmpc import load_scenario
+from drake_etnmpc.core.rotations import quat_error_vector
+from drake_etnmpc.nmpc.ekf import ERROR_SIZE, ESTIMATE_SIZE, PayloadEkf, box_minus, box_plus
+from drake_etnmpc.nmpc.estimator import PayloadEstimator
+
+RATE = 256.0
+SC = load_scenario("paper-circle")
+SYS = SC.system
+M = SYS.payload_mass
+G = SYS.gravity
+PUSH = np.array([0.47, 0.0, 0.0])
+
+
+def _ekf(compiled=False):
+    e = SC.estimator
+    return PayloadEkf(M, SYS.payload_inertia, G, np.concatenate([
+        np.full(3, e.acceleration_noise), np.full(3, e.angular_acceleration_noise),
+        np.asarray(e.force_rate_noise, dtype=float), np.full(3, e.moment_rate_noise)]), compiled=compiled)
+
+
+def test_transition_is_the_jacobian_of_propagate():
+    ekf = _ekf()
+    rng = np.random.default_rng(3)
+    x = np.zeros(ESTIMATE_SIZE)
+    x[0:3], x[7:10], x[10:13] = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    q = rng.normal(size=4)
+    x[3:7] = q / np.linalg.norm(q)
+    x[13:19] = 0.3 * rng.normal(size=6)
+    u = np.concatenate([[0.1, -0.2, M * G], [0.01, 0.02, -0.01]])
+    dt = 1.0 / 64.0
+    Phi = ekf.transition(x, u, dt)
+    x1 = ekf.propagate(x, u, dt)
+    eps = 1e-6
+    fd = np.empty((ERROR_SIZE, ERROR_SIZE))
+    for j in range(ERROR_SIZE):
+        d = np.zeros(ERROR_SIZE)
+        d[j] = eps
+        xp = ekf.propagate(box_plus(x, d), u, dt)
+        xm = ekf.propagate(box_plus(x, -d), u, dt)
+        fd[:, j] = (box_minus(xp, x1) - box_minus(xm, x1)) / (2 * eps)
+    np.testing.assert_allclose(Phi, fd, atol=1e-7, rtol=1e-6)
+
+
+def test_compiled_steps_equal_the_python_reference():
+    ekf_py, ekf_c = _ekf(False), _ekf(True)
+    x = np.zeros(ESTIMATE_SIZE)
+    x[3], x[10:13], x[13] = 1.0, [0.2, -0.1, 0.3], 0.2
+    P = np.eye(ERROR_SIZE) * 1e-2
+    u = np.array([0.0, 0.1, M * G, 0.0, 0.0, 0.01])
+    a = ekf_py.predict(x, P, u, 1 / RATE)
+    b = ekf_c.predict(x, P, u, 1 / RATE)
+    np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(a[1], b[1], rtol=0, atol=1e-14)
+    z = x[:13].copy()
+    z[0] += 0.01
+    for pose in (False, True):
+        ca, cb = ekf_py.correct(a[0], a[1], z, np.full(12, 0.01), pose), ekf_c.correct(b[0], b[1], z, np.full(12, 0.01), pose)
+        np.testing.assert_allclose(ca[0], cb[0], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(ca[1], cb[1], rtol=0, atol=1e-13)
+
+
+# --------------------------------------------------------------------------- analytic truths
+
+OMEGA_Z = 0.6  # rad/s about the body z axis (a principal axis: torque-free)
+R_CIRCLE, W_CIRCLE = 1.0, 0.5
+
+
+def _circle(t):
+    """A payload on a horizontal circle, spinning about its z axis: (state (13,), wrench (6,))."""
+    c, s = np.cos(W_CIRCLE * t), np.sin(W_CIRCLE * t)
+    p = np.array([R_CIRCLE * c, R_CIRCLE * s, 1.0])
+    v = np.array([-R_CIRCLE * W_CIRCLE * s, R_CIRCLE * W_CIRCLE * c, 0.0])
+    a = -W_CIRCLE**2 * np.array([p[0], p[1], 0.0])
+    h = 0.5 * OMEGA_Z * t
+    x = np.concatenate([p, [np.cos(h), 0.0, 0.0, np.sin(h)], v, [0.0, 0.0, OMEGA_Z]])
+    return x, np.concatenate([M * (a + [0.0, 0.0, G]), np.zeros(3)])
+
+
+def _pushed_hover(t):
+    """A payload under the hover wrench and a constant push ``PUSH`` it is not told of."""
+    a = PUSH / M
+    x = np.concatenate([0.5 * a * t * t, [1.0, 0.0, 0.0, 0.0], a * t, np.zeros(3)])
+    return x, np.array([0.0, 0.0, M * G, 0.0, 0.0, 0.0])
+
+
+def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed=0):
+    """Drive a PayloadEstimator at RATE with ``truth(t)`` (measurement, noisy if ``noise``
+    (12,) std) and the truth's wrench; returns (t, true states, estimates, stds, disturbances)."""
+    nz = dataclasses.replace(SC.noise, measurement="pose" if pose else "full")
+    if noise is not None:
+        nz = dataclasses.replace(nz, position_std=noise[0], attitude_std=noise[1],
+                                 velocity_std=0.0 if pose else noise[2], angular_velocity_std=0.0 if pose else noise[3])
+    est = PayloadEstimator(SYS, SC.estimator, nz, period=1 / RATE, initial_estimate=initial_estimate)
+    sim = Simulator(est)
+    ctx = sim.get_mutable_context()
+    rng = np.random.default_rng(seed)
+    out = {k: [] for k in ("t", "x", "e", "s", "d")}
+    for k in range(int(round(duration * RATE))):
+        t = k / RATE
+        x, u = truth(t)
+        z = x.copy()
+        if noise is not None:
+            z[0:3] += noise[0] * rng.normal(size=3)
+            dq = noise[1] * rng.normal(size=3)
+            z[3:7] = _qmul(z[3:7], np.concatenate([[1.0], 0.5 * dq]))
+            z[3:7] /= np.linalg.norm(z[3:7])
+            if not pose:
+                z[7:10] += noise[2] * rng.normal(size=3)
+                z[10:13] += noise[3] * rng.normal(size=3)
+        est.GetInputPort("measurement").FixValue(ctx, z)
+        est.GetInputPort("wrench").FixValue(ctx, u)
+        sim.AdvanceTo(t + 1e-9)  # the update at t with this measurement
+        out["t"].append(t), out["x"].append(x)
+        out["e"].append(est.GetOutputPort("payload_estimate").Eval(ctx).copy())
+        out["s"].append(est.GetOutputPort("estimate_std").Eval(ctx).copy())
+        out["d"].append(est.GetOutputPort("disturbance_estimate").Eval(ctx).copy())
+    return tuple(np.array(out[k]) for k in ("t", "x", "e", "s", "d"))
+
+
+def _qmul(p, q):
+    w0, x0, y0, z0 = p
+    w1, x1, y1, z1 = q
+    return np.array([w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1, w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+                     w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1, w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1])
+
+
+def test_converges_from_a_wrong_initial_state_without_noise():
+    x0, _ = _circle(0.0)
+    wrong = np.zeros(ESTIMATE_SIZE)
+    wrong[:13] = x0
+    wrong[0:3] += [0.2, -0.1, 0.05]
+    wrong[3:7] = _qmul(x0[3:7], [np.cos(0.15), np.sin(0.15), 0.0, 0.0])
+    wrong[7:10] += [0.3, 0.2, -0.1]
+    wrong[10:13] += [0.2, 0.0, -0.3]
+    t, x, e, s, d = _run(_circle, 3.0, initial_estimate=wrong)
+    late = t >= 2.0
+    assert np.abs(e[late, 0:3] - x[late, 0:3]).max() < 1e-4
+    assert np.abs(e[late, 7:10] - x[late, 7:10]).max() < 1e-3
+    att = 2 * np.linalg.norm(quat_error_vector(e[late, 3:7], x[late, 3:7], exact=True), axis=1)
+    assert att.max() < 1e-4
+    assert np.abs(d[late, 0:3]).max() < 0.01  # no push: the disturbance estimate settles near 0
+
+
+def test_disturbance_estimate_converges_to_a_constant_push():
+    t, x, e, s, d = _run(_pushed_hover, 4.0)
+    at3 = np.searchsorted(t, 3.0)
+    np.testing.assert_allclose(d[at3, 0:3], PUSH, atol=0.1 * np.linalg.norm(PUSH))  # within 10 % by 3 s
+    np.testing.assert_allclose(d[-1, 0:3], PUSH, atol=0.02 * np.linalg.norm(PUSH))
+    assert np.abs(d[-1, 3:6]).max() < 1e-3
+
+
+def test_noisy_hover_error_is_inside_its_3_sigma():
+    std = np.array([0.01, 0.01, 0.02, 0.02])  # the sensor-noise scenario's
+    hover = lambda t: (np.concatenate([[0, 0, 1.0, 1, 0, 0, 0], np.zeros(6)]), np.array([0, 0, M * G, 0, 0, 0]))
+    t, x, e, s, d = _run(hover, 6.0, noise=std, seed=1)
+    m = t >= 0.5
+    err_p = np.abs(e[m, 0:3] - x[m, 0:3])
+    err_v = np.abs(e[m, 7:10] - x[m, 7:10])
+    assert np.mean(err_p <= 3 * s[m, 0:3]) >= 0.97
+    assert np.mean(err_v <= 3 * s[m, 6:9]) >= 0.97
+    assert np.sqrt(np.mean(err_p**2)) < std[0]  # the filter does better than one measurement
+
+
+def test_pose_only_recovers_velocities():
+    # Noise-free: from rest (the first update's v = Ω = 0) to the circle's rates.
+    t, x, e, s, d = _run(_circle, 3.0, pose=True)
+    m = t >= 1.0
+    assert np.abs(e[m, 7:10] - x[m, 7:10]).max() < 2e-3 * (R_CIRCLE * W_CIRCLE)
+    assert np.abs(e[m, 10:13] - x[m, 10:13]).max() < 2e-3 * OMEGA_Z
+    # Noisy (the mocap-noise scenario's 2 mm, 0.005 rad): the rates' errors inside their reported 3σ.
+    t, x, e, s, d = _run(_circle, 4.0, noise=np.array([0.002, 0.005, 0.0, 0.0]), pose=True, seed=2)
+    m = t >= 1.0
+    assert np.mean(np.abs(e[m, 7:10] - x[m, 7:10]) <= 3 * s[m, 6:9]) >= 0.97
+    assert np.mean(np.abs(e[m, 10:13] - x[m, 10:13]) <= 3 * s[m, 9:12]) >= 0.97
+
+
+def test_first_update_initialises_from_the_measurement():
+    x0, u = _circle(0.0)
+    est = PayloadEstimator(SYS, SC.estimator, dataclasses.replace(SC.noise, measurement="pose"), period=1 / RATE)
+    ctx = est.CreateDefaultContext()
+    est.GetInputPort("measurement").FixValue(ctx, x0)
+    est.GetInputPort("wrench").FixValue(ctx, u)
+    e = est.GetOutputPort("payload_estimate").Eval(ctx)
+    np.testing.assert_array_equal(e[:7], x0[:7])
+    np.testing.assert_array_equal(e[7:], 0.0)  # pose only: the rates start at rest
+    with pytest.raises(ValueError, match="initial_estimate"):
+        PayloadEstimator(SYS, SC.estimator, SC.noise, period=1 / RATE, initial_estimate=np.zeros(13))
