@@ -29,7 +29,6 @@ __all__ = [
     "cable_forces_world",
     "TensionAllocator",
     "CableCommandHold",
-    "CommandedCableWrench",
     "CABLE_COMMAND_SIZE",
     "MU_SLICE",
     "XI_DES_SLICE",
@@ -511,50 +510,3 @@ class CableCommandHold(LeafSystem):
         discrete = state.get_mutable_discrete_state()
         for port, group in zip(self._in, self._groups):
             discrete.get_mutable_vector(group).SetFromVector(port.Eval(context))
-
-
-# --------------------------------------------------------------------------- CommandedCableWrench
-
-
-class CommandedCableWrench(LeafSystem):
-    """The payload wrench of the commanded cable forces: ``[Σ μ_i, Σ r_i × R_Lᵀ μ_i]``.
-
-    ``μ_i`` is the allocator's projected force on the actual cable (``cable_{i}_command``), which
-    the cable controllers' tension law realises (``control/cable_controller.py``): so this is the
-    wrench the cables are commanded to apply along where they are, the input of the robust
-    variant's estimator (``nmpc/estimator.py``).
-
-    .. pydrake_system::
-
-        name: CommandedCableWrench
-        input_ports:
-        - cable_0_command
-        - ...
-        - cable_{N-1}_command
-        - payload_state
-        output_ports:
-        - wrench
-
-    Ports:
-        cable_{i}_command (15): the layout of :class:`TensionAllocator`; only ``μ_i`` is read.
-        payload_state (13): ``[p, q, v, Ω]`` of the payload (its attitude ``R_L``).
-        wrench (6): ``[F world (N), M body (N m)]`` about the payload's CoM. Direct feedthrough.
-
-    Args:
-        attachments: (N, 3) attachment points ``r_i`` (payload frame, m).
-    """
-
-    def __init__(self, attachments: np.ndarray):
-        super().__init__()
-        self._r = np.asarray(attachments, dtype=float).copy()
-        self._cables = [self.DeclareVectorInputPort(f"cable_{i}_command", CABLE_COMMAND_SIZE)
-                        for i in range(self._r.shape[0])]
-        self._payload = self.DeclareVectorInputPort("payload_state", RIGID_BODY_STATE_SIZE)
-        self.DeclareVectorOutputPort("wrench", WRENCH_SIZE, self.CalcWrench)
-
-    def CalcWrench(self, context, output) -> None:
-        mu = np.array([port.Eval(context)[MU_SLICE] for port in self._cables])
-        R = quat_to_rot(np.asarray(self._payload.Eval(context))[Q_SLICE])
-        mb = mu @ R  # R_Lᵀ μ_i, row-wise
-        M = np.cross(self._r, mb).sum(axis=0)
-        output.SetFromVector(np.concatenate([mu.sum(axis=0), M]))

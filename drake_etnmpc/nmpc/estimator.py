@@ -1,9 +1,9 @@
 """PayloadEstimator: the robust variant's payload state and disturbance estimator (docs/robust.md).
 
 An extended Kalman filter (:mod:`~drake_etnmpc.nmpc.ekf`) on the payload rigid body with a force
-and moment disturbance, run at the measurement rate, fed the commanded cable wrench
-(:class:`~drake_etnmpc.control.allocation.CommandedCableWrench`: the allocator's cable forces on
-the actual cables, which the cable controllers realise).
+and moment disturbance, run at the measurement rate, fed the wrench the NMPC's model expects the
+payload to receive (``EventTriggeredNmpc``'s ``expected_wrench``), so that its disturbance is
+what that model misses: the offset the NMPC then predicts with.
 """
 from __future__ import annotations
 
@@ -43,12 +43,9 @@ class PayloadEstimator(LeafSystem):
     Ports:
         measurement (13): the measured ``[p, q, v, Ω]``; with ``[noise] measurement = "pose"``
             only ``p`` and ``q`` are used.
-        wrench (6): the commanded cable wrench ``[F world (N), M body (N m)]``
-            (``CommandedCableWrench``), sampled at each update. The prediction to an update
-            takes the mean of the samples at its ends (the cable forces turn with the cables
-            between samples: holding the first sample biased the force estimate by 0.02 mN on
-            paper-circle, and the closed loop's compliance, about 1.5 m/N, made that 0.04 mm);
-            the outputs between updates hold the last sample.
+        wrench (6): the wrench ``[F world (N), M body (N m)]`` the payload is expected to receive
+            (the NMPC's ``expected_wrench``), sampled at each update. The prediction to an update
+            takes the mean of the samples at its ends; the outputs between updates hold the last.
         payload_estimate (13): the estimate ``[p, q, v, Ω]`` at the context time.
         estimate_std (18): standard deviations of ``[δp, δθ, δv, δΩ, δF_d, δM_d]`` (m, rad, m/s,
             rad/s, N, N m; ``δθ`` body frame) of the last update (the prediction to the context

@@ -118,6 +118,8 @@ def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed
             if not pose:
                 z[7:10] += noise[2] * rng.normal(size=3)
                 z[10:13] += noise[3] * rng.normal(size=3)
+        if pose:  # what a pose-only measurement does not deliver must not be read
+            z[7:13] = np.nan
         est.GetInputPort("measurement").FixValue(ctx, z)
         est.GetInputPort("wrench").FixValue(ctx, u)
         sim.AdvanceTo(t + 1e-9)  # the update at t with this measurement
