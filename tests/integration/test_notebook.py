@@ -1,11 +1,10 @@
 """The tutorial notebook runs end to end (short duration)."""
-import os
 from pathlib import Path
 
 import nbformat
 from nbclient import NotebookClient
 
-NB = Path(__file__).resolve().parents[1] / "notebooks" / "tutorial.ipynb"
+NB = Path(__file__).resolve().parents[2] / "notebooks" / "tutorial.ipynb"
 
 
 def test_tutorial_notebook_executes(tmp_path, monkeypatch):

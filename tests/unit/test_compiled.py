@@ -8,7 +8,7 @@ import pytest
 from drake_etnmpc.control import allocation, cable_controller
 from drake_etnmpc.plant import kernel
 
-PACKAGE = Path(__file__).resolve().parents[1] / "drake_etnmpc"
+PACKAGE = Path(__file__).resolve().parents[2] / "drake_etnmpc"
 
 
 def test_only_core_compiled_imports_numba():

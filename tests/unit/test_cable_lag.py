@@ -11,20 +11,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from drake_etnmpc import simulate
 from drake_etnmpc.nmpc import CableLag, PayloadNmpc, wrench_reference
-from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.config.params import ScenarioError
 from drake_etnmpc.config.loading import scenario_from_dict
-
-LAG = {"input_delay": 0.0, "cable_lag_wn": 9.8, "cable_lag_zeta": 0.785, "cable_lag_tau": 0.067,
-       "terminal_scale": 30.0}
-
-
-@pytest.fixture(scope="module")
-def lag_circle():
-    return scenario_from_dict({"nmpc": dict(LAG)})
-
 
 def _ode(wn, zeta, tau, m, u):
     """Right-hand side of one axis' (p, v, f, f', g) under the constant command u."""
@@ -94,43 +83,11 @@ def test_reference_command_leads_the_reference_force_by_the_group_delay(lag_circ
     np.testing.assert_allclose(Uref[:, 2:], now[:, 2:], atol=1e-12)
 
 
-def test_bad_lag_inputs_are_named(lag_circle):
+def test_bad_lag_inputs_are_named(lag_circle, cable_lag_nmpc):
     with pytest.raises(ScenarioError, match="cable_lag_wn.*input_delay"):
         scenario_from_dict({"nmpc": {"cable_lag_wn": 9.8, "input_delay": 0.2}})
     with pytest.raises(ScenarioError, match="cable_lag_zeta"):
-        scenario_from_dict({"nmpc": {**LAG, "cable_lag_zeta": 0.0}})
+        scenario_from_dict({"nmpc": {**cable_lag_nmpc, "cable_lag_zeta": 0.0}})
     nmpc = PayloadNmpc(lag_circle, solver="osqp", horizon=5)
     with pytest.raises(ValueError, match="lag_state: 4 values, 6"):
         nmpc.solve(0.0, nmpc.reference.state(0.0), lag_state=np.zeros(4))
-
-
-def test_et_lag_state_follows_the_force_the_cables_apply(lag_circle):
-    """In closed loop on the cable plant, the lag state the ET-NMPC propagates from the inputs it
-    sent predicts the horizontal force the cables actually apply (from tensions and directions)."""
-    nmpc = PayloadNmpc(lag_circle, solver="osqp")
-    seen = []
-    solve_request = nmpc.solve_request
-
-    def recording(request):
-        seen.append((request.t, np.array(request.lag_state)))
-        return solve_request(request)
-
-    nmpc.solve_request = recording
-    res = simulate(lag_circle, "periodic-nmpc", 5.0, solver="osqp", nmpc=nmpc)
-    assert res.summary["completed"] and res.summary["nmpc_failures"] == 0
-    tr = res.trajectory
-    t, x = tr["t"], tr["payload_state"]
-    att = np.einsum("tij,nj->tni", quat_to_rot(x[:, 3:7]), lag_circle.plant_system().attachments)
-    u = tr["quad_state"][..., :3] - (x[:, None, :3] + att)
-    F = np.einsum("tn,tni->ti", tr["cable_tension"], u / np.linalg.norm(u, axis=-1, keepdims=True))
-    transient, steady = [], []
-    for ts, y in seen:
-        if ts < 0.5:
-            continue
-        Fi = [np.interp(ts, t, F[:, a]) for a in range(2)]  # the log is at 1/64 s, solves at 0.1 s
-        (transient if ts < 2.0 else steady).append(np.abs(y[:2] - Fi).max())
-    assert len(steady) >= 20 and len(transient) >= 10
-    # Measured: <= 0.16 mN from 2 s on (forces of 20-40 mN); up to 11 mN in the initial
-    # transient, where the forces reach 255 mN (the model is linear, the cable loop is not).
-    assert max(steady) < 5e-4, max(steady)
-    assert max(transient) < 0.1 * np.abs(F[(t >= 0.5) & (t < 2.0), :2]).max(), max(transient)

@@ -104,3 +104,13 @@ def test_reference_source_outputs_the_reference(kind):
         np.testing.assert_allclose(src.GetOutputPort("reference_acceleration").Eval(ctx), s.acceleration[0],
                                    atol=1e-14)
 
+
+@pytest.mark.parametrize("kind", ["circle", "rectangle", "hover"])
+def test_one_time_reference_equals_batched(kind):
+    ref = make_reference(ReferenceParams(kind=kind, period=15.0))
+    fields = ("position", "velocity", "acceleration", "jerk", "quaternion", "omega", "alpha")
+    for t in np.linspace(0.0, 20.0, 41):
+        one, many = ref.evaluate(t), ref.evaluate_many([t])
+        for f in fields:
+            np.testing.assert_allclose(getattr(one, f), getattr(many, f)[0], atol=1e-14, rtol=0)
+        np.testing.assert_allclose(ref.state(t), many.state()[0], atol=1e-14, rtol=0)

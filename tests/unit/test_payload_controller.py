@@ -9,13 +9,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_etnmpc.diagram import build_diagram, diagram_loggers
 from drake_etnmpc.control.payload_controller import GeometricPayloadController
 from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_to_rot, so3_error
 from drake_etnmpc.config.loading import load_scenario
-from drake_etnmpc.simulation import make_simulator
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -132,20 +130,3 @@ def test_integral_state_and_term():
     w = ctrl.GetOutputPort("wrench").Eval(ctx)
     mL, c = sc.system.payload_mass, sc.controller
     assert w[0] == pytest.approx(-mL * (c.kp * 0.1 + c.ki * 0.05), rel=1e-12)
-
-
-def test_team_closed_loop_smoke():
-    """Geometric controller + allocator + cable controllers on the team plant (CableSuspendedPayloadPlant)."""
-    sc = load_scenario("paper-circle")
-    diagram = build_diagram(sc, "geometric")
-    sim = make_simulator(diagram, sc)
-    sim.AdvanceTo(6.0)
-    logs = diagram_loggers(diagram)
-    ps = logs["payload_state"].FindLog(sim.get_context())
-    T, X = ps.sample_times(), ps.data().T
-    err = np.linalg.norm(X[:, :3] - make_reference(sc.reference).evaluate_many(T).position, axis=1)
-    tensions = logs["cable_tensions"].FindLog(sim.get_context()).data()
-    # Starts at rest on a moving reference (0.42 m/s): a transient, then millimetres.
-    assert err.max() < 0.2
-    assert np.sqrt(np.mean(err[T > 4.0] ** 2)) < 0.01
-    assert tensions.min() > sc.nmpc.tension_min and tensions.max() < sc.nmpc.tension_max

@@ -2,8 +2,9 @@
 
 Every run goes through the real stack (plant, tension allocator, four quadrotor cable
 controllers, the ET-NMPC or the periodic NMPC) with OSQP, so that the module stays within a
-few minutes on the project's 2-core machines. Runs are module-scoped fixtures shared by the
-assertions.
+few minutes on the project's 2-core machines. Runs are simulated once per session, when a test
+first reads them (tests/conftest.py's ``closed_loop_runs``); tests that read the same runs share
+an ``xdist_group``.
 
 * Nominal tracking, 15 s, every trigger preset and the periodic baseline: RMSE after 2 s
   (``payload_position_rmse_after_settle_m``) at most 5 cm, every cable taut with its tension
@@ -34,14 +35,16 @@ assertions.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pytest
 
-from drake_etnmpc import build_diagram, load_scenario, simulate
+from drake_etnmpc import build_diagram, load_scenario
 from drake_etnmpc.diagram import diagram_loggers, payload_controller_of
 from drake_etnmpc.config.params import TRIGGER_PRESETS
-from drake_etnmpc.config.loading import scenario_from_dict
 from drake_etnmpc.simulation import make_simulator
+from tests.runs import PAPER_CIRCLE_15S, RunSet
 
 DURATION = 15.0
 SOLVER = "osqp"
@@ -64,45 +67,45 @@ TENSION_MIN, TENSION_MAX = _NMPC.tension_min, _NMPC.tension_max
 TENSION_TOL = 0.05
 
 
-@pytest.fixture(scope="module")
-def circle():
-    return load_scenario("paper-circle")
-
-
-def _runs(scen, periodic=True, duration=DURATION, suffix="", solver=SOLVER, **kw):
-    """Summaries (15 s by default): the periodic baseline (unless ``periodic`` is False) and the
-    three presets, keyed by ``periodic`` or the preset, + ``suffix``; ``kw`` goes to every
-    ``simulate``."""
-    def summary(res):  # with the time, horizon and constrained flag of every solve
-        return {**res.summary, "solve_records": [(r["t"], r["horizon"], r["constrained"]) for r in res.solves]}
-
-    out = {}
+def _runs(runs, scen, periodic=True, duration=DURATION, suffix="", solver=SOLVER, **kw):
+    """The runs (15 s by default) of the periodic baseline (unless ``periodic`` is False) and the
+    three presets on ``scen`` (a built-in name or a scenario tree), keyed by ``periodic`` or the
+    preset, + ``suffix``; ``kw`` goes to every ``simulate``."""
+    specs = {}
     if periodic:
-        out["periodic" + suffix] = summary(simulate(scen, "periodic-nmpc", duration, solver=solver, **kw))
+        specs["periodic" + suffix] = (scen, "periodic-nmpc", duration, dict(solver=solver, **kw))
     for preset in PRESETS:
-        out[preset + suffix] = summary(simulate(scen, "etnmpc", duration, solver=solver, trigger=preset, **kw))
-    return out
+        specs[preset + suffix] = (scen, "etnmpc", duration, dict(solver=solver, trigger=preset, **kw))
+    return RunSet(runs, specs)
 
 
-@pytest.fixture(scope="module")
-def nominal(circle):
-    return _runs(circle)
+# Tests that read the same runs share an xdist group (one worker simulates them once):
+# paper-circle's runs (with and without the feedback; test_solver_agreement reads two of them
+# too) and paper-circle-ancillary's.
+NOMINAL = PAPER_CIRCLE_15S
+ANCILLARY = pytest.mark.xdist_group("paper-circle-ancillary-15s")
 
 
-@pytest.fixture(scope="module")
-def ancillary():
+@pytest.fixture
+def nominal(closed_loop_runs):
+    """paper-circle: the periodic NMPC and the three presets."""
+    return _runs(closed_loop_runs, "paper-circle")
+
+
+@pytest.fixture
+def ancillary(closed_loop_runs):
     """The same four runs on paper-circle-ancillary."""
     scen = load_scenario("paper-circle-ancillary")
     assert (scen.nmpc.tension_min, scen.nmpc.tension_max) == (TENSION_MIN, TENSION_MAX)
-    return _runs(scen)
+    return _runs(closed_loop_runs, "paper-circle-ancillary")
 
 
-@pytest.fixture(scope="module")
-def ancillary_delay():
+@pytest.fixture
+def ancillary_delay(closed_loop_runs):
     """The three presets on paper-circle with only ``[trigger] ancillary = true`` (the default
     input-delay model). The periodic run is the nominal one: every check solves, so the
     feedback never acts in it."""
-    return _runs(scenario_from_dict({"trigger": {"ancillary": True}}), periodic=False)
+    return _runs(closed_loop_runs, {"trigger": {"ancillary": True}}, periodic=False)
 
 
 def _check_nominal(s):
@@ -121,12 +124,14 @@ def _check_nominal(s):
     assert s["thrust_saturation_fraction"] == 0.0  # commands inside [thrust_min, thrust_max]
 
 
+@NOMINAL
 def test_periodic_baseline_tracks_on_the_cable_plant(nominal):
     s = nominal["periodic"]
     _check_nominal(s)
     assert s["nmpc_solves"] == round(DURATION / 0.1)
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", PRESETS)
 def test_etnmpc_tracks_on_the_cable_plant(nominal, preset):
     _check_nominal(nominal[preset])
@@ -145,11 +150,13 @@ def _check_comparable_tracking(runs, preset):
 
 # The solve count and the RMSE ratio are separate tests: the strict xfails below are for the
 # ratio only, so a regression in the number of solves fails even on the xfailed presets.
+@NOMINAL
 @pytest.mark.parametrize("preset", PRESETS)
 def test_etnmpc_needs_a_third_of_the_solves(nominal, preset):
     _check_a_third_of_the_solves(nominal, preset)
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", [
     pytest.param("loose", marks=pytest.mark.xfail(
         strict=True, reason="open-loop drift between solves: 26 solves, RMSE after 2 s 1.63 mm = 5.8x periodic 0.28 mm")),
@@ -161,6 +168,7 @@ def test_etnmpc_needs_a_third_of_the_solves_for_comparable_tracking(nominal, pre
     _check_comparable_tracking(nominal, preset)
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset, cap", [("loose", 7.0), ("medium", 3.0)])
 def test_the_open_loop_shortfall_after_2_s_does_not_grow(nominal, preset, cap):
     """The strict xfails above only say that loose and medium miss 1.25x; this bounds by how
@@ -170,6 +178,7 @@ def test_the_open_loop_shortfall_after_2_s_does_not_grow(nominal, preset, cap):
     assert ratio <= cap, (preset, ratio)
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", PRESETS)
 def test_etnmpc_whole_run_rmse_is_within_1_25x_periodic(nominal, preset):
     """The same criterion with the summary's RMSE, ``payload_position_rmse_m`` (DESIGN.md 5: over
@@ -184,12 +193,19 @@ def test_etnmpc_whole_run_rmse_is_within_1_25x_periodic(nominal, preset):
     assert order[0] > order[1] > order[2] >= p["payload_position_rmse_m"] - 1e-4, order
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", ("periodic",) + PRESETS)
-def test_with_ancillary_feedback_every_run_tracks_on_the_cable_plant(ancillary, preset, nominal):
+def test_without_the_feedback_nothing_is_corrected(nominal, preset):
+    assert not nominal[preset]["trigger"]["ancillary"]
+    assert nominal[preset]["ancillary_corrections"] == 0
+
+
+@ANCILLARY
+@pytest.mark.parametrize("preset", ("periodic",) + PRESETS)
+def test_with_ancillary_feedback_every_run_tracks_on_the_cable_plant(ancillary, preset):
     s = ancillary[preset]
     _check_nominal(s)
-    assert s["trigger"]["ancillary"] and not nominal[preset]["trigger"]["ancillary"]
-    assert nominal[preset]["ancillary_corrections"] == 0
+    assert s["trigger"]["ancillary"]
     if preset == "periodic":  # every check solves: nothing to correct
         assert s["ancillary_corrections"] == 0
     else:  # every check without a solve corrects
@@ -197,16 +213,19 @@ def test_with_ancillary_feedback_every_run_tracks_on_the_cable_plant(ancillary, 
         assert 0.0 < s["ancillary_max_correction_n"] < 0.5
 
 
+@ANCILLARY
 @pytest.mark.parametrize("preset", PRESETS)
 def test_with_ancillary_feedback_needs_a_third_of_the_solves(ancillary, preset):
     _check_a_third_of_the_solves(ancillary, preset)
 
 
+@ANCILLARY
 @pytest.mark.parametrize("preset", PRESETS)
 def test_with_ancillary_feedback_a_third_of_the_solves_track_like_periodic(ancillary, preset):
     _check_comparable_tracking(ancillary, preset)
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", PRESETS)
 def test_with_ancillary_feedback_the_delay_model_tracks(ancillary_delay, preset):
     s = ancillary_delay[preset]
@@ -214,11 +233,13 @@ def test_with_ancillary_feedback_the_delay_model_tracks(ancillary_delay, preset)
     assert s["ancillary_corrections"] > 0
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", PRESETS)
 def test_with_ancillary_feedback_the_delay_model_needs_a_third_of_the_solves(ancillary_delay, nominal, preset):
     _check_a_third_of_the_solves(dict(ancillary_delay, periodic=nominal["periodic"]), preset)
 
 
+@NOMINAL
 @pytest.mark.parametrize("preset", [
     pytest.param("loose", marks=pytest.mark.xfail(
         strict=True, reason="slower start transient (2-3 s: 2.2 mm, the plan's own error): 0.62 mm = 2.2x")),
@@ -229,7 +250,7 @@ def test_with_ancillary_feedback_the_delay_model_needs_a_third_of_the_solves_for
     _check_comparable_tracking(dict(ancillary_delay, periodic=nominal["periodic"]), preset)
 
 
-@pytest.mark.parametrize("runs", ["nominal", "ancillary"])
+@pytest.mark.parametrize("runs", [pytest.param("nominal", marks=NOMINAL), pytest.param("ancillary", marks=ANCILLARY)])
 def test_presets_order_the_solve_counts_like_the_paper(runs, request):
     runs = request.getfixturevalue(runs)
     n = [runs[k]["nmpc_solves"] for k in PRESETS]
@@ -282,16 +303,34 @@ def _iss_run(scenario, kind, magnitude):
             "tension": logs["cable_tensions"].FindLog(ctx).data().T, "applied": applied, "stats": stats}
 
 
-@pytest.fixture(scope="module", params=["paper-circle", "paper-circle-ancillary"])
+class IssRuns(Mapping):
+    """The ISS runs of one scenario by (kind, magnitude), each simulated on first use; the
+    undisturbed run is both kinds' (magnitude 0)."""
+
+    def __init__(self, scenario_name):
+        self.scenario = load_scenario(scenario_name)
+        self.done = {}
+
+    def __getitem__(self, key):
+        kind, f = key
+        key = ("constant", 0.0) if f == 0.0 else (kind, f)
+        if key not in self.done:
+            self.done[key] = _iss_run(self.scenario, *key)
+        return self.done[key]
+
+    def __iter__(self):
+        return iter([("constant", 0.0), ("random", 0.0)] + [(k, f) for k in ("constant", "random")
+                                                           for f in MAGNITUDES[1:]])
+
+    def __len__(self):
+        return 2 * len(MAGNITUDES)
+
+
+@pytest.fixture(scope="module", params=[
+    pytest.param(name, marks=pytest.mark.xdist_group(f"iss-{name}")) for name in ("paper-circle", "paper-circle-ancillary")])
 def iss(request):
-    """The ISS runs, on the paper's scheme and with the ancillary feedback."""
-    scen = load_scenario(request.param)
-    runs = {("constant", 0.0): _iss_run(scen, "constant", 0.0)}
-    runs[("random", 0.0)] = runs[("constant", 0.0)]
-    for kind in ("constant", "random"):
-        for f in MAGNITUDES[1:]:
-            runs[(kind, f)] = _iss_run(scen, kind, f)
-    return runs
+    """The ISS runs, on the paper's scheme and with the ancillary feedback (one worker each)."""
+    return IssRuns(request.param)
 
 
 def _band(runs):
@@ -354,19 +393,29 @@ def test_iss_error_returns_to_the_undisturbed_band(iss, kind):
 OBSTACLE_S = 6.0  # the cylinder is passed at 3.5-5.5 s
 
 
-@pytest.fixture(scope="module")
-def obstacle_runs():
+@pytest.fixture
+def obstacle_runs(closed_loop_runs):
     """6 s of the obstacle scenario (a cylinder on the circle, ``[nmpc] r_lambda_rate = 3000``)
     on the full cable plant: the periodic NMPC, the presets, and the presets with the ancillary
     feedback (OSQP); the periodic NMPC with horizon 19 (a perturbation that made the cables
-    chatter without the λ rate weight); and the periodic NMPC and the presets with SNOPT."""
-    scen = load_scenario("obstacle")
-    out = _runs(scen, duration=OBSTACLE_S)
-    out.update(_runs(scen, periodic=False, duration=OBSTACLE_S, suffix="+ancillary", ancillary=True))
-    h19 = scenario_from_dict({**scen.to_dict(), "nmpc": {**scen.to_dict()["nmpc"], "horizon": 19}})
-    out["periodic-h19"] = simulate(h19, "periodic-nmpc", OBSTACLE_S, solver=SOLVER).summary
-    out.update(_runs(scen, duration=OBSTACLE_S, suffix="-snopt", solver="snopt"))
-    return out
+    chatter without the λ rate weight); and the periodic NMPC and the presets with SNOPT. Each
+    run is simulated when a test first reads it."""
+    tree = load_scenario("obstacle").to_dict()
+    h19 = {**tree, "nmpc": {**tree["nmpc"], "horizon": 19}}
+    specs = {}
+    for runs in (_runs(closed_loop_runs, "obstacle", duration=OBSTACLE_S),
+                 _runs(closed_loop_runs, "obstacle", periodic=False, duration=OBSTACLE_S, suffix="+ancillary",
+                       ancillary=True),
+                 _runs(closed_loop_runs, "obstacle", duration=OBSTACLE_S, suffix="-snopt", solver="snopt")):
+        specs.update(runs.specs)
+    specs["periodic-h19"] = (h19, "periodic-nmpc", OBSTACLE_S, dict(solver=SOLVER))
+    return RunSet(closed_loop_runs, specs)
+
+
+# The presets' runs (OSQP, and SNOPT) are read by the horizon test too: one group per solver.
+# The other runs are read by one test each and need no group.
+OBSTACLE_OSQP = pytest.mark.xdist_group("obstacle-osqp-presets")
+OBSTACLE_SNOPT = pytest.mark.xdist_group("obstacle-snopt-presets")
 
 
 def _clear_and_taut(s):
@@ -391,7 +440,10 @@ def _clear_and_taut(s):
 @pytest.mark.parametrize("run", [
     # Measured (OSQP): clear by 9.0 / 9.0 / 8.7 / 8.9 cm, smallest tension 0.29 / 0.30 / 0.17 / 0.17 N;
     # without the λ rate weight loose and medium slacken (158 and 155 slack events).
-    "periodic", "loose", "medium", "tight",
+    "periodic",
+    pytest.param("loose", marks=OBSTACLE_OSQP),
+    pytest.param("medium", marks=OBSTACLE_OSQP),
+    pytest.param("tight", marks=OBSTACLE_OSQP),
     "periodic-h19",  # clear by 8.9 cm, 0.21 N; without the λ rate weight: 145 slack events
     # Measured: clear by 6.4 / 8.2 / 8.9 cm, smallest tension 0.18 / 0.07 / 0.18 N.
     "loose+ancillary", "medium+ancillary", "tight+ancillary",
@@ -400,22 +452,28 @@ def _clear_and_taut(s):
     # cylinder (trigger.next_horizon, admissible=False), loose shrank to 9 stages at 2.7 s and
     # put a quadrotor 10.8 cm inside the cylinder (59 slack events), and medium cleared it by
     # only 2.2 cm.
-    "periodic-snopt", "loose-snopt", "medium-snopt", "tight-snopt",
+    "periodic-snopt",
+    pytest.param("loose-snopt", marks=OBSTACLE_SNOPT),
+    pytest.param("medium-snopt", marks=OBSTACLE_SNOPT),
+    pytest.param("tight-snopt", marks=OBSTACLE_SNOPT),
 ])
 def test_flies_around_the_cylinder_on_the_cable_plant(obstacle_runs, run):
     _clear_and_taut(obstacle_runs[run])
 
 
-def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cylinder(obstacle_runs):
+@pytest.mark.parametrize("suffix", [pytest.param("", marks=OBSTACLE_OSQP, id="osqp"),
+                                    pytest.param("-snopt", marks=OBSTACLE_SNOPT, id="snopt")])
+def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cylinder(obstacle_runs, suffix):
     """Solves whose look-ahead meets the cylinder keep the full horizon and are marked
-    ``constrained`` (they get ``constrained_sqp_iterations``); the others are not."""
+    ``constrained`` (they get ``constrained_sqp_iterations``); the others are not. Checked on
+    the three presets' runs per solver (OSQP, SNOPT)."""
     from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 
     scen = load_scenario("obstacle")
     nmpc = PayloadNmpc(scen, solver=SOLVER)
     N_max = nmpc.max_horizon
     shrunk_outside = full_inside = 0
-    for run in ("loose", "medium", "tight", "loose-snopt", "medium-snopt", "tight-snopt"):
+    for run in (preset + suffix for preset in PRESETS):
         for t, H, constrained in obstacle_runs[run]["solve_records"]:
             admissible = nmpc.reference_admissible(t)
             assert constrained == (not admissible), (run, t)  # and then more real-time QPs
@@ -424,6 +482,6 @@ def test_horizon_does_not_shrink_while_the_reference_ahead_runs_through_the_cyli
                 full_inside += 1
             elif H < N_max:
                 shrunk_outside += 1
-    # the rule is not vacuous: the look-ahead meets the cylinder while the horizons would
-    # otherwise shrink (they do shrink where the reference ahead is clear)
+    # the rule is not vacuous, with either solver: the look-ahead meets the cylinder while the
+    # horizons would otherwise shrink (they do shrink where the reference ahead is clear)
     assert full_inside > 0 and shrunk_outside > 0

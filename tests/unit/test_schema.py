@@ -22,7 +22,7 @@ from drake_etnmpc.control.allocation import allocation_matrices
 from drake_etnmpc.core.plain import jsonable, plain
 from drake_etnmpc.core.text import first_line
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "drake_etnmpc" / "config"
 
 # How each key of the sections that build SystemParams reaches the scenario.

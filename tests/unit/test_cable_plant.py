@@ -4,7 +4,8 @@ Physics checks with tolerances: hover as an exact fixed point, derivatives
 against an independent loop-based implementation, cable length kept within
 1e-4 m while swinging, momentum and energy conservation, free fall until the
 cables tauten, inelastic jerks, many slack/taut events, and agreement with a
-pydrake MultibodyPlant built with distance constraints.
+pydrake MultibodyPlant built with distance constraints (the last two in
+tests/integration/test_cable_plant.py).
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from drake_etnmpc.plant.simulator import configure_simulator
 from drake_etnmpc.analysis.plant_bench import plant_benchmark, team_system
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
 from drake_etnmpc.config.loading import load_scenario
+from tests.plant_rigs import driven_plant, fixed_plant
 
 BAUMGARTE_OMEGA = 20.0  # the plant's default, passed explicitly where a test depends on it
 
@@ -39,14 +41,6 @@ BAUMGARTE_OMEGA = 20.0  # the plant's default, passed explicitly where a test de
 @pytest.fixture(scope="module")
 def system():
     return load_scenario("paper-circle").system
-
-
-def _fixed_plant(system, commands, **kw):
-    plant = CableSuspendedPayloadPlant(system, **kw)
-    ctx = plant.CreateDefaultContext()
-    for port, u in zip(plant.command_ports, commands):
-        port.FixValue(ctx, u)
-    return plant, ctx
 
 
 def _angular_momentum(system, x):
@@ -97,15 +91,6 @@ class _ZohRandomCommands(LeafSystem):
     def _update(self, context, xd):
         u = self._base + self._rng.uniform(-1.0, 1.0, self._base.shape) * self._amp
         xd.get_mutable_vector().SetFromVector(u.ravel())
-
-
-def _diagram(system, source, **kw):
-    b = DiagramBuilder()
-    plant = b.AddNamedSystem("plant", CableSuspendedPayloadPlant(system, **kw))
-    src = b.AddNamedSystem("commands", source)
-    for i in range(system.n_quads):
-        b.Connect(src.get_output_port(i), plant.GetInputPort(f"quad_{i}_command"))
-    return b.Build(), plant
 
 
 # --------------------------------------------------------------------------- payload-only plant
@@ -302,14 +287,14 @@ def test_thrust_saturation_and_applied_commands(system):
     cmds = hover_commands(system)
     cmds[0, 0] = 100.0
     cmds[1, 0] = -3.0
-    plant, ctx = _fixed_plant(system, cmds)
+    plant, ctx = fixed_plant(system, cmds)
     applied = plant.GetOutputPort("applied_commands").Eval(ctx).reshape(-1, 4)
     expected = cmds.copy()
     expected[0, 0] = system.thrust_max
     expected[1, 0] = system.thrust_min
     np.testing.assert_allclose(applied, expected)
     # Same derivative as with the saturated commands given directly.
-    plant2, ctx2 = _fixed_plant(system, expected)
+    plant2, ctx2 = fixed_plant(system, expected)
     np.testing.assert_allclose(plant.EvalTimeDerivatives(ctx).CopyToVector(),
                                plant2.EvalTimeDerivatives(ctx2).CopyToVector(), rtol=1e-14, atol=1e-14)
 
@@ -406,7 +391,7 @@ def test_derivatives_match_independent_implementation(system, seed):
     x, U, rng = _random_state_and_commands(system, seed)
     S = x.reshape(-1, 13)
     wrench = rng.normal(size=6) * [0.3, 0.3, 0.3, 0.01, 0.01, 0.01]
-    plant, ctx = _fixed_plant(system, U, baumgarte_omega=BAUMGARTE_OMEGA)
+    plant, ctx = fixed_plant(system, U, baumgarte_omega=BAUMGARTE_OMEGA)
     plant.GetInputPort("payload_disturbance").FixValue(ctx, wrench)
     ctx.SetContinuousState(x)
     xdot = plant.EvalTimeDerivatives(ctx).CopyToVector().reshape(-1, 13)
@@ -427,7 +412,7 @@ def test_seeded_states_exercise_both_lcp_branches(system):
     zero = []
     for seed in range(4):
         x, U, _ = _random_state_and_commands(system, seed)
-        plant, ctx = _fixed_plant(system, U)
+        plant, ctx = fixed_plant(system, U)
         ctx.SetContinuousState(x)
         zero.append(bool((plant.GetOutputPort("cable_tensions").Eval(ctx) == 0.0).any()))
     assert any(zero) and not all(zero)
@@ -508,7 +493,7 @@ def test_compiled_derivative_agrees_with_numpy(name):
 def test_slack_cable_carries_no_tension(system):
     x = hover_state(system)
     x[quad_slice(2)][2] -= 0.05  # quad 2 five cm low: its cable is slack
-    plant, ctx = _fixed_plant(system, hover_commands(system))
+    plant, ctx = fixed_plant(system, hover_commands(system))
     ctx.SetContinuousState(x)
     t = plant.GetOutputPort("cable_tensions").Eval(ctx)
     assert t[2] == 0.0 and t.min() >= 0.0 and t.sum() > 0.0
@@ -523,7 +508,7 @@ def test_slack_cable_carries_no_tension(system):
 @pytest.mark.parametrize("name", ["paper-circle", "triangle-3", "hexagon-6", "16-ring"])
 def test_hover_is_an_exact_equilibrium(name):
     system = team_system(16) if name == "16-ring" else load_scenario(name).system
-    plant, ctx = _fixed_plant(system, hover_commands(system))
+    plant, ctx = fixed_plant(system, hover_commands(system))
     x0 = hover_state(system, (0.3, -0.4, 1.0))
     ctx.SetContinuousState(x0)
     sim = Simulator(plant, ctx)
@@ -551,7 +536,7 @@ def _swing_initial_state(system):
 @pytest.mark.parametrize("zoh", [False, True], ids=["sines", "zoh-256Hz"])
 def test_swinging_with_random_commands_keeps_cables_at_length(system, settings, zoh):
     source = _ZohRandomCommands(system, seed=11) if zoh else _SineCommands(system, seed=7)
-    diagram, plant = _diagram(system, source)
+    diagram, plant = driven_plant(system, source)
     sim = Simulator(diagram)
     root = sim.get_mutable_context()
     pctx = plant.GetMyMutableContextFromRoot(root)
@@ -615,7 +600,7 @@ def test_momentum_and_energy_conserved_without_gravity_and_thrust(system):
     rng = np.random.default_rng(5)
     x0 = _spinning_state(sys0, rng)
     np.testing.assert_allclose(cable_geometry(sys0, x0).stretch_rate, 0.0, atol=1e-14)
-    plant, ctx = _fixed_plant(sys0, np.zeros((sys0.n_quads, 4)))
+    plant, ctx = fixed_plant(sys0, np.zeros((sys0.n_quads, 4)))
     ctx.SetContinuousState(x0)
     sim = Simulator(plant, ctx)
     configure_simulator(sim, accuracy=1e-6)
@@ -677,7 +662,7 @@ def test_slack_payload_falls_as_a_parabola_then_jerks(system, settings):
     n, g, height = system.n_quads, system.gravity, 0.2
     U = np.zeros((n, 4))
     U[:, 0] = system.quad_mass * g  # each quadrotor holds only itself
-    plant, ctx = _fixed_plant(system, U)
+    plant, ctx = fixed_plant(system, U)
     x0 = _dropped_state(system, height)
     ctx.SetContinuousState(x0)
     sim = Simulator(plant, ctx)
@@ -728,7 +713,7 @@ def test_slack_payload_falls_as_a_parabola_then_jerks(system, settings):
 
 def test_slack_to_taut_jerk_conserves_momentum_without_gravity(system):
     sys0 = dataclasses.replace(system, gravity=0.0, thrust_min=0.0)
-    plant, ctx = _fixed_plant(sys0, np.zeros((sys0.n_quads, 4)))
+    plant, ctx = fixed_plant(sys0, np.zeros((sys0.n_quads, 4)))
     x0 = _dropped_state(sys0, 0.1, payload_velocity=(0.1, 0.0, -1.0))
     ctx.SetContinuousState(x0)
     sim = Simulator(plant, ctx)
@@ -743,146 +728,7 @@ def test_slack_to_taut_jerk_conserves_momentum_without_gravity(system):
     assert np.abs(geo.length_error[taut]).max() < 1e-4
 
 
-def test_tumbling_payload_runs_through_many_slack_taut_events(system):
-    U = hover_commands(system)
-    plant, ctx = _fixed_plant(system, U)
-    x0 = hover_state(system, (0.0, 0.0, 1.0))
-    x0[10:13] = [6.0, 4.0, 0.0]  # the payload tumbles: cables jerk taut and go slack in turn
-    ctx.SetContinuousState(x0)
-    sim = Simulator(plant, ctx)
-    configure_simulator(sim)
-
-    def energy(x):  # kinetic + gravity − work of the constant (vertical) thrusts
-        return team_energy(system, x) - U[:, 0] @ x[13:].reshape(-1, 13)[:, 2]
-
-    E0 = energy(x0)
-    worst = {"err": 0.0, "E": -np.inf}
-
-    def monitor(c):
-        taut = plant.cable_taut_flags(c)
-        x = c.get_continuous_state_vector().CopyToVector()
-        if taut.any():
-            worst["err"] = max(worst["err"], np.abs(cable_geometry(system, x).length_error[taut]).max())
-        worst["E"] = max(worst["E"], energy(x) - E0)
-
-    sim.set_monitor(monitor)
-    sim.AdvanceTo(0.75)
-    assert ctx.get_time() == pytest.approx(0.75)
-    assert plant.impulse_count(ctx) >= 50
-    assert worst["err"] <= 1e-4
-    assert worst["E"] <= 1e-5  # jerks only take energy out
-    x = ctx.get_continuous_state_vector().CopyToVector()
-    assert energy(x) < E0 - 0.01
-
-
 # --------------------------------------------------------------------------- MultibodyPlant cross-check
-
-
-def _manoeuvre(system, t):
-    U = hover_commands(system)
-    if 0.2 <= t < 0.4:
-        U[:, 0] += np.resize([0.6, 0.6, 0.2, 0.2], system.n_quads)
-        U[:, 1] += 2e-3
-        U[:, 2] += 1e-3
-    elif 0.4 <= t < 0.6:
-        U[:, 0] += np.resize([0.1, 0.4, 0.4, 0.1], system.n_quads)
-        U[:, 1] -= 2e-3
-        U[:, 2] -= 1e-3
-    return U
-
-
-def _simulate_multibody(system, x0, duration, dt):
-    """Payload and quadrotors as free bodies of a discrete (SAP) MultibodyPlant, cables as distance constraints.
-
-    Thrust and moments are applied per step as ExternallyAppliedSpatialForce from each quadrotor's pose.
-    """
-    from pydrake.common.eigen_geometry import Quaternion
-    from pydrake.math import RigidTransform
-    from pydrake.multibody.math import SpatialForce, SpatialVelocity
-    from pydrake.multibody.plant import DiscreteContactApproximation, ExternallyAppliedSpatialForce, MultibodyPlant
-    from pydrake.multibody.tree import RotationalInertia, SpatialInertia
-
-    mbp = MultibodyPlant(time_step=dt)
-    mbp.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
-
-    def inertia(m, J):
-        return SpatialInertia.MakeFromCentralInertia(
-            m, np.zeros(3), RotationalInertia(J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]))
-
-    payload = mbp.AddRigidBody("payload", inertia(system.payload_mass, system.payload_inertia))
-    quads = [mbp.AddRigidBody(f"quad_{i}", inertia(system.quad_mass, system.quad_inertia))
-             for i in range(system.n_quads)]
-    for i, body in enumerate(quads):
-        mbp.AddDistanceConstraint(payload, system.attachments[i], body, np.zeros(3), float(system.cable_lengths[i]))
-    mbp.mutable_gravity_field().set_gravity_vector([0.0, 0.0, -system.gravity])
-    mbp.Finalize()
-    sim = Simulator(mbp)
-    ctx = sim.get_mutable_context()
-    for k, body in enumerate([payload] + quads):
-        s = x0[13 * k:13 * k + 13]
-        q = s[3:7] / np.linalg.norm(s[3:7])
-        mbp.SetFreeBodyPose(ctx, body, RigidTransform(Quaternion(q), s[0:3]))
-        mbp.SetFreeBodySpatialVelocity(ctx, body, SpatialVelocity(quat_to_rot(q) @ s[10:13], s[7:10]))
-    port = mbp.get_applied_spatial_force_input_port()
-    steps = int(round(duration / dt))
-    positions = []
-    for k in range(steps + 1):
-        positions.append(mbp.EvalBodyPoseInWorld(ctx, payload).translation().copy())
-        if k == steps:
-            break
-        U = _manoeuvre(system, k * dt)
-        forces = []
-        for i, body in enumerate(quads):
-            R = mbp.EvalBodyPoseInWorld(ctx, body).rotation().matrix()
-            F = ExternallyAppliedSpatialForce()
-            F.body_index = body.index()
-            F.p_BoBq_B = np.zeros(3)
-            F.F_Bq_W = SpatialForce(R @ U[i, 1:], R[:, 2] * np.clip(U[i, 0], system.thrust_min, system.thrust_max))
-            forces.append(F)
-        port.FixValue(ctx, forces)
-        sim.AdvanceTo((k + 1) * dt)
-    return np.arange(steps + 1) * dt, np.array(positions)
-
-
-class _ManoeuvreCommands(LeafSystem):
-    def __init__(self, system):
-        super().__init__()
-        for i in range(system.n_quads):
-            self.DeclareVectorOutputPort(
-                f"command_{i}", 4, lambda c, o, i=i: o.SetFromVector(_manoeuvre(system, c.get_time())[i]))
-
-
-@pytest.mark.parametrize("team", ["paper-circle", "triangle-3", "hexagon-6"])
-def test_agrees_with_multibody_plant_with_distance_constraints(team):
-    system = load_scenario(team).system
-    x0 = hover_state(system, (0.0, 0.0, 0.5))
-    # The MBP (SAP, discrete) is first order in its step, so it runs at two steps and the
-    # Richardson extrapolation 2 p(dt/2) - p(dt) removes its leading error.
-    ts, p_coarse = _simulate_multibody(system, x0, 1.0, 1e-3)
-    _, p_fine = _simulate_multibody(system, x0, 1.0, 5e-4)
-    p_fine = p_fine[::2]
-    diagram, plant = _diagram(system, _ManoeuvreCommands(system))
-    sim = Simulator(diagram)
-    root = sim.get_mutable_context()
-    plant.GetMyMutableContextFromRoot(root).SetContinuousState(x0)
-    configure_simulator(sim, accuracy=1e-6)
-    p_ours, t_min = [], np.inf
-    for t in ts:
-        sim.AdvanceTo(t)
-        c = plant.GetMyContextFromRoot(root)
-        p_ours.append(plant.GetOutputPort("payload_state").Eval(c)[:3].copy())
-        t_min = min(t_min, plant.GetOutputPort("cable_tensions").Eval(c).min())
-    p_ours = np.array(p_ours)
-    assert t_min > 0.1  # bilateral MBP constraints are only comparable while every cable pulls
-    assert np.abs(p_ours - p_ours[0]).max() > 0.2  # a real manoeuvre
-    d_coarse, d_fine = np.abs(p_ours - p_coarse).max(), np.abs(p_ours - p_fine).max()
-    # Measured (N = 4 / 3 / 6): 2.33e-4 / 2.70e-4 / 2.67e-4 m at 1e-3 s and 1.17e-4 / 1.35e-4 /
-    # 1.34e-4 m at 5e-4 s: halving the MBP's step halves the difference, so it is the MBP's
-    # step error ...
-    assert d_fine < 2.5e-4 and d_coarse / d_fine == pytest.approx(2.0, rel=0.05), (d_coarse, d_fine)
-    # ... and with that error extrapolated away the two models agree to 1.2e-7 / 1.2e-7 /
-    # 1.4e-7 m over a 0.27 m manoeuvre: an error of our own above 1e-6 m fails.
-    assert np.abs(p_ours - (2.0 * p_fine - p_coarse)).max() < 1e-6
 
 
 # --------------------------------------------------------------------------- benchmark entry point

@@ -4,9 +4,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from drake_etnmpc import load_scenario, simulate
+from drake_etnmpc import build_diagram, load_scenario, make_simulator, simulate
 from drake_etnmpc.config.params import DisturbanceParams
-from drake_etnmpc.diagram import initial_state
+from drake_etnmpc.control.reference import make_reference
+from drake_etnmpc.diagram import diagram_loggers, initial_state
 
 
 def check_physical(s):
@@ -154,3 +155,20 @@ def test_hover_with_a_yawed_reference_stays_at_the_fixed_point():
     np.testing.assert_allclose(tr["cable_tension"], mLg / 4, atol=1e-12)
     np.testing.assert_allclose(tr["wrench"], np.broadcast_to([0.0, 0.0, mLg, 0.0, 0.0, 0.0], tr["wrench"].shape),
                                atol=1e-12)
+
+
+def test_team_closed_loop_smoke():
+    """Geometric controller + allocator + cable controllers on the team plant (CableSuspendedPayloadPlant)."""
+    sc = load_scenario("paper-circle")
+    diagram = build_diagram(sc, "geometric")
+    sim = make_simulator(diagram, sc)
+    sim.AdvanceTo(6.0)
+    logs = diagram_loggers(diagram)
+    ps = logs["payload_state"].FindLog(sim.get_context())
+    T, X = ps.sample_times(), ps.data().T
+    err = np.linalg.norm(X[:, :3] - make_reference(sc.reference).evaluate_many(T).position, axis=1)
+    tensions = logs["cable_tensions"].FindLog(sim.get_context()).data()
+    # Starts at rest on a moving reference (0.42 m/s): a transient, then millimetres.
+    assert err.max() < 0.2
+    assert np.sqrt(np.mean(err[T > 4.0] ** 2)) < 0.01
+    assert tensions.min() > sc.nmpc.tension_min and tensions.max() < sc.nmpc.tension_max

@@ -1,31 +1,11 @@
-"""The whole diagram: named subsystems, exported ports, its default context is the run's start, a caller
-drives it as the README shows (make_simulator) or with a plain Simulator, graphs up to date."""
-from pathlib import Path
-
+"""Driving the whole diagram: through its exported disturbance port, as the README shows
+(build_diagram, make_simulator, AdvanceTo) and with a plain Simulator and the context accuracy."""
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
 from drake_etnmpc import build_diagram, load_scenario, make_simulator, simulate
-from drake_etnmpc.analysis.diagram_export import diagram_dot
-from drake_etnmpc.config.loading import scenario_from_dict
 from drake_etnmpc.diagram import initial_state
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.mark.parametrize("controller", ["etnmpc", "periodic-nmpc", "geometric"])
-def test_named_systems_and_exported_ports(controller):
-    sc = load_scenario("paper-circle")
-    d = build_diagram(sc, controller)
-    names = {s.get_name() for s in d.GetSystems()}
-    expected = {"plant", "reference", "allocator"} | {f"quad_{i}_controller" for i in range(4)}
-    expected.add("payload_controller" if controller == "geometric" else "nmpc")
-    assert expected <= names
-    assert d.num_input_ports() == 1 and d.get_input_port(0).get_name() == "payload_disturbance"
-    assert d.get_input_port(0).size() == 6
-    outs = {d.get_output_port(i).get_name(): d.get_output_port(i).size() for i in range(d.num_output_ports())}
-    assert outs == {"payload_state": 13, "payload_reference": 13, "cable_tensions": 4}
 
 
 def test_plain_simulator_with_disturbance_port():
@@ -44,24 +24,6 @@ def test_plain_simulator_with_disturbance_port():
     assert np.all(d.GetOutputPort("cable_tensions").Eval(ctx) > 0)
 
 
-@pytest.mark.parametrize("scenario", [
-    load_scenario("paper-circle"),
-    load_scenario("triangle-3"),
-    scenario_from_dict({"reference": {"yaw": 0.7}, "mismatch": {"attachment_offsets": [[0.02, -0.01, 0.0]] * 4}}),
-], ids=["paper-circle", "triangle-3", "yaw-mismatch"])
-@pytest.mark.parametrize("controller", ["etnmpc", "geometric"])
-def test_default_context_is_the_runs_start(scenario, controller):
-    """``diagram.CreateDefaultContext()`` holds the scenario's initial state in the plant (not
-    the plant's own default, hover at the origin): payload at rest at the reference's start,
-    quadrotors above the plant's true attachment points."""
-    d = build_diagram(scenario, controller)
-    ctx = d.CreateDefaultContext()
-    plant = d.GetSubsystemByName("plant")
-    x = plant.GetMyContextFromRoot(ctx).get_continuous_state_vector().CopyToVector()
-    np.testing.assert_array_equal(x, initial_state(scenario))
-    np.testing.assert_array_equal(d.GetOutputPort("payload_state").Eval(ctx)[:3],
-                                  d.GetOutputPort("payload_reference").Eval(ctx)[:3])
-
 
 def _steps_of_fixed_rk2(T, h, other_event_periods=()):
     """Steps fixed-step RK2 at ``h`` takes over ``[0, T]`` when it also stops at the multiples of
@@ -70,6 +32,7 @@ def _steps_of_fixed_rk2(T, h, other_event_periods=()):
     for p in other_event_periods:
         times |= {round(k * p, 9) for k in range(1, int(T / p + 1e-9) + 1)}
     return len(times)
+
 
 
 @pytest.mark.parametrize("controller", ["geometric", "etnmpc"])
@@ -92,6 +55,7 @@ def test_driving_the_diagram_as_the_readme_shows_is_simulate(controller):
     assert simulator.get_integrator().get_num_steps_taken() == _steps_of_fixed_rk2(T, h, nmpc_periods)
     plant = diagram.GetSubsystemByName("plant")
     assert plant.slack_count(plant.GetMyContextFromRoot(simulator.get_context())) == 0
+
 
 
 def test_a_plain_simulator_runs_it_with_the_context_accuracy():
@@ -129,21 +93,3 @@ def test_a_plain_simulator_runs_it_with_the_context_accuracy():
     res = simulate(sc, "geometric", 1.5)
     np.testing.assert_array_equal(log.sample_times(), res.trajectory["t"])
     assert np.abs(log.data().T[:, :3] - res.trajectory["payload_state"][:, :3]).max() < 1e-4
-
-
-@pytest.mark.parametrize("controller", ["etnmpc", "periodic-nmpc", "geometric"])
-def test_dot_names_every_subsystem(controller):
-    sc = load_scenario("paper-circle")
-    dot = diagram_dot(sc, controller)
-    d = build_diagram(sc, controller)
-    for s in d.GetSystems():
-        assert s.get_name() in dot
-
-
-@pytest.mark.parametrize("controller", ["etnmpc", "periodic-nmpc", "geometric"])
-def test_exported_diagrams_are_up_to_date(controller):
-    """diagrams/<controller>.dot must equal a fresh export (run `drake-etnmpc diagram --controller C`)."""
-    path = ROOT / "diagrams" / f"{controller}.dot"
-    assert path.is_file(), f"{path} missing: run drake-etnmpc diagram --controller {controller} --out diagrams"
-    fresh = diagram_dot(load_scenario("paper-circle"), controller)
-    assert path.read_text() == fresh, f"{path} is out of date: run drake-etnmpc diagram --controller {controller}"

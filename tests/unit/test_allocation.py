@@ -1,8 +1,12 @@
-"""Tests of drake_etnmpc.control.allocation: the grasp matrix and the TensionAllocator system."""
+"""Tests of drake_etnmpc.control.allocation: the grasp matrix, the TensionAllocator system and the
+CableCommandHold (the cable commands sampled and held at a lower rate)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput
 
 from drake_etnmpc.control.allocation import (
     ACCEL_SLICE,
@@ -11,6 +15,7 @@ from drake_etnmpc.control.allocation import (
     OMEGA_DES_SLICE,
     OMEGA_DOT_DES_SLICE,
     XI_DES_SLICE,
+    CableCommandHold,
     TensionAllocator,
     allocation_matrices,
 )
@@ -345,3 +350,62 @@ def test_compiled_allocation_is_the_python_source(scenario):
         want = np.r_[commands(python, b, n).ravel(), desired_forces(python, b, n).ravel()]
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
     assert allocator.stats["qp_solves"] >= len(violating) and python.stats == allocator.stats
+
+
+class _Clock(LeafSystem):
+    """``cable_{i}_command`` = (t + i) in every entry: shows when a sample was taken."""
+
+    def __init__(self, n):
+        super().__init__()
+        for i in range(n):
+            self.DeclareVectorOutputPort(f"cable_{i}_command", CABLE_COMMAND_SIZE,
+                                         lambda c, o, i=i: o.SetFromVector(np.full(o.size(), c.get_time() + i)))
+
+
+
+class _Reader(LeafSystem):
+    """A 256 Hz discrete system that stores the first entry of its input (like a quad controller)."""
+
+    def __init__(self):
+        super().__init__()
+        self._u = self.DeclareVectorInputPort("u", CABLE_COMMAND_SIZE)
+        self._x = self.DeclareDiscreteState(BasicVector([-1.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / 256.0, 0.0, self._update)
+        self.DeclareStateOutputPort("y", self._x)
+
+    def _update(self, context, xd):
+        xd.get_mutable_vector(self._x).SetFromVector([self._u.Eval(context)[0]])
+
+
+
+def test_hold_ports_and_samples():
+    n = 3
+    b = DiagramBuilder()
+    clock = b.AddSystem(_Clock(n))
+    hold = b.AddSystem(CableCommandHold(n, 1.0 / 64.0))
+    reader = b.AddSystem(_Reader())
+    for i in range(n):
+        b.Connect(clock.GetOutputPort(f"cable_{i}_command"), hold.GetInputPort(f"cable_{i}_command"))
+    b.Connect(hold.GetOutputPort("cable_0_command"), reader.get_input_port())
+    log = LogVectorOutput(reader.get_output_port(), b, 1.0 / 256.0)
+    d = b.Build()
+    assert [hold.get_input_port(k).get_name() for k in range(n)] == [f"cable_{i}_command" for i in range(n)]
+    assert [hold.get_output_port(k).get_name() for k in range(n)] == [f"cable_{i}_command" for i in range(n)]
+    assert not any(hold.HasDirectFeedthrough(k, j) for k in range(n) for j in range(n))
+    sim = Simulator(d)
+    sim.AdvanceTo(0.1)
+    ctx = hold.GetMyContextFromRoot(sim.get_context())
+    # Initialization latched t = 0, the periodic latch every 1/64 s since.
+    for i in range(n):
+        np.testing.assert_array_equal(hold.GetOutputPort(f"cable_{i}_command").Eval(ctx),
+                                      np.full(CABLE_COMMAND_SIZE, np.floor(0.1 * 64) / 64 + i))
+    # The 256 Hz reader at a hold instant already sees that instant's sample (the latch is an
+    # unrestricted update, applied before the discrete updates of the same time).
+    L = log.FindLog(sim.get_context())
+    t, y = L.sample_times(), L.data()[0]
+    seen = {round(tk * 256): yk for tk, yk in zip(t, y)}  # reader state after its update at k/256 is logged at (k+1)/256
+    for k in range(1, 24):
+        sample_time = np.floor((k - 1) / 4) / 64  # update at (k-1)/256 read the hold latched at floor(...)
+        assert seen[k] == pytest.approx(sample_time), k
+    with pytest.raises(ValueError, match="period"):
+        CableCommandHold(n, 0.0)

@@ -19,6 +19,11 @@ def compare_out(tmp_path_factory):
     return out, table
 
 
+# Both tests read one run_compare: one worker.
+COMPARE = pytest.mark.xdist_group("compare-4s")
+
+
+@COMPARE
 def test_files_and_fields(compare_out):
     out, table = compare_out
     rows = json.loads((out / "compare.json").read_text())
@@ -39,6 +44,7 @@ def test_files_and_fields(compare_out):
         assert np.asarray(img.convert("L")).std() > 5
 
 
+@COMPARE
 def test_solve_count_ordering(compare_out):
     out, _ = compare_out
     rows = {r["run"]: r for r in json.loads((out / "compare.json").read_text())}

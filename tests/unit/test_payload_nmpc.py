@@ -1,9 +1,7 @@
-"""Tests of drake_etnmpc.nmpc.payload_nmpc (PayloadNmpc, Plan) and drake_etnmpc.analysis.bench.
-
-Constraint checks are independent of the NMPC's own code: the dynamics are
-re-integrated here with a plain 13-state RK4 of DESIGN.md section 3.1, cable
-forces come from ``allocation.cable_forces_world`` and rotations from
-``rotations.quat_to_rot``.
+"""Tests of drake_etnmpc.nmpc.payload_nmpc (PayloadNmpc, Plan) and drake_etnmpc.analysis.bench:
+single solves and their plans. Constraint checks are independent of the NMPC's own code
+(tests/nmpc_checks.py). The closed loops on the payload-only plant are in
+tests/integration/test_payload_nmpc.py.
 """
 from __future__ import annotations
 
@@ -11,14 +9,12 @@ import json
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
 
-from drake_etnmpc.control.allocation import allocation_matrices, cable_forces_world
 from drake_etnmpc.analysis.bench import nmpc_benchmark
 from drake_etnmpc.nmpc import Plan, PayloadNmpc
-from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
-from drake_etnmpc.core.rotations import quat_derivative, quat_error_vector, quat_from_axis_angle, quat_to_rot
+from drake_etnmpc.core.rotations import quat_error_vector, quat_from_axis_angle
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
+from tests.nmpc_checks import plan_violations, quad_positions
 
 SOLVERS = ["snopt", "ipopt", "osqp"]
 
@@ -31,92 +27,6 @@ def circle():
 @pytest.fixture(scope="module")
 def obstacle():
     return load_scenario("obstacle")
-
-
-# --------------------------------------------------------------------------- helpers
-
-
-def rk4_payload(system, x, u, dt):
-    """One RK4 step of the payload driven by ``u = [F world, M body, ...]``."""
-    m, J = system.payload_mass, system.payload_inertia
-    Jinv = np.linalg.inv(J)
-    F, M = u[:3], u[3:6]
-
-    def f(x):
-        q, w = x[3:7], x[10:13]
-        return np.concatenate([x[7:10], quat_derivative(q, w), F / m - [0.0, 0.0, system.gravity],
-                               Jinv @ (M - np.cross(w, J @ w))])
-
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
-def quad_positions(system, mats, x, u):
-    """Cable forces μ_i (N, 3) and the implied quadrotor positions (N, 3)."""
-    R = quat_to_rot(x[3:7])
-    mu = cable_forces_world(mats, R, u[:3], u[3:6], u[6:])
-    n = mu / np.linalg.norm(mu, axis=1, keepdims=True)
-    a = x[:3] + system.attachments @ R.T
-    return mu, a + system.cable_lengths[:, None] * n
-
-
-def clearance(obstacle, p):
-    d = np.asarray(p, dtype=float) - np.asarray(obstacle.center)
-    if obstacle.kind == "cylinder":
-        d = d[..., :2]
-    return np.linalg.norm(d, axis=-1)
-
-
-def plan_violations(scenario, plan, x0):
-    """Largest violation of every constraint of ``plan``, computed independently."""
-    sysp, nm = scenario.system, scenario.nmpc
-    mats = allocation_matrices(sysp.attachments)
-    X, U = plan.states, plan.inputs
-    out = {"initial_state": float(np.abs(X[0] - x0).max())}
-    out["dynamics"] = max(float(np.abs(X[k + 1] - rk4_payload(sysp, X[k], U[k], plan.dt)).max())
-                          for k in range(plan.horizon))
-    alloc, tension, sep, obst = 0.0, 0.0, 0.0, 0.0
-    iu = np.triu_indices(sysp.n_quads, 1)
-    for k in range(plan.horizon):
-        mu, xq = quad_positions(sysp, mats, X[k], U[k])
-        R = quat_to_rot(X[k, 3:7])
-        wrench = mats.P @ (mu @ R).ravel()  # Σ RLᵀμ_i and Σ r_i × RLᵀμ_i
-        alloc = max(alloc, float(np.abs(wrench - np.concatenate([R.T @ U[k, :3], U[k, 3:6]])).max()))
-        t = np.linalg.norm(mu, axis=1)
-        tension = max(tension, float(np.max(np.maximum(nm.tension_min - t, t - nm.tension_max))))
-        d = np.linalg.norm(xq[:, None] - xq[None], axis=2)[iu]
-        sep = max(sep, float(np.max(np.maximum(nm.separation_min - d, d - nm.separation_max))))
-        for o in scenario.obstacles:
-            rho = o.radius + max(o.margin, nm.obstacle_margin)
-            obst = max(obst, float(np.max(rho - clearance(o, xq))))
-            obst = max(obst, float(rho - clearance(o, X[k + 1, :3])))
-    out.update(allocation=alloc, tension=max(tension, 0.0), separation=max(sep, 0.0), obstacle=max(obst, 0.0))
-    return out
-
-
-def closed_loop(scenario, solver, horizon, x0, t0, duration):
-    """Receding horizon on the payload-only plant (Drake Simulator, ZOH wrench)."""
-    nmpc = PayloadNmpc(scenario, solver=solver, horizon=horizon)
-    plant = PayloadWrenchPlant(scenario.system)
-    sim = Simulator(plant)
-    ctx = sim.get_mutable_context()
-    ctx.SetTime(t0)
-    ctx.SetContinuousState(x0)
-    sim.get_mutable_integrator().set_target_accuracy(1e-8)
-    ts, xs, plans = [], [], []
-    for k in range(int(round(duration / nmpc.dt))):
-        t = t0 + k * nmpc.dt
-        x = plant.get_output_port(0).Eval(ctx).copy()
-        plan = nmpc.solve(t, x)
-        plant.get_input_port(0).FixValue(ctx, plan.input_at(t)[:6])
-        sim.AdvanceTo(t + nmpc.dt)
-        ts.append(t)
-        xs.append(x)
-        plans.append(plan)
-    return nmpc, np.array(ts), np.array(xs), plans
 
 
 # --------------------------------------------------------------------------- unit tests
@@ -170,47 +80,6 @@ def test_model_jacobians_match_finite_differences(obstacle):
         fd = (model.stage(a[:, :3], a[:, 3:7], a[:, 7:], jac=False)
               - model.stage(b[:, :3], b[:, 3:7], b[:, 7:], jac=False)) / (2 * eps)
         np.testing.assert_allclose(J[:, :, j], fd, atol=1e-6)
-
-
-# --------------------------------------------------------------------------- closed loop
-
-
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_receding_horizon_converges_onto_circle(circle, solver):
-    """From 0.3 m off the circle (at rest) onto it; 10 s of 0.1 s solves."""
-    ref = PayloadNmpc(circle, solver="osqp", horizon=1).reference
-    x0 = ref.state(0.0)
-    x0[0] += 0.3
-    x0[7:10] = 0.0
-    nmpc, ts, xs, plans = closed_loop(circle, solver, horizon=10, x0=x0, t0=0.0, duration=10.0)
-    err = np.linalg.norm(xs[:, :3] - ref.evaluate_many(ts).position, axis=1)
-    assert err[0] == pytest.approx(0.3)
-    last = ts >= ts[-1] + nmpc.dt - 5.0 - 1e-9
-    assert last.sum() == 50
-    rmse = float(np.sqrt(np.mean(err[last] ** 2)))
-    assert rmse <= 0.01, f"{solver}: position RMSE over the last 5 s {rmse:.4f} m"
-    assert all(p.success for p in plans), [p.status for p in plans if not p.success][:3]
-
-
-@pytest.mark.parametrize("solver", SOLVERS)
-def test_cylinder_on_the_circle_is_avoided_with_margin(obstacle, solver):
-    """The reference runs through the cylinder at t = 3.75 s; the team goes around it."""
-    o = obstacle.obstacles[0]
-    rho = o.radius + max(o.margin, obstacle.nmpc.obstacle_margin)
-    nmpc, ts, xs, plans = closed_loop(obstacle, solver, horizon=10,
-                                      x0=PayloadNmpc(obstacle, solver="osqp", horizon=1).reference.state(2.5),
-                                      t0=2.5, duration=3.0)
-    ref_clear = clearance(o, nmpc.reference.evaluate_many(ts).position)
-    assert ref_clear.min() < 0.05  # the reference really runs through the obstacle
-    pay = clearance(o, xs[:, :3])
-    quads = np.array([clearance(o, quad_positions(obstacle.system, nmpc.model.mats, x, p.inputs[0])[1]).min()
-                      for x, p in zip(xs, plans)])
-    # Stage-wise constraint: checked at the control instants (the RTI plan is a QP solution).
-    tol = 1e-3 if solver == "osqp" else 1e-4
-    assert pay.min() >= rho - tol, f"payload clearance {pay.min():.4f} < {rho}"
-    assert quads.min() >= rho - tol, f"quadrotor clearance {quads.min():.4f} < {rho}"
-    assert pay.min() <= rho + 0.02  # it went around closely, not far away
-    assert all(p.success for p in plans), [p.status for p in plans if not p.success][:3]
 
 
 def test_reference_admissible_matches_an_independent_check(circle, obstacle):
