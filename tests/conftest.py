@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from drake_etnmpc.config.loading import scenario_from_dict
+from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 from tests.runs import ClosedLoopRuns
 
 INTEGRATION = Path(__file__).resolve().parent / "integration"
@@ -45,3 +45,15 @@ def cable_lag_nmpc():
 def lag_circle():
     """paper-circle with the NMPC's cable-lag model instead of the input delay."""
     return scenario_from_dict({"nmpc": dict(CABLE_LAG_NMPC)})
+
+
+@pytest.fixture(scope="session")
+def circle():
+    """The paper-circle scenario (a frozen dataclass: shared safely)."""
+    return load_scenario("paper-circle")
+
+
+@pytest.fixture(scope="session")
+def obstacle():
+    """The obstacle scenario: paper-circle with a cylinder on the circle."""
+    return load_scenario("obstacle")

@@ -8,22 +8,11 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_etnmpc.config.loading import load_scenario
 from drake_etnmpc.nmpc import PayloadNmpc
 from drake_etnmpc.plant.payload_plant import PayloadWrenchPlant
 from tests.nmpc_checks import clearance, quad_positions
 
 SOLVERS = ["snopt", "ipopt", "osqp"]
-
-
-@pytest.fixture(scope="module")
-def circle():
-    return load_scenario("paper-circle")
-
-
-@pytest.fixture(scope="module")
-def obstacle():
-    return load_scenario("obstacle")
 
 
 def closed_loop(scenario, solver, horizon, x0, t0, duration):

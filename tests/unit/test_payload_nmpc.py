@@ -19,16 +19,6 @@ from tests.nmpc_checks import plan_violations, quad_positions
 SOLVERS = ["snopt", "ipopt", "osqp"]
 
 
-@pytest.fixture(scope="module")
-def circle():
-    return load_scenario("paper-circle")
-
-
-@pytest.fixture(scope="module")
-def obstacle():
-    return load_scenario("obstacle")
-
-
 # --------------------------------------------------------------------------- unit tests
 
 
