@@ -8,7 +8,7 @@ For every built-in scenario, two runs of the scenario's own duration (15 s unles
 otherwise): the geometric controller and the event-triggered NMPC with the ``medium`` trigger
 and OSQP. Each run records the position RMSE (whole run and after the 2 s settle), the
 attitude RMSE, the largest cable length error, the tension range and the NMPC's solve and
-failure counts. tests/test_closed_loop_reference.py re-runs a few fast entries and checks
+failure counts. tests/integration/test_closed_loop_reference.py re-runs a few fast entries and checks
 them within 1 % (counts exactly), so a speed change that moves the physics shows; ``--check``
 runs the given entries (default all) again and compares them with the file the same way,
 printing the largest relative difference of each (exit status 1 when one is off; the

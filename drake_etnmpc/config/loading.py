@@ -21,7 +21,7 @@ The two geometric checks: the payload's start is the reference's own
 (:mod:`drake_etnmpc.control.reference`, numpy only, which imports just ``config.params`` and
 ``core``: no cycle); the grasp matrix's rank is computed here by the rule of
 ``control.allocation.allocation_matrices`` (that module loads pydrake, which ``import
-drake_etnmpc`` does not), and ``tests/test_schema.py`` holds the two to the same answer.
+drake_etnmpc`` does not), and ``tests/unit/test_schema.py`` holds the two to the same answer.
 """
 from __future__ import annotations
 

@@ -153,7 +153,7 @@ class TensionAllocator(LeafSystem):
     *commanded* acceleration; where the payload does not follow it (a force the model does
     not know holds it), that share of the quadrotors' thrust reaches the payload through the
     cables, so the applied wrench is not the commanded one. At rest under a 0.5 N push the
-    cables apply the 0.5 N for 0.38 N commanded (``tests/test_closed_loop_geometric.py``
+    cables apply the 0.5 N for 0.38 N commanded (``tests/integration/test_closed_loop_geometric.py``
     solves that rest state from the equilibrium equations and matches the simulation).
 
     Stateless, direct feedthrough from every input. All outputs read one cache entry, so

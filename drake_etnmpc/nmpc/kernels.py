@@ -5,7 +5,7 @@ as batched numpy: a few dozen small array calls per evaluation, whose count, not
 their cost (about a fifth of a real-time SQP solve). The kernels here compute the same
 equations stage by stage in scalar loops, compiled (:mod:`drake_etnmpc.core.compiled`). The
 numpy methods stay the reference: ``PayloadModel(..., compiled=False)`` runs them, and
-``tests/test_speed_kernels.py`` checks that both agree (values and Jacobians) to rounding.
+``tests/unit/test_speed_kernels.py`` checks that both agree (values and Jacobians) to rounding.
 
 Notation as in :mod:`~drake_etnmpc.nmpc.model`: ``S = [q (4), Ω (3)]``, the moment-free field
 ``f(S) = ½ (T·S) S`` with its constant Hessian tensor ``T`` (7, 7, 7), ``R(q)ᵀ = Σ_ab C_ab q_a q_b``

@@ -8,7 +8,7 @@ the common case: every cable taut and every tension of the unconstrained solve
 ``G t = b`` non-negative (a Cholesky solve of the SPD ``G``). For anything else
 (a slack cable, a cable about to go slack, a negative tension) it returns False
 and the plant takes the numpy path with the exact LCP, so the numpy code stays the
-reference: ``tests/test_plant.py`` checks that both agree to rounding.
+reference: ``tests/unit/test_cable_plant.py`` checks that both agree to rounding.
 
 The equations, per body ``k`` (0 the payload, ``1 + i`` quadrotor ``i``) and cable ``i``
 (``R_k`` the rotation of the normalised quaternion, ``ω`` the payload's body angular

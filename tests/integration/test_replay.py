@@ -1,7 +1,7 @@
 """The Meshcat HTML replay renders in headless Chromium (a non-blank picture with the payload in it)."""
 import numpy as np
 import pytest
-from chromium import CHROMIUM, screenshot
+from tests.chromium import CHROMIUM, screenshot
 
 from drake_etnmpc import load_scenario
 from drake_etnmpc.control.reference import make_reference

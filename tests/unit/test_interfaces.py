@@ -3,7 +3,7 @@ from pathlib import Path
 
 from drake_etnmpc.analysis.interfaces import interfaces_markdown
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 REGENERATE = "python -m drake_etnmpc.analysis.interfaces docs/INTERFACES.md"
 
 

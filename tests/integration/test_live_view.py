@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from chromium import CHROMIUM, orange_pixels, screenshot
+from tests.chromium import CHROMIUM, orange_pixels, screenshot
 
 from drake_etnmpc.analysis.team_scene import CAMERA_FOV_DEG, camera_pose
 

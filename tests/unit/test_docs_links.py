@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = "drake_etnmpc"
 TOP_DIRS = ("drake_etnmpc", "tests", "docs", "diagrams", "benchmarks", "notebooks", ".ci")
 SUBPACKAGES = ("core", "config", "plant", "control", "nmpc", "analysis")

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-REFERENCE = Path(__file__).resolve().parent / "data" / "closed_loop_reference.json"
+REFERENCE = Path(__file__).resolve().parents[1] / "data" / "closed_loop_reference.json"
 
 #: Entries that cover the NMPC, a fault section, the smallest team and cable events (slack and
 #: jerk: thrust-loss).
@@ -38,7 +38,7 @@ def test_reference_covers_every_builtin_scenario():
 
 def _script():
     spec = importlib.util.spec_from_file_location(
-        "closed_loop_reference", Path(__file__).resolve().parents[1] / "benchmarks" / "closed_loop_reference.py")
+        "closed_loop_reference", Path(__file__).resolve().parents[2] / "benchmarks" / "closed_loop_reference.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

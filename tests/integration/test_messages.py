@@ -126,14 +126,14 @@ def test_diagram_with_graphviz_says_nothing_of_it(monkeypatch, capsys, tmp_path)
 
 
 def test_compare_runs_have_distinct_progress_labels_and_captioned_figures(monkeypatch, tmp_path):
-    """compare with its simulations replaced by synthetic runs (tests/test_figures.py's): each run's
+    """compare with its simulations replaced by synthetic runs (tests/unit/test_figures.py's): each run's
     progress bar has its own label, each finished run and the figures are announced, and
     compare.md holds a caption under every figure it lists."""
     from drake_etnmpc import simulation
     from drake_etnmpc.analysis import compare
     from drake_etnmpc.analysis.compare_figures import COMPARE_FIGURES
     from drake_etnmpc.nmpc import payload_nmpc
-    from test_figures import compare_results
+    from tests.unit.test_figures import compare_results
 
     fake = {r.summary["run"]: r for r in compare_results()}
     labels, said = [], []
