@@ -9,6 +9,8 @@ session (tests/runs.py, with the xdist groups of the tests that share runs).
 """
 from __future__ import annotations
 
+import resource
+import time
 from pathlib import Path
 
 import pytest
@@ -21,6 +23,60 @@ INTEGRATION = Path(__file__).resolve().parent / "integration"
 # The NMPC's cable-lag model in place of the input delay (``[nmpc]`` keys; paper-circle otherwise).
 CABLE_LAG_NMPC = {"input_delay": 0.0, "cable_lag_wn": 9.8, "cable_lag_zeta": 0.785, "cable_lag_tau": 0.067,
                   "terminal_scale": 30.0}
+
+
+def pytest_addoption(parser):
+    parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
+                     help="list the N tests that used the most CPU time (this process and its "
+                          "subprocesses, setup + call + teardown) and each worker's total")
+
+
+def _cpu_seconds():
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    start = _cpu_seconds()
+    item.stash[_CPU_START] = start
+    yield
+
+
+_CPU_START = pytest.StashKey[float]()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    if call.when == "teardown" and _CPU_START in item.stash:
+        outcome.get_result().user_properties.append(("cpu_s", _cpu_seconds() - item.stash[_CPU_START]))
+
+
+def pytest_runtest_logreport(report):
+    if report.when == "teardown":
+        cpu = dict(report.user_properties).get("cpu_s")
+        if cpu is not None:
+            worker = getattr(getattr(report, "node", None), "gateway", None)
+            _CPU_TIMES.append((cpu, report.nodeid, getattr(worker, "id", "main")))
+
+
+_CPU_TIMES = []
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    n = config.getoption("--cpu-durations")
+    if n is None or not _CPU_TIMES:
+        return
+    tr = terminalreporter
+    tr.write_sep("=", f"{min(n, len(_CPU_TIMES))} tests using the most CPU time")
+    for cpu, nodeid, worker in sorted(_CPU_TIMES, reverse=True)[:n]:
+        tr.write_line(f"{cpu:8.2f}s {worker:>5} {nodeid}")
+    totals = {}
+    for cpu, _, worker in _CPU_TIMES:
+        totals[worker] = totals.get(worker, 0.0) + cpu
+    tr.write_line("CPU per worker (tests only): " + ", ".join(f"{w} {t:.1f}s" for w, t in sorted(totals.items()))
+                  + f"; all {sum(totals.values()):.1f}s")
 
 
 @pytest.hookimpl(tryfirst=True)  # before -m selects on the marker
