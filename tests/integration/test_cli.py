@@ -5,10 +5,17 @@ import sys
 
 import pytest
 
+from tests.cli_main import run_main
 
-def run(*args, cwd=None):
-    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", *args], capture_output=True, text=True, cwd=cwd,
-                       timeout=300)
+
+# The command line through ``main`` in this process (tests/cli_main.py); ``run_process`` for the
+# tests about the process itself.
+run = run_main
+
+
+def run_process(*args):
+    """``python -m drake_etnmpc ARGS`` as a new process: (exit status, stdout, stderr)."""
+    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", *args], capture_output=True, text=True, timeout=300)
     return p.returncode, p.stdout, p.stderr
 
 
@@ -95,9 +102,21 @@ def test_a_directory_is_not_a_scenario(tmp_path):
     assert_one_line_error(rc, err, "is a directory")
 
 
-def test_version():
-    rc, out, err = run("--version")
+def test_version():  # as a process: ``python -m drake_etnmpc`` is the command
+    rc, out, err = run_process("--version")
     assert rc == 0 and out.startswith("drake-etnmpc ") and out.split()[1][0].isdigit()
+
+
+def test_bad_input_in_a_new_process_is_one_line_and_exit_status_2(tmp_path):
+    """The process's own exit status and stderr (nothing printed at import, no traceback) for a
+    bad flag and for a bad scenario file, which ``test_bad_flags`` and ``test_bad_scenario_file``
+    check through ``main``."""
+    rc, out, err = run_process("simulate", "--controller", "lqr")
+    assert_one_line_error(rc, err, "--controller", "lqr")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[payload]\nmass = -2.0\n")
+    rc, out, err = run_process("simulate", "--scenario", str(bad), "--out", str(tmp_path / "o"))
+    assert_one_line_error(rc, err, "[payload] mass", "-2.0", "bad.toml")
 
 
 def test_out_is_a_file(tmp_path):
@@ -373,7 +392,8 @@ def test_ctrl_c_during_a_sequential_sweep_stops_it(tmp_path):
 
 def test_sweep_command_writes_the_table(tmp_path):
     out = tmp_path / "sw"
-    rc, o, err = run("sweep", "--param", "trigger.alpha=0.01,0.05", "--param", "seed=0:2", "--controller",
+    # as a process: dask's worker processes import the main module again (drake_etnmpc/__main__.py)
+    rc, o, err = run_process("sweep", "--param", "trigger.alpha=0.01,0.05", "--param", "seed=0:2", "--controller",
                      "geometric", "--duration", "0.5", "--workers", "2", "--out", str(out), "--quiet")
     assert rc == 0, err
     assert "Traceback" not in err

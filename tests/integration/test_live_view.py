@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 from tests.chromium import CHROMIUM, orange_pixels, screenshot
+from tests.cli_main import run_main
 
 from drake_etnmpc.analysis.team_scene import CAMERA_FOV_DEG, camera_pose
 
@@ -94,16 +95,14 @@ def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
 
 
 def test_realtime_needs_meshcat(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", "simulate", "--realtime", "2", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=300)
-    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stderr
-    assert p.stderr.startswith("drake-etnmpc simulate: --realtime") and "--meshcat" in p.stderr
+    rc, out, err = run_main("simulate", "--realtime", "2", "--out", str(tmp_path))  # through main, in this process
+    assert rc == 2 and err.count("\n") == 1, err
+    assert err.startswith("drake-etnmpc simulate: --realtime") and "--meshcat" in err
 
 
 def test_help_names_meshcat_and_realtime():
-    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", "simulate", "--help"], capture_output=True, text=True,
-                       timeout=300)
-    assert p.returncode == 0 and "--meshcat" in p.stdout and "--realtime RATE" in p.stdout
+    rc, out, err = run_main("simulate", "--help")
+    assert rc == 0 and "--meshcat" in out and "--realtime RATE" in out
 
 
 @pytest.mark.parametrize("points", [

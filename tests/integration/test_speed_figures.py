@@ -1,18 +1,15 @@
 """``drake-etnmpc bench --figures`` (analysis/speed_figures.py): its flags, and the anchors'
 handling when casadi or the anchor script is missing or fails. (The figures themselves are
 timings: they live in the bench's JSON and docs/speed.md, never in an assertion.)"""
-import subprocess
-import sys
 import textwrap
 
 import pytest
 
 from drake_etnmpc.analysis import speed_figures as sf
+from tests.cli_main import run_main
 
 
-def run(*args):
-    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", *args], capture_output=True, text=True, timeout=300)
-    return p.returncode, p.stdout, p.stderr
+run = run_main  # the command line through ``main`` in this process (tests/cli_main.py)
 
 
 @pytest.mark.parametrize("args, words", [
