@@ -36,8 +36,11 @@ def run_entry(scenario: str, label: str) -> dict:
     from drake_etnmpc import simulate
 
     controller, solver, trigger = RUNS[label]
-    result = simulate(scenario, controller, solver=solver, trigger=trigger)
-    s = result.summary
+    return entry(simulate(scenario, controller, solver=solver, trigger=trigger).summary)
+
+
+def entry(s: dict) -> dict:
+    """The recorded numbers of a run's summary ``s``."""
     out = {k: s.get(k) for k in FIELDS}
     out["duration_s"] = s["duration_s"]
     out["completed"] = s.get("completed", True)

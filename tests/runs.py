@@ -18,7 +18,8 @@ from drake_etnmpc.analysis.results import SimulationResult
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
 from drake_etnmpc.simulation import simulate
 
-# paper-circle's 15 s OSQP (and SNOPT) NMPC runs: test_closed_loop_nmpc, test_solver_agreement.
+# paper-circle's 15 s OSQP (and SNOPT) NMPC runs: test_closed_loop_nmpc, test_solver_agreement,
+# test_closed_loop_reference (its medium OSQP entry).
 PAPER_CIRCLE_15S = pytest.mark.xdist_group("paper-circle-15s")
 
 

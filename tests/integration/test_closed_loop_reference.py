@@ -13,6 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from drake_etnmpc.config.loading import load_scenario
+from tests.runs import PAPER_CIRCLE_15S
+
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "closed_loop_reference.json"
 
 #: Entries that cover the NMPC, a fault section, the smallest team and cable events (slack and
@@ -61,9 +64,20 @@ def test_compare_flags_a_changed_number():
     assert [b[0] for b in mod.compare(dict(want, nmpc_solves=want["nmpc_solves"] + 1), want)[0]] == ["nmpc_solves"]
 
 
-@pytest.mark.parametrize("name, label", CASES, ids=[f"{n}-{lab}" for n, lab in CASES])
-def test_closed_loop_matches_reference(name, label):
+def _run_entry(mod, closed_loop_runs, name, label):
+    """``mod.run_entry(name, label)``: the same ``simulate`` call (the scenario's duration), through
+    the session's runs, so that paper-circle's run is test_closed_loop_nmpc's medium OSQP one."""
+    controller, solver, trigger = mod.RUNS[label]
+    options = {k: v for k, v in (("solver", solver), ("trigger", trigger)) if v is not None}
+    duration = load_scenario(name).simulation.duration
+    return mod.entry(closed_loop_runs(name, controller, duration, **options).summary)
+
+
+@pytest.mark.parametrize("name, label", [
+    pytest.param(n, lab, marks=[PAPER_CIRCLE_15S] if (n, lab) == ("paper-circle", "etnmpc-medium-osqp") else [],
+                 id=f"{n}-{lab}") for n, lab in CASES])
+def test_closed_loop_matches_reference(name, label, closed_loop_runs):
     mod = _script()
     want = _load()["scenarios"][name][label]
-    bad, _ = mod.compare(mod.run_entry(name, label), want)
+    bad, _ = mod.compare(_run_entry(mod, closed_loop_runs, name, label), want)
     assert bad == []
