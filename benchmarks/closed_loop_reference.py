@@ -3,6 +3,7 @@
     PYTHONPATH=$PWD python benchmarks/closed_loop_reference.py [--out tests/data/closed_loop_reference.json]
                                                                [--scenario NAME ...] [--jobs 2]
     PYTHONPATH=$PWD python benchmarks/closed_loop_reference.py --check [--scenario NAME ...] [--run LABEL]
+    PYTHONPATH=$PWD python benchmarks/closed_loop_reference.py --merge --scenario paper-circle --run periodic-nmpc-osqp
 
 For every built-in scenario, two runs of the scenario's own duration (15 s unless it says
 otherwise): the geometric controller and the event-triggered NMPC with the ``medium`` trigger
@@ -12,7 +13,13 @@ failure counts. tests/integration/test_closed_loop_reference.py re-runs a few fa
 them within 1 % (counts exactly), so a speed change that moves the physics shows; ``--check``
 runs the given entries (default all) again and compares them with the file the same way,
 printing the largest relative difference of each (exit status 1 when one is off; the
-fields of ``INFO`` are printed, not compared).
+fields of ``INFO`` are printed, not compared). ``--merge`` runs the given entries and writes them
+into the file, keeping the others. Every write appends to the file's ``recorded`` list the
+entries it wrote with the command, the git revision and the date (UTC).
+
+:data:`EXTRA_RUNS` are recorded for some scenarios only: the periodic NMPC on paper-circle, the
+baseline whose numbers tests/integration/test_closed_loop_model_error.py checks on the suite's
+own run of it (issue #17).
 """
 from __future__ import annotations
 
@@ -24,6 +31,13 @@ from pathlib import Path
 
 #: The runs of every scenario: label -> (controller, solver, trigger).
 RUNS = {"geometric": ("geometric", None, None), "etnmpc-medium-osqp": ("etnmpc", "osqp", "medium")}
+#: Runs recorded for the listed scenarios only: label -> ((controller, solver, trigger), scenarios).
+EXTRA_RUNS = {"periodic-nmpc-osqp": (("periodic-nmpc", "osqp", None), ("paper-circle",))}
+
+
+def run_spec(label: str) -> tuple:
+    """``(controller, solver, trigger)`` of a label of :data:`RUNS` or :data:`EXTRA_RUNS`."""
+    return RUNS[label] if label in RUNS else EXTRA_RUNS[label][0]
 
 #: Summary fields recorded per run.
 FIELDS = ("payload_position_rmse_m", "payload_position_rmse_after_settle_m", "payload_attitude_rmse_rad",
@@ -35,7 +49,7 @@ def run_entry(scenario: str, label: str) -> dict:
     """The recorded numbers of one run (``RUNS[label]`` on ``scenario``)."""
     from drake_etnmpc import simulate
 
-    controller, solver, trigger = RUNS[label]
+    controller, solver, trigger = run_spec(label)
     result = simulate(scenario, controller, solver=solver, trigger=trigger)
     s = result.summary
     out = {k: s.get(k) for k in FIELDS}
@@ -80,6 +94,21 @@ def compare(got: dict, want: dict) -> tuple[list, float]:
     return bad, worst
 
 
+def provenance(argv, jobs) -> dict:
+    """The entries written, the command that wrote them, the git revision and the date."""
+    import datetime
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+                           text=True).stdout.strip()
+    return {"entries": [f"{n}/{label}" for n, label in jobs],
+            "command": "python benchmarks/closed_loop_reference.py " + " ".join(argv),
+            "revision": rev + ("+changes" if dirty else ""),
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+
+
 def main(argv=None) -> int:
     from drake_etnmpc.config.loading import builtin_scenarios
 
@@ -89,10 +118,15 @@ def main(argv=None) -> int:
     parser.add_argument("--scenario", action="append", help="repeatable; default every built-in scenario")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes")
     parser.add_argument("--check", action="store_true", help="compare with the file instead of writing it")
-    parser.add_argument("--run", action="append", choices=tuple(RUNS), help="repeatable; default both")
+    parser.add_argument("--merge", action="store_true", help="write the entries run into the file, keeping the others")
+    parser.add_argument("--run", action="append", choices=tuple(RUNS) + tuple(EXTRA_RUNS),
+                        help="repeatable; default every run of each scenario")
     args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
     names = args.scenario or sorted(builtin_scenarios())
-    jobs = [(n, label) for n in names for label in (args.run or RUNS)]
+    default = [*RUNS, *(label for label, (_, only) in EXTRA_RUNS.items())]
+    jobs = [(n, label) for n in names for label in (args.run or default)
+            if label in RUNS or n in EXTRA_RUNS[label][1]]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_entry, *zip(*jobs)))
     if args.check:
@@ -108,12 +142,17 @@ def main(argv=None) -> int:
             print(f"{n:24s} {label:20s} {'OK ' if not bad else 'OFF'} largest relative difference {worst:.2e}"
                   + ("" if not bad else f"  {bad}") + (f"  [{info}]" if info else ""))
         return 1 if failed else 0
-    table: dict = {}
+    out = Path(args.out)
+    old = json.loads(out.read_text()) if args.merge else {}
+    table: dict = old.get("scenarios", {})
     for (n, label), r in zip(jobs, results):
         table.setdefault(n, {})[label] = r
-    out = Path(args.out)
+    runs = {k: list(v) for k, v in RUNS.items()}
+    extra = {k: {"run": list(spec), "scenarios": list(only)} for k, (spec, only) in EXTRA_RUNS.items()}
+    recorded = old.get("recorded", []) + [provenance(argv, jobs)]
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"runs": {k: list(v) for k, v in RUNS.items()}, "scenarios": table}, indent=1) + "\n")
+    out.write_text(json.dumps({"runs": runs, "extra_runs": extra, "scenarios": table, "recorded": recorded},
+                              indent=1) + "\n")
     print(f"wrote {out}", file=sys.stderr)
     return 0
 

@@ -6,8 +6,8 @@ the named components built in the session is built from the team with ``paramete
 ``factor``, whatever system the caller passes, while the plant (``CableSuspendedPayloadPlant``)
 keeps what it is given. The suite run this way must fail at least one test for every parameter.
 
-Components (which code reads the model): ``nmpc`` (the NMPC's prediction model, its reference
-wrench and the ET system's hover wrench and ancillary feedback), ``allocator``
+Components (which code reads the model): ``nmpc`` (the NMPC's prediction model ``PayloadModel``,
+its reference wrench and the ET system's hover wrench and ancillary feedback), ``allocator``
 (``TensionAllocator``), ``cable`` (``QuadrotorCableController``), ``geometric``
 (``GeometricPayloadController``).
 """
@@ -78,15 +78,15 @@ def install(parameter: str, factor: float, components) -> None:
         from drake_etnmpc.control.payload_controller import GeometricPayloadController
         _wrap_init(GeometricPayloadController, "system", system)
     if "nmpc" in components:
+        from drake_etnmpc.nmpc import payload_nmpc
         from drake_etnmpc.nmpc.et_nmpc import EtNmpcParams
-        from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
+        from drake_etnmpc.nmpc.model import PayloadModel
 
-        def scenario(sc):
-            return sc.replace(system=system(sc.system))
-
-        _wrap_init(PayloadNmpc, "scenario", scenario)
+        _wrap_init(PayloadModel, "system", system)
+        reference = payload_nmpc.wrench_reference
+        payload_nmpc.wrench_reference = lambda s, ref: reference(system(s), ref)
         original = EtNmpcParams.from_scenario.__func__
-        EtNmpcParams.from_scenario = classmethod(lambda cls, sc: original(cls, scenario(sc)))
+        EtNmpcParams.from_scenario = classmethod(lambda cls, sc: original(cls, sc.replace(system=system(sc.system))))
 
 
 def parse(value: str):
