@@ -101,7 +101,9 @@ def provenance(argv, jobs) -> dict:
 
     root = Path(__file__).resolve().parents[1]
     rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True,
+    # "+changes": the package or this script differ from the revision (what computed the numbers).
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "drake_etnmpc",
+                            "benchmarks/closed_loop_reference.py"], cwd=root, capture_output=True,
                            text=True).stdout.strip()
     return {"entries": [f"{n}/{label}" for n, label in jobs],
             "command": "python benchmarks/closed_loop_reference.py " + " ".join(argv),
