@@ -7,8 +7,8 @@ For every (parameter, component) pair of :data:`PAIRS` (the parameters each comp
 from the team's ``SystemParams``), the tests of :data:`UNIT_TESTS` are run with the pytest
 plugin tests/model_error.py: the component's controllers are built from the team with that
 parameter scaled by ``--factor`` while the plant keeps the true value. Then the closed-loop
-reference runs (tests/integration/test_closed_loop_reference.py, 1 % of the recorded numbers,
-counts exactly) for the pairs no unit test caught (``--closed-loop missed``, the default), for
+reference checks (tests/integration/test_closed_loop_reference.py and
+test_closed_loop_model_error.py: 1 % of the recorded numbers, counts exactly) for the pairs no unit test caught (``--closed-loop missed``, the default), for
 every pair (``all``) or none. A first run with no perturbation (factor 1) must fail nothing.
 The table (parameter, component, failing tests) goes to stdout and to ``--out`` (markdown).
 Exit status 1 when a pair fails no test.
@@ -48,7 +48,8 @@ UNIT_TESTS = ["tests/unit/test_allocation.py", "tests/unit/test_cable_controller
               "tests/unit/test_diagram.py"]
 #: Failing tests named per row of the table (the count of the others follows).
 SHOWN = 4
-CLOSED_LOOP_TESTS = ["tests/integration/test_closed_loop_reference.py::test_closed_loop_matches_reference"]
+CLOSED_LOOP_TESTS = ["tests/integration/test_closed_loop_reference.py::test_closed_loop_matches_reference",
+                     "tests/integration/test_closed_loop_model_error.py"]
 
 
 def run_tests(tests: list[str], value: str | None) -> tuple[list[str], float]:

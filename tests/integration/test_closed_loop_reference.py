@@ -31,7 +31,8 @@ def test_reference_covers_every_builtin_scenario():
     ref = _load()
     assert sorted(ref["scenarios"]) == sorted(builtin_scenarios())
     for name, runs in ref["scenarios"].items():
-        assert set(runs) == set(ref["runs"]), name
+        extra = {k for k, v in ref.get("extra_runs", {}).items() if name in v["scenarios"]}
+        assert set(runs) == set(ref["runs"]) | extra, name
         for label, r in runs.items():
             assert r["completed"], (name, label)
 
