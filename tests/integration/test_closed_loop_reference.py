@@ -34,7 +34,8 @@ def test_reference_covers_every_builtin_scenario():
     ref = _load()
     assert sorted(ref["scenarios"]) == sorted(builtin_scenarios())
     for name, runs in ref["scenarios"].items():
-        assert set(runs) == set(ref["runs"]), name
+        extra = {k for k, v in ref.get("extra_runs", {}).items() if name in v["scenarios"]}
+        assert set(runs) == set(ref["runs"]) | extra, name
         for label, r in runs.items():
             assert r["completed"], (name, label)
 
@@ -67,7 +68,7 @@ def test_compare_flags_a_changed_number():
 def _run_entry(mod, closed_loop_runs, name, label):
     """``mod.run_entry(name, label)``: the same ``simulate`` call (the scenario's duration), through
     the session's runs, so that paper-circle's run is test_closed_loop_nmpc's medium OSQP one."""
-    controller, solver, trigger = mod.RUNS[label]
+    controller, solver, trigger = mod.run_spec(label)
     options = {k: v for k, v in (("solver", solver), ("trigger", trigger)) if v is not None}
     duration = load_scenario(name).simulation.duration
     return mod.entry(closed_loop_runs(name, controller, duration, **options).summary)
