@@ -233,18 +233,11 @@ class CableSuspendedPayloadPlant(LeafSystem):
             "applied_commands", QUAD_COMMAND_SIZE * n, self.CalcAppliedCommands,
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
-        # Cached per context: the full dynamics (derivatives, tensions, thrusts),
-        # shared by the derivative and the cable_tensions output; the cable
-        # length errors (state only), shared by the witness functions.
-        if self.mass_change is None:
-            def calc_dynamics(context, value):
-                value.set_value(self._dynamics(*self._read(context)))
-        else:
-            def calc_dynamics(context, value):
-                value.set_value(self._dynamics(*self._read(context), self.payload_phase(context)))
-        self._dynamics_cache = self.DeclareCacheEntry(
-            "dynamics", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)), calc=calc_dynamics),
-            {self.all_sources_ticket()})
+        # The derivative and the cable_tensions output compute the dynamics each: in a
+        # simulation they are never evaluated in the same context (the loggers read the
+        # tensions at a step's end, before the commands of the next step's start), and Drake
+        # caches the derivative itself, so a cache entry of our own only cost a callback.
+        # Cached per context: the cable length errors (state only), for the witness.
         self._error_cache = self.DeclareCacheEntry(
             "cable_length_errors", ValueProducer(
                 allocate=lambda: AbstractValue.Make(np.zeros(n)),
@@ -282,7 +275,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         output.SetFromVector(self._body_states_cache.Eval(context)[1 + i])
 
     def CalcCableTensions(self, context, output):
-        output.SetFromVector(self._dynamics_cache.Eval(context)[1])
+        output.SetFromVector(self._context_dynamics(context)[1])
 
     def CalcAppliedCommands(self, context, output):
         U = self._commands(context)
@@ -328,8 +321,14 @@ class CableSuspendedPayloadPlant(LeafSystem):
         flags = context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
         return x, U, w, flags
 
+    def _context_dynamics(self, context):
+        """:meth:`_dynamics` of the context's state, inputs, flags and payload phase."""
+        if self.mass_change is None:
+            return self._dynamics(*self._read(context))
+        return self._dynamics(*self._read(context), self.payload_phase(context))
+
     def DoCalcTimeDerivatives(self, context, derivatives):
-        derivatives.get_mutable_vector().SetFromVector(self._dynamics_cache.Eval(context)[0])
+        derivatives.SetFromVector(self._context_dynamics(context)[0])
 
     def _dynamics(self, x: np.ndarray, U: np.ndarray, wrench: np.ndarray, flags: np.ndarray, phase: int = 0):
         """``(ẋ, tensions, saturated thrusts)`` of state x, commands U (N,4), disturbance (6), taut flags (N).
