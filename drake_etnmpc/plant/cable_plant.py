@@ -199,7 +199,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
             self._length_errors(hover_state(system))
             flags = np.ones(n + 2)
             flags.flags.writeable = False  # as the discrete state's value() arrives
-            kernel.mode_margin(np.zeros(n), flags, 1e-5)
+            kernel.state_mode_margin(hover_state(system), self._r, self._l, flags, 1e-5)
 
         x0 = hover_state(system) if initial_state is None else np.array(initial_state, dtype=float)
         if x0.shape != (plant_state_size(n),):
@@ -237,13 +237,6 @@ class CableSuspendedPayloadPlant(LeafSystem):
         # simulation they are never evaluated in the same context (the loggers read the
         # tensions at a step's end, before the commands of the next step's start), and Drake
         # caches the derivative itself, so a cache entry of our own only cost a callback.
-        # Cached per context: the cable length errors (state only), for the witness.
-        self._error_cache = self.DeclareCacheEntry(
-            "cable_length_errors", ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros(n)),
-                calc=lambda context, value: value.set_value(
-                    self._length_errors(context.get_continuous_state_vector().CopyToVector()))),
-            {self.xc_ticket()})
         # One witness for every cable: the smallest margin to a mode change, per cable
         # -(|d_i| - l_i) while slack (taut at 0) and |d_i| - l_i + slack_tolerance while taut,
         # falling through 0. Its crossings and their isolation are the per-cable witnesses'
@@ -427,10 +420,11 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     def _mode_margin(self, context) -> float:
         """The witness value: the smallest of the cables' margins (see ``__init__``)."""
-        err = self._error_cache.Eval(context)
+        x = context.get_continuous_state_vector().CopyToVector()
         flags = context.get_discrete_state_vector().value()
         if self._kernel is not None:
-            return kernel.mode_margin(err, flags, self.slack_tolerance)
+            return kernel.state_mode_margin(x, self._r, self._l, flags, self.slack_tolerance)
+        err = self._length_errors_numpy(x)
         taut = flags[: self._n] > 0.5
         return float(np.min(np.where(taut, err + self.slack_tolerance, -err)))
 

@@ -24,7 +24,8 @@ velocity, ``r_i`` its attachment point, ``l_i`` the cable length)::
     t     = G⁻¹ b,  [a_L,cables; α_L,cables] = JMᵀ t
 
 and the state derivative as in ``_dynamics``. :func:`length_errors` is the witness
-function's cable length errors, :func:`mode_margin` the witness value from them.
+function's cable length errors, :func:`mode_margin` the witness value from them,
+:func:`state_mode_margin` both in one call (what the plant's witness runs).
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ import numpy as np
 from drake_etnmpc.core.compiled import compile_inline, compile_kernel
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["taut_dynamics", "length_errors", "mode_margin"]
+__all__ = ["taut_dynamics", "length_errors", "mode_margin", "state_mode_margin"]
 
 
 @compile_inline
@@ -230,3 +231,12 @@ def mode_margin(err, flags, tol):
         if v < m:
             m = v
     return m
+
+
+@compile_kernel
+def state_mode_margin(x, r, l, flags, tol):
+    """:func:`mode_margin` of the length errors of state ``x`` (:func:`length_errors`), in one call:
+    the witness's value per evaluation is one crossing into compiled code, not two."""
+    err = np.empty(r.shape[0])
+    length_errors(x, r, l, err)
+    return mode_margin(err, flags, tol)

@@ -1,0 +1,74 @@
+"""The closed loop's second speed pass (docs/speed.md, "Second pass: the closed loop"): each
+shortcut computes exactly what the longer path computed, checked against that path."""
+from __future__ import annotations
+
+import numpy as np
+
+from drake_etnmpc.config.loading import load_scenario
+from drake_etnmpc.core.rotations import quat_from_axis_angle, quat_to_rot
+from drake_etnmpc.plant import kernel
+from drake_etnmpc.plant.geometry import hover_commands, hover_state
+from tests.plant_rigs import fixed_plant
+
+
+def _swinging_states(system, count, seed=3):
+    """Seeded states with the cables near their lengths (some slack, some stretched)."""
+    rng = np.random.default_rng(seed)
+    n = system.n_quads
+    for _ in range(count):
+        x = hover_state(system, (0.1, -0.2, 0.5))
+        S = x.reshape(-1, 13)
+        # Quaternions a little off unit length, as the integrator leaves them.
+        S[:, 3:7] = quat_from_axis_angle(rng.normal(size=(1 + n, 3)) * 0.3) * (1.0 + rng.normal(size=(1 + n, 1)) * 1e-6)
+        S[:, 7:13] = rng.normal(size=(1 + n, 6)) * 0.5
+        RL = quat_to_rot(S[0, 3:7] / np.linalg.norm(S[0, 3:7]))
+        dirs = np.array([0, 0, 1.0]) + 0.3 * rng.normal(size=(n, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        lengths = system.cable_lengths + rng.uniform(-3e-5, 3e-5, n)
+        S[1:, 0:3] = S[0, 0:3] + system.attachments @ RL.T + dirs * lengths[:, None]
+        yield x, rng
+
+
+def test_state_mode_margin_is_the_margin_of_the_length_errors():
+    """One kernel call for the witness: bit for bit mode_margin(length_errors(x)), and the numpy
+    form (compiled=False) to rounding, for taut and slack flags."""
+    system = load_scenario("paper-circle").system
+    n = system.n_quads
+    r, l, tol = np.asarray(system.attachments, float), np.asarray(system.cable_lengths, float), 1e-5
+    for x, rng in _swinging_states(system, 40):
+        flags = np.concatenate([rng.integers(0, 2, size=n).astype(float), [2.0, 1.0]])
+        err = np.empty(n)
+        kernel.length_errors(x, r, l, err)
+        got = kernel.state_mode_margin(x, r, l, flags, tol)
+        assert got == kernel.mode_margin(err, flags, tol)
+        ref = float(np.min(np.where(flags[:n] > 0.5, err + tol, -err)))
+        assert got == ref
+
+
+def test_plant_witness_value_compiled_and_numpy_agree():
+    """The witness the simulator evaluates, through the plant's context: compiled against the
+    numpy plant (compiled=False)."""
+    system = load_scenario("paper-circle").system
+    plant, ctx = fixed_plant(system, hover_commands(system))
+    ref_plant, ref_ctx = fixed_plant(system, hover_commands(system), compiled=False)
+    for x, rng in _swinging_states(system, 10, seed=8):
+        flags = np.concatenate([rng.integers(0, 2, size=system.n_quads).astype(float), [0.0, 0.0]])
+        for p, c in ((plant, ctx), (ref_plant, ref_ctx)):
+            c.SetContinuousState(x)
+            c.SetDiscreteState(flags)
+        assert abs(plant._mode_margin(ctx) - ref_plant._mode_margin(ref_ctx)) <= 1e-15
+
+
+def test_plant_derivative_and_tensions_are_the_dynamics_of_the_context():
+    """Without a cache entry of its own the plant's derivative and cable_tensions output are
+    still _dynamics of the context's state, commands and flags, bit for bit."""
+    system = load_scenario("paper-circle").system
+    n = system.n_quads
+    rng = np.random.default_rng(4)
+    U = hover_commands(system) + rng.normal(size=(n, 4)) * [0.5, 1e-3, 1e-3, 1e-3]
+    plant, ctx = fixed_plant(system, U)
+    for x, _ in _swinging_states(system, 6, seed=11):
+        ctx.SetContinuousState(x)
+        want = plant._dynamics(x, U, np.zeros(6), np.ones(n, dtype=bool))
+        assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), want[0])
+        assert np.array_equal(plant.GetOutputPort("cable_tensions").Eval(ctx), want[1])
