@@ -509,4 +509,4 @@ class CableCommandHold(LeafSystem):
     def _latch(self, context, state) -> None:
         discrete = state.get_mutable_discrete_state()
         for port, group in zip(self._in, self._groups):
-            discrete.get_mutable_vector(group).SetFromVector(port.Eval(context))
+            discrete.set_value(group, port.Eval(context))

@@ -144,7 +144,7 @@ class QuadrotorCableController(LeafSystem):
         # Each input read once; the law without the diagnostics of control(), compiled.
         cmd = self._command_fn(self._cable.Eval(context), self._quad.Eval(context), self._payload.Eval(context),
                                *self._law_params)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(cmd)
+        discrete_state.set_value(self._state, cmd)
 
     def control(self, cable_command: np.ndarray, quad_state: np.ndarray,
                 payload_state: np.ndarray) -> tuple[np.ndarray, dict]:
