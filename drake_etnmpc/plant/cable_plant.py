@@ -197,6 +197,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
                                    self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
+            kernel.normalise_quaternions(hover_state(system).reshape(-1, RIGID_BODY_STATE_SIZE))
             flags = np.ones(n + 2)
             flags.flags.writeable = False  # as the discrete state's value() arrives
             kernel.state_mode_margin(hover_state(system), self._r, self._l, flags, 1e-5)
@@ -256,6 +257,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     def _normalised_bodies(self, context) -> np.ndarray:
         S = context.get_continuous_state_vector().CopyToVector().reshape(-1, RIGID_BODY_STATE_SIZE)
+        if self._kernel is not None:
+            kernel.normalise_quaternions(S)
+            return S
         q = S[:, Q_SLICE]
         # Batched q @ q (matmul, bit-identical to the per-row dot product).
         q /= np.sqrt(q[:, None, :] @ q[:, :, None])[:, 0]

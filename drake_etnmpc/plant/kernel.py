@@ -25,7 +25,8 @@ velocity, ``r_i`` its attachment point, ``l_i`` the cable length)::
 
 and the state derivative as in ``_dynamics``. :func:`length_errors` is the witness
 function's cable length errors, :func:`mode_margin` the witness value from them,
-:func:`state_mode_margin` both in one call (what the plant's witness runs).
+:func:`state_mode_margin` both in one call (what the plant's witness runs);
+:func:`normalise_quaternions` the bodies' unit quaternions of the plant's state outputs.
 """
 from __future__ import annotations
 
@@ -34,7 +35,7 @@ import numpy as np
 from drake_etnmpc.core.compiled import compile_inline, compile_kernel
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["taut_dynamics", "length_errors", "mode_margin", "state_mode_margin"]
+__all__ = ["taut_dynamics", "length_errors", "mode_margin", "state_mode_margin", "normalise_quaternions"]
 
 
 @compile_inline
@@ -240,3 +241,14 @@ def state_mode_margin(x, r, l, flags, tol):
     err = np.empty(r.shape[0])
     length_errors(x, r, l, err)
     return mode_margin(err, flags, tol)
+
+
+@compile_kernel
+def normalise_quaternions(S):
+    """Divide each row's quaternion ``S[k, 3:7]`` of the body states ``S`` (K, 13) by its norm, in
+    place: the plant's state outputs. The same arithmetic as the numpy form
+    (``q / sqrt(q @ q)``, the sum of squares left to right), so bit for bit the same values."""
+    for k in range(S.shape[0]):
+        w, a, b, c = S[k, 3], S[k, 4], S[k, 5], S[k, 6]
+        norm = np.sqrt(w * w + a * a + b * b + c * c)
+        S[k, 3], S[k, 4], S[k, 5], S[k, 6] = w / norm, a / norm, b / norm, c / norm

@@ -26,11 +26,12 @@ def test_only_core_compiled_imports_numba():
     (kernel.taut_dynamics, False),
     (kernel.length_errors, False),
     (kernel.state_mode_margin, False),
+    (kernel.normalise_quaternions, False),
     (kernel._unit_rotation, True),
     (allocation._allocation_core_compiled, False),
     (cable_controller._law_core_compiled, False),
     (cable_controller._command_compiled, False),
-], ids=["taut_dynamics", "length_errors", "state_mode_margin", "unit_rotation", "allocation", "cable_law", "cable_command"])
+], ids=["taut_dynamics", "length_errors", "state_mode_margin", "normalise_quaternions", "unit_rotation", "allocation", "cable_law", "cable_command"])
 def test_kernels_are_compiled_by_the_policy(fn, inline):
     assert fn.targetoptions["nopython"] is True
     assert fn.stats.cache_path is not None  # cache=True: machine code kept on disk

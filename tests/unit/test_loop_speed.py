@@ -72,3 +72,30 @@ def test_plant_derivative_and_tensions_are_the_dynamics_of_the_context():
         want = plant._dynamics(x, U, np.zeros(6), np.ones(n, dtype=bool))
         assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), want[0])
         assert np.array_equal(plant.GetOutputPort("cable_tensions").Eval(ctx), want[1])
+
+
+def test_state_outputs_normalised_bit_for_bit_as_numpy():
+    """The plant's payload_state and quad_i_state: the compiled normalisation gives the numpy
+    form's values bit for bit (the closed loop's results stay bitwise), on 200 bodies with
+    quaternions off unit length by up to 1e-3 and on the swinging states."""
+    system = load_scenario("paper-circle").system
+    n = system.n_quads
+    plant, ctx = fixed_plant(system, hover_commands(system))
+    ref_plant, ref_ctx = fixed_plant(system, hover_commands(system), compiled=False)
+    rng = np.random.default_rng(21)
+    states = [x for x, _ in _swinging_states(system, 20, seed=2)]
+    for _ in range(40):
+        x = rng.normal(size=13 * (1 + n))
+        S = x.reshape(-1, 13)
+        S[:, 3:7] = quat_from_axis_angle(rng.normal(size=(1 + n, 3))) * (1.0 + rng.normal(size=(1 + n, 1)) * 1e-3)
+        states.append(x)
+    for x in states:
+        ctx.SetContinuousState(x)
+        ref_ctx.SetContinuousState(x)
+        got = [plant.GetOutputPort("payload_state").Eval(ctx)]
+        want = [ref_plant.GetOutputPort("payload_state").Eval(ref_ctx)]
+        for i in range(n):
+            got.append(plant.GetOutputPort(f"quad_{i}_state").Eval(ctx))
+            want.append(ref_plant.GetOutputPort(f"quad_{i}_state").Eval(ref_ctx))
+        assert np.array_equal(np.array(got), np.array(want))
+        assert np.allclose(np.linalg.norm(np.array(got)[:, 3:7], axis=1), 1.0, rtol=0, atol=1e-15)
