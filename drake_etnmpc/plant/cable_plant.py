@@ -234,6 +234,13 @@ class CableSuspendedPayloadPlant(LeafSystem):
             "applied_commands", QUAD_COMMAND_SIZE * n, self.CalcAppliedCommands,
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
+        # Cached per context (inputs and the plant's discrete state): the commands (N, 4), the
+        # disturbance (6) and the taut flags (N), read once per step for the RK2 step's two
+        # derivative evaluations and the loggers' outputs (they change only at discrete updates).
+        self._inputs_cache = self.DeclareCacheEntry(
+            "inputs", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)),
+                                    calc=lambda context, value: value.set_value(self._read_inputs(context))),
+            {self.all_input_ports_ticket(), self.xd_ticket()})
         # The derivative and the cable_tensions output compute the dynamics each: in a
         # simulation they are never evaluated in the same context (the loggers read the
         # tensions at a step's end, before the commands of the next step's start), and Drake
@@ -275,8 +282,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
         output.SetFromVector(self._context_dynamics(context)[1])
 
     def CalcAppliedCommands(self, context, output):
-        U = self._commands(context)
-        U[:, 0] = np.clip(U[:, 0], self._f_min, self._f_max)
+        U = self._inputs_cache.Eval(context)[0].copy()
+        U[:, 0] = np.minimum(np.maximum(U[:, 0], self._f_min), self._f_max)  # np.clip's values, cheaper
         output.SetFromVector(U.ravel())
 
     # ------------------------------------------------------------------ discrete state
@@ -305,18 +312,20 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     # ------------------------------------------------------------------ dynamics
 
-    def _commands(self, context) -> np.ndarray:
-        return np.array([p.Eval(context) for p in self.command_ports])
-
-    def _read(self, context):
-        x = context.get_continuous_state_vector().CopyToVector()
-        U = self._commands(context)
+    def _read_inputs(self, context):
+        """The commands (N, 4), the disturbance (6) and the taut flags (N,) bool of the context."""
+        U = np.array([p.Eval(context) for p in self.command_ports])
         if self.disturbance_port.HasValue(context):
             w = self.disturbance_port.Eval(context)
         else:
             w = self._zero6
         flags = context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
-        return x, U, w, flags
+        return U, w, flags
+
+    def _read(self, context):
+        """The state, commands, disturbance and taut flags of the context (the arrays of the
+        inputs cache: not to be modified)."""
+        return (context.get_continuous_state_vector().CopyToVector(), *self._inputs_cache.Eval(context))
 
     def _context_dynamics(self, context):
         """:meth:`_dynamics` of the context's state, inputs, flags and payload phase."""

@@ -99,3 +99,31 @@ def test_state_outputs_normalised_bit_for_bit_as_numpy():
             want.append(ref_plant.GetOutputPort(f"quad_{i}_state").Eval(ref_ctx))
         assert np.array_equal(np.array(got), np.array(want))
         assert np.allclose(np.linalg.norm(np.array(got)[:, 3:7], axis=1), 1.0, rtol=0, atol=1e-15)
+
+
+def test_plant_inputs_read_once_and_follow_their_changes():
+    """The plant's inputs cache (commands, disturbance, taut flags): a new command, disturbance
+    or flag reaches the next derivative (no stale value), and the applied_commands output
+    saturates a copy, leaving the cached commands as they came."""
+    system = load_scenario("paper-circle").system
+    n = system.n_quads
+    U = hover_commands(system)
+    plant, ctx = fixed_plant(system, U)
+    x = next(_swinging_states(system, 1, seed=5))[0]
+    ctx.SetContinuousState(x)
+    taut = np.ones(n, dtype=bool)
+    first = plant.EvalTimeDerivatives(ctx).CopyToVector()
+    assert np.array_equal(first, plant._dynamics(x, U, np.zeros(6), taut)[0])
+    U2 = U.copy()
+    U2[1] = [2.0 * system.thrust_max, 0.01, -0.02, 0.0]  # saturated thrust
+    plant.command_ports[1].FixValue(ctx, U2[1])
+    assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), plant._dynamics(x, U2, np.zeros(6), taut)[0])
+    applied = plant.GetOutputPort("applied_commands").Eval(ctx).reshape(n, 4)
+    assert applied[1, 0] == system.thrust_max and np.array_equal(applied[:, 1:], U2[:, 1:])
+    assert np.array_equal(plant._read(ctx)[1], U2)  # the cached commands, unsaturated
+    w = np.array([0.3, -0.2, 0.1, 0.01, 0.0, -0.01])
+    plant.disturbance_port.FixValue(ctx, w)
+    assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), plant._dynamics(x, U2, w, taut)[0])
+    flags = np.r_[np.zeros(1), np.ones(n - 1), [0.0, 0.0]]
+    ctx.SetDiscreteState(flags)
+    assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), plant._dynamics(x, U2, w, flags[:n] > 0.5)[0])
