@@ -116,12 +116,16 @@ def profile_loop(controller: str, solver: str | None, trigger: str | None, durat
     prof.disable()
     total = time.perf_counter() - t0
     callbacks = _callbacks_by_module(prof, "AdvanceTo")
+    # Python frames entered directly from C++ (Drake's callbacks and what they pull through Eval).
+    entered = sum(v[0] for (file, _l, _f), (_cc, _nc, _tt, _ct, callers) in pstats.Stats(prof).stats.items()
+                  if file != "~" for c, v in callers.items() if c[0] == "~")
     inside = sum(v["s"] for v in callbacks.values())
     callbacks["Drake (AdvanceTo outside the Python callbacks)"] = {"s": total - inside, "calls": 1}
     for v in callbacks.values():
         v["share"] = v["s"] / total
     return {"what": "loop", "scenario": scenario, "controller": controller, "solver": solver, "trigger": trigger,
             "duration_s": duration, "wall_s": total, "realtime_factor": duration / total,
+            "python_callbacks_per_controller_step": entered / (duration * float(sc.controller.rate_hz)),
             "callbacks": dict(sorted(callbacks.items(), key=lambda kv: -kv[1]["s"])),
             "self_top": _self_table(prof, total, 40)}
 
