@@ -101,11 +101,10 @@ def main(argv=None) -> int:
         for (n, label), r in zip(jobs, results):
             bad, worst = compare(r, ref[n][label])
             diverged = ref[n][label]["payload_position_rmse_after_settle_m"] > DIVERGED_M
-            if diverged:
-                label += " (diverged in the reference: not compared)"
+            shown = label + (" (diverged in the reference: not compared)" if diverged else "")
             failed += bool(bad) and not diverged
             info = " ".join(f"{k} {r[k]} (was {ref[n][label][k]})" for k in INFO if r[k] != ref[n][label][k])
-            print(f"{n:24s} {label:20s} {'OK ' if not bad else 'OFF'} largest relative difference {worst:.2e}"
+            print(f"{n:24s} {shown:20s} {'OK ' if not bad else 'OFF'} largest relative difference {worst:.2e}"
                   + ("" if not bad else f"  {bad}") + (f"  [{info}]" if info else ""))
         return 1 if failed else 0
     table: dict = {}
