@@ -197,9 +197,10 @@ class CableSuspendedPayloadPlant(LeafSystem):
                                    self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
+            kernel.normalise_quaternions(hover_state(system).reshape(-1, RIGID_BODY_STATE_SIZE))
             flags = np.ones(n + 2)
             flags.flags.writeable = False  # as the discrete state's value() arrives
-            kernel.mode_margin(np.zeros(n), flags, 1e-5)
+            kernel.state_mode_margin(hover_state(system), self._r, self._l, flags, 1e-5)
 
         x0 = hover_state(system) if initial_state is None else np.array(initial_state, dtype=float)
         if x0.shape != (plant_state_size(n),):
@@ -233,24 +234,17 @@ class CableSuspendedPayloadPlant(LeafSystem):
             "applied_commands", QUAD_COMMAND_SIZE * n, self.CalcAppliedCommands,
             prerequisites_of_calc={self.all_input_ports_ticket()})
 
-        # Cached per context: the full dynamics (derivatives, tensions, thrusts),
-        # shared by the derivative and the cable_tensions output; the cable
-        # length errors (state only), shared by the witness functions.
-        if self.mass_change is None:
-            def calc_dynamics(context, value):
-                value.set_value(self._dynamics(*self._read(context)))
-        else:
-            def calc_dynamics(context, value):
-                value.set_value(self._dynamics(*self._read(context), self.payload_phase(context)))
-        self._dynamics_cache = self.DeclareCacheEntry(
-            "dynamics", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)), calc=calc_dynamics),
-            {self.all_sources_ticket()})
-        self._error_cache = self.DeclareCacheEntry(
-            "cable_length_errors", ValueProducer(
-                allocate=lambda: AbstractValue.Make(np.zeros(n)),
-                calc=lambda context, value: value.set_value(
-                    self._length_errors(context.get_continuous_state_vector().CopyToVector()))),
-            {self.xc_ticket()})
+        # Cached per context (inputs and the plant's discrete state): the commands (N, 4), the
+        # disturbance (6) and the taut flags (N), read once per step for the RK2 step's two
+        # derivative evaluations and the loggers' outputs (they change only at discrete updates).
+        self._inputs_cache = self.DeclareCacheEntry(
+            "inputs", ValueProducer(allocate=lambda: AbstractValue.Make((None, None, None)),
+                                    calc=lambda context, value: value.set_value(self._read_inputs(context))),
+            {self.all_input_ports_ticket(), self.xd_ticket()})
+        # The derivative and the cable_tensions output compute the dynamics each: in a
+        # simulation they are never evaluated in the same context (the loggers read the
+        # tensions at a step's end, before the commands of the next step's start), and Drake
+        # caches the derivative itself, so a cache entry of our own only cost a callback.
         # One witness for every cable: the smallest margin to a mode change, per cable
         # -(|d_i| - l_i) while slack (taut at 0) and |d_i| - l_i + slack_tolerance while taut,
         # falling through 0. Its crossings and their isolation are the per-cable witnesses'
@@ -270,6 +264,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     def _normalised_bodies(self, context) -> np.ndarray:
         S = context.get_continuous_state_vector().CopyToVector().reshape(-1, RIGID_BODY_STATE_SIZE)
+        if self._kernel is not None:
+            kernel.normalise_quaternions(S)
+            return S
         q = S[:, Q_SLICE]
         # Batched q @ q (matmul, bit-identical to the per-row dot product).
         q /= np.sqrt(q[:, None, :] @ q[:, :, None])[:, 0]
@@ -282,11 +279,11 @@ class CableSuspendedPayloadPlant(LeafSystem):
         output.SetFromVector(self._body_states_cache.Eval(context)[1 + i])
 
     def CalcCableTensions(self, context, output):
-        output.SetFromVector(self._dynamics_cache.Eval(context)[1])
+        output.SetFromVector(self._context_dynamics(context)[1])
 
     def CalcAppliedCommands(self, context, output):
-        U = self._commands(context)
-        U[:, 0] = np.clip(U[:, 0], self._f_min, self._f_max)
+        U = self._inputs_cache.Eval(context)[0].copy()
+        U[:, 0] = np.minimum(np.maximum(U[:, 0], self._f_min), self._f_max)  # np.clip's values, cheaper
         output.SetFromVector(U.ravel())
 
     # ------------------------------------------------------------------ discrete state
@@ -315,21 +312,29 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     # ------------------------------------------------------------------ dynamics
 
-    def _commands(self, context) -> np.ndarray:
-        return np.array([p.Eval(context) for p in self.command_ports])
-
-    def _read(self, context):
-        x = context.get_continuous_state_vector().CopyToVector()
-        U = self._commands(context)
+    def _read_inputs(self, context):
+        """The commands (N, 4), the disturbance (6) and the taut flags (N,) bool of the context."""
+        U = np.array([p.Eval(context) for p in self.command_ports])
         if self.disturbance_port.HasValue(context):
             w = self.disturbance_port.Eval(context)
         else:
             w = self._zero6
         flags = context.get_discrete_state_vector().CopyToVector()[: self._n] > 0.5
-        return x, U, w, flags
+        return U, w, flags
+
+    def _read(self, context):
+        """The state, commands, disturbance and taut flags of the context (the arrays of the
+        inputs cache: not to be modified)."""
+        return (context.get_continuous_state_vector().CopyToVector(), *self._inputs_cache.Eval(context))
+
+    def _context_dynamics(self, context):
+        """:meth:`_dynamics` of the context's state, inputs, flags and payload phase."""
+        if self.mass_change is None:
+            return self._dynamics(*self._read(context))
+        return self._dynamics(*self._read(context), self.payload_phase(context))
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        derivatives.get_mutable_vector().SetFromVector(self._dynamics_cache.Eval(context)[0])
+        derivatives.SetFromVector(self._context_dynamics(context)[0])
 
     def _dynamics(self, x: np.ndarray, U: np.ndarray, wrench: np.ndarray, flags: np.ndarray, phase: int = 0):
         """``(ẋ, tensions, saturated thrusts)`` of state x, commands U (N,4), disturbance (6), taut flags (N).
@@ -428,10 +433,11 @@ class CableSuspendedPayloadPlant(LeafSystem):
 
     def _mode_margin(self, context) -> float:
         """The witness value: the smallest of the cables' margins (see ``__init__``)."""
-        err = self._error_cache.Eval(context)
+        x = context.get_continuous_state_vector().CopyToVector()
         flags = context.get_discrete_state_vector().value()
         if self._kernel is not None:
-            return kernel.mode_margin(err, flags, self.slack_tolerance)
+            return kernel.state_mode_margin(x, self._r, self._l, flags, self.slack_tolerance)
+        err = self._length_errors_numpy(x)
         taut = flags[: self._n] > 0.5
         return float(np.min(np.where(taut, err + self.slack_tolerance, -err)))
 
