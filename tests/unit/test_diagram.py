@@ -1,6 +1,7 @@
 """The whole diagram as built: named subsystems, exported ports, its default context is the run's
 start, the cable-command hold where asked for, the disturbance source, graphs up to date.
 Driving it is in tests/integration/test_diagram.py."""
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -94,3 +95,27 @@ def test_disturbance_source_in_time_and_with_external(params, expected):
     for t, e in zip((0.5, 1.5, 2.5), expected):
         ctx.SetTime(t)
         np.testing.assert_allclose(port.Eval(ctx), [e + 0.1, 0.0, 0.0, 0.0, 0.0, 0.2])
+
+
+def _sources(diagram, system_name):
+    """``{input port name: "source system.output port"}`` of the subsystem ``system_name``."""
+    return {s_in.get_input_port(i).get_name(): f"{s_out.get_name()}.{s_out.get_output_port(o).get_name()}"
+            for (s_in, i), (s_out, o) in diagram.connection_map().items() if s_in.get_name() == system_name}
+
+
+@pytest.mark.parametrize("scenario", ["sensor-noise", "mocap-noise"])
+@pytest.mark.parametrize("controller", ["etnmpc", "periodic-nmpc"])
+def test_robust_nmpc_and_trigger_read_the_estimate_not_the_measurement(scenario, controller):
+    """With ``[nmpc] robust`` the NMPC (its solves and its trigger read ``payload_state``) is fed
+    the estimator's estimate, and the estimator the measurement and the NMPC's expected wrench;
+    without it the NMPC reads the measurement and there is no estimator."""
+    sc = load_scenario(scenario)
+    robust = build_diagram(sc.replace(nmpc=dataclasses.replace(sc.nmpc, robust=True)), controller, solver="osqp")
+    assert _sources(robust, "nmpc") == {"payload_state": "estimator.payload_estimate",
+                                        "estimate_std": "estimator.estimate_std",
+                                        "disturbance_estimate": "estimator.disturbance_estimate"}
+    assert _sources(robust, "estimator") == {"measurement": "payload_measurement.measured_payload_state",
+                                             "wrench": "nmpc.expected_wrench"}
+    plain = build_diagram(sc, controller, solver="osqp")
+    assert _sources(plain, "nmpc") == {"payload_state": "payload_measurement.measured_payload_state"}
+    assert "estimator" not in {s.get_name() for s in plain.GetSystems()}
