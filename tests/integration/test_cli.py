@@ -5,27 +5,12 @@ import sys
 
 import pytest
 
-from tests.cli_main import run_main
+from tests.cli_main import assert_one_line_error, run_main, run_process
 
 
 # The command line through ``main`` in this process (tests/cli_main.py); ``run_process`` for the
 # tests about the process itself.
 run = run_main
-
-
-def run_process(*args):
-    """``python -m drake_etnmpc ARGS`` as a new process: (exit status, stdout, stderr)."""
-    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", *args], capture_output=True, text=True, timeout=300)
-    return p.returncode, p.stdout, p.stderr
-
-
-def assert_one_line_error(rc, err, *words):
-    assert rc == 2, err
-    assert "Traceback" not in err
-    lines = [l for l in err.strip().splitlines() if l.strip()]
-    assert len(lines) == 1, err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
 
 
 def test_scenarios_lists_builtins():

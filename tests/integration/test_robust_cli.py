@@ -1,28 +1,15 @@
 """The robust variant's keys and flags: every bad value gets one line naming it and exit status 2."""
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
 from drake_etnmpc.config.loading import scenario_from_dict
 from drake_etnmpc.config.params import ScenarioError
+from tests.cli_main import assert_one_line_error, run_main
 
 
-def run(*args, cwd=None):
-    p = subprocess.run([sys.executable, "-m", "drake_etnmpc", *args], capture_output=True, text=True, cwd=cwd,
-                       timeout=300)
-    return p.returncode, p.stdout, p.stderr
-
-
-def assert_one_line_error(rc, err, *words):
-    assert rc == 2, err
-    assert "Traceback" not in err
-    lines = [line for line in err.strip().splitlines() if line.strip()]
-    assert len(lines) == 1, err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
+# The command line through ``main`` in this process (tests/cli_main.py).
+run = run_main
 
 
 BAD_KEYS = [

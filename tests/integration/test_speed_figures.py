@@ -6,7 +6,7 @@ import textwrap
 import pytest
 
 from drake_etnmpc.analysis import speed_figures as sf
-from tests.cli_main import run_main
+from tests.cli_main import assert_one_line_error, run_main
 
 
 run = run_main  # the command line through ``main`` in this process (tests/cli_main.py)
@@ -22,12 +22,7 @@ run = run_main  # the command line through ``main`` in this process (tests/cli_m
 ])
 def test_figures_flags_refused_with_one_line(args, words):
     rc, out, err = run(*args)
-    assert rc == 2, err
-    assert "Traceback" not in err
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, err
-    for w in words:
-        assert w in lines[0], (w, lines[0])
+    assert_one_line_error(rc, err, *words)
 
 
 def test_missing_anchor_script_is_reported(tmp_path):
