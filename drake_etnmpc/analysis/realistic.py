@@ -87,13 +87,13 @@ def suite_figure(rows: list[dict], path) -> Path:
     cols = min(3, max(1, len(scenarios)))
     fig, axes = plt.subplots(math.ceil(len(scenarios) / cols), cols, figsize=(4.2 * cols, 3.4 * math.ceil(
         len(scenarios) / cols)), squeeze=False)
+    colour = {label: i for i, (label, *_) in enumerate(RUNS)}  # one colour per run across panels
     for ax, name in zip(axes.ravel(), scenarios):
         mine = [r for r in rows if r["scenario"] == name]
         for k, r in enumerate(mine):
             robust = r["run"].endswith("--robust")
             ax.scatter(r.get("nmpc_solves", 0), 1e3 * _rmse(r), marker="o" if robust else "s",
-                       color=f"C{[x[0] for x in RUNS].index(r['run']) if r['run'] in [x[0] for x in RUNS] else k}",
-                       label=r["run"], zorder=3)
+                       color=f"C{colour.get(r['run'], k)}", label=r["run"], zorder=3)
         periodic = [_rmse(r) for r in mine if r["run"].startswith("periodic")]
         if periodic and all(math.isfinite(v) for v in periodic):
             ax.axhline(1e3 * TARGET_RMSE_RATIO * min(periodic), color="0.5", ls=":", lw=1,
