@@ -92,10 +92,10 @@ class CableSuspendedPayloadPlant(LeafSystem):
     ``1e-5 m``; ``initial_state`` (13 (1 + N)), the default continuous state, so that a
     diagram's default context starts the run (default: hover at the origin).
 
-    Speed: with every cable taut and pulling (the common case) the derivative is
-    :func:`~drake_etnmpc.plant.kernel.taut_dynamics`, the same equations compiled
-    (about 20 times faster at N = 4); anything else takes the numpy code, which
-    stays the reference. ``compiled=False``: numpy only.
+    Speed: unless a taut cable's tension would come out negative (the LCP's pivoting), the
+    derivative is :func:`~drake_etnmpc.plant.kernel.taut_dynamics`, the same equations
+    compiled (about 20 times faster at N = 4), slack cables included; the pivoting case
+    takes the numpy code, which stays the reference. ``compiled=False``: numpy only.
 
     .. pydrake_system::
 
@@ -194,7 +194,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
             self._kernel = kernel.taut_dynamics
             # Its arguments after the payload set (see kernel.taut_dynamics).
             self._kernel_params = (self._r, self._l, self._g_vec, self._mq, self._f_min, self._f_max, self._kd,
-                                   self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND)
+                                   self._kp, self.QUAT_NORM_GAIN, self.TAUT_BAND,
+                                   self.MISSED_EVENT_STRETCH)
             self._dynamics(hover_state(system), hover_commands(system), self._zero6, np.ones(n, dtype=bool))
             self._length_errors(hover_state(system))
             kernel.normalise_quaternions(hover_state(system).reshape(-1, RIGID_BODY_STATE_SIZE))
@@ -339,10 +340,10 @@ class CableSuspendedPayloadPlant(LeafSystem):
     def _dynamics(self, x: np.ndarray, U: np.ndarray, wrench: np.ndarray, flags: np.ndarray, phase: int = 0):
         """``(ẋ, tensions, saturated thrusts)`` of state x, commands U (N,4), disturbance (6), taut flags (N).
 
-        ``phase`` selects the payload parameters (see :meth:`payload_phase`). With
-        every cable taut and pulling, the compiled :func:`~drake_etnmpc.plant.kernel.taut_dynamics`
-        (unless the plant was built with ``compiled=False``); otherwise, and as the
-        reference, :meth:`_dynamics_numpy`.
+        ``phase`` selects the payload parameters (see :meth:`payload_phase`). The compiled
+        :func:`~drake_etnmpc.plant.kernel.taut_dynamics` (unless the plant was built with
+        ``compiled=False``) wherever no taut cable's tension comes out negative; otherwise,
+        and as the reference, :meth:`_dynamics_numpy` (the exact LCP).
         """
         if self._kernel is not None:
             x = np.ascontiguousarray(x, dtype=float)

@@ -1,14 +1,15 @@
-"""Compiled fast path of the cable plant's derivative (numba), for the all-cables-pulling case.
+"""Compiled fast path of the cable plant's derivative (numba): every case but a negative tension.
 
 :meth:`~drake_etnmpc.plant.cable_plant.CableSuspendedPayloadPlant._dynamics` is a short sequence of
 batched numpy calls whose cost is their count, not arithmetic (DESIGN.md section 6).
 :func:`taut_dynamics` computes the same equations with scalar loops, compiled
-(:mod:`drake_etnmpc.core.compiled`; figures in ``docs/tuning.md``). It covers only
-the common case: every cable taut and every tension of the unconstrained solve
-``G t = b`` non-negative (a Cholesky solve of the SPD ``G``). For anything else
-(a slack cable, a cable about to go slack, a negative tension) it returns False
-and the plant takes the numpy path with the exact LCP, so the numpy code stays the
-reference: ``tests/unit/test_cable_plant.py`` checks that both agree to rounding.
+(:mod:`drake_etnmpc.core.compiled`; figures in ``docs/tuning.md``). It covers the
+cases where the taut cables' unconstrained solve ``G t = b`` (a Cholesky solve of their
+block of the SPD ``G``; slack cables carry nothing) has no negative tension: all cables
+pulling, and some slack while the rest pull (a falling or lost quadrotor). Where a tension
+would be negative (a cable about to go slack, the exact LCP's pivoting) it returns False
+and the plant takes the numpy path, so the numpy code stays the reference:
+``tests/unit/test_cable_plant.py`` checks that both agree to rounding.
 
 The equations, per body ``k`` (0 the payload, ``1 + i`` quadrotor ``i``) and cable ``i``
 (``R_k`` the rotation of the normalised quaternion, ``ω`` the payload's body angular
@@ -63,9 +64,12 @@ def _unit_rotation(q, qn, R):
 
 @compile_kernel
 def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, fmax, kd, kp,
-                   quat_gain, taut_band, flags, xdot, tension, thrust):
+                   quat_gain, taut_band, missed_stretch, flags, xdot, tension, thrust):
     """Fill ``xdot`` (13 (N+1)), ``tension`` (N), ``thrust`` (N) and return True, or return
-    False (outputs unspecified) when a cable is not taut or a tension would be negative."""
+    False (outputs unspecified) when a tension of the taut cables' solve would be negative.
+
+    A cable is taut, as in the numpy path, when its flag is set and it is at most ``taut_band``
+    short, or when it is stretched beyond ``missed_stretch``; a slack cable carries no tension."""
     n = U.shape[0]
     K = n + 1
     S = x.reshape(K, RIGID_BODY_STATE_SIZE)
@@ -104,6 +108,7 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
     bvec = np.empty(n)
     nvec = np.empty((n, 3))
     aq = np.empty((n, 3))
+    taut = np.empty(n, dtype=np.bool_)
     for i in range(n):
         rho = np.empty(3)
         for j in range(3):
@@ -113,8 +118,7 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
             d[j] = S[1 + i, j] - S[0, j] - rho[j]
         dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         err = dist - l[i]
-        if not (flags[i] and err >= -taut_band):
-            return False
+        taut[i] = (flags[i] and err >= -taut_band) or err > missed_stretch
         nv = d / dist
         # ω × ρ, α × ρ, ω × (ω × ρ)
         wr0 = om[1] * rho[2] - om[2] * rho[1]
@@ -148,35 +152,44 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
         Jc[i, 3] = r[i, 1] * nb2 - r[i, 2] * nb1
         Jc[i, 4] = r[i, 2] * nb0 - r[i, 0] * nb2
         Jc[i, 5] = r[i, 0] * nb1 - r[i, 1] * nb0
-        nvec[i] = nv
+        for j in range(3):  # element-wise: a slice assignment compiles numba's shape-error path
+            nvec[i, j] = nv[j]
     JM = Jc @ Minv6
     G = JM @ Jc.T
     for i in range(n):
         G[i, i] += 1.0 / mq
-    # Cholesky G = L Lᵀ, then L y = b, Lᵀ t = y.
-    L = np.zeros((n, n))
+    # The taut cables' block of G t = b by Cholesky G = L Lᵀ, then L y = b, Lᵀ t = y (on the
+    # indices ``ix`` of the taut cables; slack cables: zero tension).
+    ix = np.empty(n, dtype=np.int64)
+    k = 0
     for i in range(n):
-        for j in range(i + 1):
-            s = G[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            if i == j:
+        tension[i] = 0.0
+        if taut[i]:
+            ix[k] = i
+            k += 1
+    L = np.zeros((k, k))
+    for a in range(k):
+        for c in range(a + 1):
+            s = G[ix[a], ix[c]]
+            for m in range(c):
+                s -= L[a, m] * L[c, m]
+            if a == c:
                 if s <= 0.0:
                     return False
-                L[i, i] = np.sqrt(s)
+                L[a, a] = np.sqrt(s)
             else:
-                L[i, j] = s / L[j, j]
-    y = np.empty(n)
-    for i in range(n):
-        s = bvec[i]
-        for m in range(i):
-            s -= L[i, m] * y[m]
-        y[i] = s / L[i, i]
-    for i in range(n - 1, -1, -1):
-        s = y[i]
-        for m in range(i + 1, n):
-            s -= L[m, i] * tension[m]
-        tension[i] = s / L[i, i]
+                L[a, c] = s / L[c, c]
+    y = np.empty(k)
+    for a in range(k):
+        s = bvec[ix[a]]
+        for m in range(a):
+            s -= L[a, m] * y[m]
+        y[a] = s / L[a, a]
+    for a in range(k - 1, -1, -1):
+        s = y[a]
+        for m in range(a + 1, k):
+            s -= L[m, a] * tension[ix[m]]
+        tension[ix[a]] = s / L[a, a]
     for i in range(n):
         if tension[i] < 0.0:
             return False

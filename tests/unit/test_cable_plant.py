@@ -422,9 +422,10 @@ def test_seeded_states_exercise_both_lcp_branches(system):
 def test_compiled_derivative_agrees_with_numpy(name):
     """plant_kernel.taut_dynamics (the compiled fast path) against the numpy derivative (and the
     compiled cable length errors of the witness functions against theirs), on
-    seeded swinging states with every cable pulling, before and after a payload mass change;
-    and it declines (the numpy path runs) for a slack flag, a cable out of its taut band and
-    a negative tension."""
+    seeded swinging states with every cable pulling, before and after a payload mass change,
+    and with slack cables (a cleared flag, a cable short of its taut band, one stretched past the
+    missed-event stretch with its flag cleared); it declines (the numpy path runs) only where a
+    taut cable's tension would be negative."""
     from drake_etnmpc.plant import kernel as plant_kernel
     from drake_etnmpc.config.params import MassChangeParams
 
@@ -470,18 +471,35 @@ def test_compiled_derivative_agrees_with_numpy(name):
             for a, b in zip(got, ref):
                 np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     assert used >= 12, used  # 18 states x 2 phases; the swinging ones often have a zero tension
-    # Declines: a slack flag; a cable shorter than its taut band; the payload pushed up (the
-    # unconstrained tensions are negative).
-    x, U, rng = _random_state_and_commands(system, 0)
+    # Slack cables: the same numbers as the numpy path (which has exact zeros for them).
+    def same_as_numpy(x, U, w, flags):
+        ok, (xd, t, f) = kernel(x, U, w, flags)
+        ref = plant._dynamics_numpy(x, U, w, flags)
+        assert ok
+        np.testing.assert_allclose(xd, ref[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(t, ref[1], rtol=1e-12, atol=1e-13)
+        np.testing.assert_array_equal(f, ref[2])
+        return t
+
+    hover, U0 = hover_state(system), hover_commands(system)
+    for seed in range(6):
+        x, U, w = mild(seed)
+        for slack in range(n):
+            flags = np.ones(n, dtype=bool)
+            flags[slack] = False  # a cleared flag: no tension, whatever its length
+            t = same_as_numpy(x, U, w, flags)
+            assert t[slack] == 0.0 and (np.delete(t, slack) > 0).all()
+        short = x.copy().reshape(-1, 13)  # cable 0 shorter than its taut band, its flag set
+        short[1, 0:3] = short[0, 0:3] + (short[1, 0:3] - short[0, 0:3]) * 0.9
+        assert same_as_numpy(short.ravel(), U, w, np.ones(n, dtype=bool))[0] == 0.0
+        long = x.copy().reshape(-1, 13)  # cable 0 stretched past MISSED_EVENT_STRETCH, flag cleared
+        long[1, 2] += 2 * plant.MISSED_EVENT_STRETCH
+        flags = np.ones(n, dtype=bool)
+        flags[0] = False
+        assert same_as_numpy(long.ravel(), U, w, flags)[0] > 0.0
+    assert (same_as_numpy(hover, U0, np.zeros(6), np.zeros(n, dtype=bool)) == 0.0).all()  # all slack
+    # Declines: the payload pushed up (the unconstrained tensions are negative).
     w = np.zeros(6)
-    flags = np.ones(n, dtype=bool)
-    flags[0] = False
-    assert not kernel(x, U, w, flags)[0]
-    short = x.copy().reshape(-1, 13)
-    short[1, 0:3] = short[0, 0:3] + (short[1, 0:3] - short[0, 0:3]) * 0.9
-    assert not kernel(short.ravel(), U, w, np.ones(n, dtype=bool))[0]
-    hover = hover_state(system)
-    U0 = hover_commands(system)
     assert kernel(hover, U0, w, np.ones(n, dtype=bool))[0]
     up = np.array([0.0, 0.0, 3.0 * system.payload_mass * system.gravity, 0.0, 0.0, 0.0])
     assert not kernel(hover, U0, up, np.ones(n, dtype=bool))[0]
