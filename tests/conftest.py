@@ -9,6 +9,7 @@ session (tests/runs.py, with the xdist groups of the tests that share runs).
 """
 from __future__ import annotations
 
+import os
 import resource
 import time
 from pathlib import Path
@@ -29,6 +30,40 @@ def pytest_addoption(parser):
     parser.addoption("--cpu-durations", type=int, default=None, metavar="N",
                      help="list the N tests that used the most CPU time (this process and its "
                           "subprocesses, setup + call + teardown) and each worker's total")
+
+
+def pytest_configure(config):
+    # The xdist controller (workers carry ``workerinput``; ``-n 0`` starts none): numba's kernel
+    # cache is filled once while the workers start (tests/kernel_cache.py), not by each worker.
+    if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
+        import tempfile
+
+        from tests import kernel_cache
+
+        ready = Path(tempfile.mkdtemp(prefix="drake-etnmpc-kernels-")) / "ready"
+        os.environ[kernel_cache.READY_ENV] = str(ready)  # the workers inherit it
+        config.stash[_WARM_UP] = kernel_cache.start_warm_up(ready)
+
+
+def pytest_unconfigure(config):
+    if _WARM_UP in config.stash:
+        import shutil
+
+        from tests import kernel_cache
+
+        config.stash[_WARM_UP].join(timeout=60)
+        shutil.rmtree(Path(os.environ.pop(kernel_cache.READY_ENV)).parent, ignore_errors=True)
+
+
+_WARM_UP = pytest.StashKey[object]()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_cached():
+    """In a worker: the controller's kernel cache warm-up has finished before the first test."""
+    from tests.kernel_cache import wait_until_warm
+
+    wait_until_warm()
 
 
 def _cpu_seconds():
