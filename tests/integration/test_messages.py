@@ -128,9 +128,11 @@ def test_diagram_with_graphviz_says_nothing_of_it(monkeypatch, capsys, tmp_path)
 def test_compare_runs_have_distinct_progress_labels_and_captioned_figures(monkeypatch, tmp_path):
     """compare with its simulations replaced by synthetic runs (tests/unit/test_figures.py's): each run's
     progress bar has its own label, each finished run and the figures are announced, and
-    compare.md holds a caption under every figure it lists."""
+    compare.md holds a caption under every figure it lists. Each run's own figures are asked for
+    in its directory but not drawn here (test_figures.py::test_save_run_figures_writes_every_figure
+    draws them)."""
     from drake_etnmpc import simulation
-    from drake_etnmpc.analysis import compare
+    from drake_etnmpc.analysis import compare, plots
     from drake_etnmpc.analysis.compare_figures import COMPARE_FIGURES
     from drake_etnmpc.nmpc import payload_nmpc
     from tests.unit.test_figures import compare_results
@@ -144,6 +146,8 @@ def test_compare_runs_have_distinct_progress_labels_and_captioned_figures(monkey
         return fake[run]
 
     monkeypatch.setattr(simulation, "simulate", fake_simulate)
+    run_figures = []
+    monkeypatch.setattr(plots, "save_run_figures", lambda result, out: run_figures.append(out))
     monkeypatch.setattr(payload_nmpc, "PayloadNmpc", lambda scenario: None)
     sc = simulation.prepare_scenario("paper-circle", solver="osqp")
     compare.run_compare(sc, tmp_path, duration=4.0, progress=True, say=said.append)
@@ -152,6 +156,7 @@ def test_compare_runs_have_distinct_progress_labels_and_captioned_figures(monkey
     assert said[0].startswith("5 runs of 4 s on paper-circle")
     assert [s.split(" ")[0] for s in said[1:6]] == [label for label, _, _ in compare.RUNS]
     assert said[-1] == "writing the comparison figures ..."
+    assert run_figures == [tmp_path / label for label, _, _ in compare.RUNS]
     md = (tmp_path / "compare.md").read_text()
     assert "## Figures" in md
     for name in COMPARE_FIGURES:
