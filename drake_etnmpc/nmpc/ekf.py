@@ -34,6 +34,23 @@ DISTURBANCE_SIZE = 6
 
 
 @compile_inline
+def _put(out, start, v):
+    """``out[start:start + len(v)] = v``, element by element: numba compiles a slice assignment
+    with its shape-mismatch message (string formatting), which made these kernels' compilation
+    about twice as long."""
+    for i in range(v.shape[0]):
+        out[start + i] = v[i]
+
+
+@compile_inline
+def _put_block(A, r, c, B):
+    """``A[r:r + rows, c:c + cols] = B``, element by element (see :func:`_put`)."""
+    for i in range(B.shape[0]):
+        for j in range(B.shape[1]):
+            A[r + i, c + j] = B[i, j]
+
+
+@compile_inline
 def _hat(a):
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
@@ -93,10 +110,10 @@ def so3_right_jacobian(phi):
 def box_plus(x, d):
     """``x ⊞ δ``: the estimate (19,) moved by the error state (18,)."""
     out = np.empty(ESTIMATE_SIZE)
-    out[0:3] = x[0:3] + d[0:3]
+    _put(out, 0, x[0:3] + d[0:3])
     q = _qmul(x[3:7], _qexp(d[3:6]))
-    out[3:7] = q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    out[7:] = x[7:] + d[6:]
+    _put(out, 3, q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
+    _put(out, 7, x[7:] + d[6:])
     return out
 
 
@@ -106,10 +123,10 @@ def box_minus(y, x):
     rigid-body states (13,)."""
     n = min(y.shape[0], x.shape[0]) - 1
     out = np.empty(n)
-    out[0:3] = y[0:3] - x[0:3]
+    _put(out, 0, y[0:3] - x[0:3])
     xc = np.array([x[3], -x[4], -x[5], -x[6]])
-    out[3:6] = _qlog(_qmul(xc, y[3:7]))
-    out[6:n] = y[7:n + 1] - x[7:n + 1]
+    _put(out, 3, _qlog(_qmul(xc, y[3:7])))
+    _put(out, 6, y[7:n + 1] - x[7:n + 1])
     return out
 
 
@@ -132,14 +149,14 @@ def propagate(x, u, dt, mass, gravity, J, Jinv):
         return out
     a = (u[0:3] + x[13:16]) / mass
     a[2] -= gravity
-    out[0:3] = x[0:3] + dt * x[7:10] + (0.5 * dt * dt) * a
-    out[7:10] = x[7:10] + dt * a
+    _put(out, 0, x[0:3] + dt * x[7:10] + (0.5 * dt * dt) * a)
+    _put(out, 7, x[7:10] + dt * a)
     moment = u[3:6] + x[16:19]
     w = x[10:13]
     w_mid = w + 0.5 * dt * _omega_dot(w, moment, J, Jinv)
-    out[10:13] = w + dt * _omega_dot(w_mid, moment, J, Jinv)
+    _put(out, 10, w + dt * _omega_dot(w_mid, moment, J, Jinv))
     q = _qmul(x[3:7], _qexp(dt * w_mid))
-    out[3:7] = q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    _put(out, 3, q / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
     return out
 
 
@@ -157,13 +174,13 @@ def transition(x, u, dt, mass, J, Jinv):
     A1 = _omega_jac(w_mid, J, Jinv)
     dmid_dw = np.eye(3) + 0.5 * dt * _omega_jac(w, J, Jinv)
     dmid_dM = 0.5 * dt * Jinv
-    Phi[9:12, 9:12] = np.eye(3) + dt * (A1 @ dmid_dw)
-    Phi[9:12, 15:18] = dt * Jinv + dt * (A1 @ dmid_dM)
+    _put_block(Phi, 9, 9, np.eye(3) + dt * (A1 @ dmid_dw))
+    _put_block(Phi, 9, 15, dt * Jinv + dt * (A1 @ dmid_dM))
     phi = dt * w_mid
     Jr = so3_right_jacobian(phi)
-    Phi[3:6, 3:6] = _rot(_qexp(phi)).T
-    Phi[3:6, 9:12] = dt * (Jr @ dmid_dw)
-    Phi[3:6, 15:18] = dt * (Jr @ dmid_dM)
+    _put_block(Phi, 3, 3, _rot(_qexp(phi)).T)
+    _put_block(Phi, 3, 9, dt * (Jr @ dmid_dw))
+    _put_block(Phi, 3, 15, dt * (Jr @ dmid_dM))
     return Phi
 
 
@@ -190,10 +207,15 @@ def _correct(x, P, z, R_std, n_rows):
     K = np.linalg.solve(S, PHt.T).T
     d = K @ r
     IKH = np.eye(ERROR_SIZE)
-    IKH[:, :n_rows] -= K
+    for i in range(ERROR_SIZE):  # IKH[:, :n_rows] -= K
+        for j in range(n_rows):
+            IKH[i, j] -= K[i, j]
     Pn = IKH @ P @ IKH.T + K @ R @ K.T
     G = np.eye(ERROR_SIZE)
-    G[3:6, 3:6] -= 0.5 * _hat(d[3:6])
+    H = 0.5 * _hat(d[3:6])
+    for i in range(3):  # G[3:6, 3:6] -= H
+        for j in range(3):
+            G[3 + i, 3 + j] -= H[i, j]
     Pn = G @ Pn @ G.T
     return box_plus(x, d), 0.5 * (Pn + Pn.T), r
 
