@@ -30,8 +30,9 @@ def warm(group: str) -> None:
     """Build the systems of ``group`` (each compiles or loads its kernels when built) and call
     the kernels that are compiled at first use instead (the NMPC model's, the EKF's propagation).
 
-    ``team``: the plant, the allocator, the cable controllers, the NMPC model; ``estimator``: the
-    robust variant's EKF (its kernels take the longest to compile, so they get a process of
+    ``team``: the plant, the allocator, the cable controllers, the NMPC model, and the EKF's
+    helpers that its Python reference (``compiled=False``, which the tests run) calls from Python;
+    ``estimator``: the robust variant's compiled EKF steps (the longest to compile: a process of
     their own)."""
     from drake_etnmpc.config.loading import load_scenario
 
@@ -49,6 +50,14 @@ def warm(group: str) -> None:
         K = 2
         model.rot_step(np.tile([1.0, 0, 0, 0, 0, 0, 0], (K, 1)), np.zeros((K, 3)))
         model.stage(np.zeros((K, 3)), np.tile([1.0, 0, 0, 0], (K, 1)), np.zeros((K, model.nu)))
+        from drake_etnmpc.nmpc.ekf import ESTIMATE_SIZE, ERROR_SIZE, PayloadEkf
+
+        ekf = PayloadEkf(sc.system.payload_mass, sc.system.payload_inertia, sc.system.gravity, np.ones(12),
+                         compiled=False)
+        x = np.zeros(ESTIMATE_SIZE)
+        x[3] = 1.0
+        x, P = ekf.predict(x, np.eye(ERROR_SIZE), np.zeros(6), 1e-3)
+        ekf.correct(x, P, x[:13], np.ones(12), False)
     elif group == "estimator":
         from drake_etnmpc.diagram import estimator_period
         from drake_etnmpc.nmpc.ekf import ESTIMATE_SIZE, PayloadEkf
