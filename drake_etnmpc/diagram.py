@@ -276,11 +276,17 @@ def estimator_period(scenario: Scenario) -> float:
 def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, wrench_port):
     """The robust variant's ``estimator`` (a :class:`~drake_etnmpc.nmpc.estimator.PayloadEstimator`)
     between the measurement and the NMPC, fed ``wrench_port``: the NMPC's ``expected_wrench`` (what
-    its model expects the payload to receive), or under ``[comm]`` the wrench the team received."""
+    its model expects the payload to receive), or under ``[comm]`` the wrench the team received,
+    whose horizontal force the estimator passes through the ``[estimator] input_lag_*`` model."""
+    from drake_etnmpc.nmpc.cable_lag import CableLag
     from drake_etnmpc.nmpc.estimator import PayloadEstimator
 
+    e = scenario.estimator
+    lag = None  # the received wrench is the command: the filter models the cable layer's lag itself
+    if scenario.comm.active and e.input_lag_wn > 0.0:
+        lag = CableLag(e.input_lag_wn, e.input_lag_zeta, scenario.system.payload_mass, e.input_lag_tau)
     est = builder.AddNamedSystem("estimator", PayloadEstimator(
-        scenario.system, scenario.estimator, scenario.noise, period=estimator_period(scenario)))
+        scenario.system, e, scenario.noise, period=estimator_period(scenario), input_lag=lag))
     builder.Connect(wrench_port, est.GetInputPort("wrench"))
     builder.Connect(measured_state, est.GetInputPort("measurement"))
     builder.Connect(est.GetOutputPort("payload_estimate"), nmpc.GetInputPort("payload_state"))

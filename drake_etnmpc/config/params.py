@@ -213,6 +213,9 @@ class NmpcParams:
                                    doc="least clearance the NMPC keeps from an obstacle: max(its margin, this)")
     robust: bool = param(False, doc="the robust variant: payload estimator, offset-free prediction, a trigger on "
                                     "the estimate, feedback between solves (docs/robust.md)")
+    disturbance_threshold: float = param(
+        0.05, ">=0", unit="N", doc="robust variant: a force estimate below this is not compensated, from twice it "
+                                   "fully (the cable layer's transients; 0: always fully)")
 
 
 #: The trigger condition sets (α, β, σ), loose to tight (paper §IV; tuning: docs/tuning.md).
@@ -493,6 +496,11 @@ class EstimatorParams:
                                       doc="initial standard deviation of the moment disturbance")
     initial_rate_std: tuple[float, float] = param((0.5, 0.5), ">0", unit="m/s, rad/s",
                                                   doc="pose measurement: initial std of the unmeasured v, Ω")
+    input_lag_wn: float = param(9.8, ">=0", unit="rad/s", doc="under [comm]: natural frequency of the cable-lag "
+                                "model the team's received horizontal force goes through (0: none)")
+    input_lag_zeta: float = param(0.785, ">0", doc="under [comm]: damping ratio of the input's cable-lag model")
+    input_lag_tau: float = param(0.067, ">=0", unit="s",
+                                 doc="under [comm]: first-order stage of the input's cable-lag model")
     measurement_std_floor: tuple[float, float, float, float] = param(
         (1e-5, 1e-5, 1e-4, 1e-4), ">0", unit="m, rad, m/s, rad/s",
         doc="least measurement standard deviation of p, θ, v, Ω (noise-free runs)")

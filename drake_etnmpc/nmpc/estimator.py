@@ -13,16 +13,19 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_etnmpc.config.params import EstimatorParams, NoiseParams, SystemParams
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE, WRENCH_SIZE
+from drake_etnmpc.nmpc.cable_lag import CableLag
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE, ESTIMATE_SIZE, PayloadEkf
 
 __all__ = ["PayloadEstimator"]
 
-# The discrete state: [estimate (19), P (18 x 18), held wrench (6), time of the estimate, initialised].
+# The discrete state: [estimate (19), P (18 x 18), held wrench (6), time of the estimate, initialised,
+# commanded wrench of the last update (6), the cable-lag state (CableLag.size, none without a lag)].
 _X = slice(0, ESTIMATE_SIZE)
 _P = slice(_X.stop, _X.stop + ERROR_SIZE * ERROR_SIZE)
 _U = slice(_P.stop, _P.stop + WRENCH_SIZE)
 _T, _INIT = _U.stop, _U.stop + 1
-_STATE_SIZE = _INIT + 1
+_C = slice(_INIT + 1, _INIT + 1 + WRENCH_SIZE)
+_Y0 = _C.stop
 _GIVEN = 0.5  # the _INIT flag of an initial estimate given to the constructor (no update yet)
 
 
@@ -67,16 +70,22 @@ class PayloadEstimator(LeafSystem):
         period: the update period (s), the measurement's.
         initial_estimate: (19,) ``[p, q, v, Ω, F_d, M_d]`` to start from instead of the first
             measurement (its covariance the initial one).
+        input_lag: a cable-lag model (:class:`~drake_etnmpc.nmpc.cable_lag.CableLag`) when the
+            ``wrench`` input is the command to the cable layer (under ``[comm]``): the filter's
+            horizontal force is that lag of the command held since the last update, from rest
+            (zero) at the first update. None: the input is the wrench the payload receives.
     """
 
     def __init__(self, system: SystemParams, estimator: EstimatorParams, noise: NoiseParams, *, period: float,
-                 initial_estimate=None):
+                 initial_estimate=None, input_lag: CableLag | None = None):
         super().__init__()
         if not period > 0.0:
             raise ValueError(f"period = {period}: must be > 0")
         self._period = float(period)
         self._pose_only = noise.measurement == "pose"
         e = estimator
+        self._lag = input_lag
+        self._Y = slice(_Y0, _Y0 + (self._lag.size if self._lag is not None else 0))
         self._ekf = PayloadEkf(system.payload_mass, system.payload_inertia, system.gravity, np.concatenate([
             np.full(3, e.acceleration_noise), np.full(3, e.angular_acceleration_noise),
             np.asarray(e.force_rate_noise, dtype=float), np.full(3, e.moment_rate_noise)]))
@@ -85,7 +94,7 @@ class PayloadEstimator(LeafSystem):
         if self._pose_only:
             p0[6:12] = np.repeat(np.asarray(e.initial_rate_std, dtype=float), 3)
         self._P0 = np.diag(p0**2)
-        x0 = np.zeros(_STATE_SIZE)
+        x0 = np.zeros(self._Y.stop)
         if initial_estimate is not None:
             xe = np.asarray(initial_estimate, dtype=float).ravel()
             if xe.shape != (ESTIMATE_SIZE,) or not np.all(np.isfinite(xe)):
@@ -162,7 +171,14 @@ class PayloadEstimator(LeafSystem):
         s = np.array(context.get_discrete_state(self._state_index).value())
         t = context.get_time()
         z = np.asarray(self._measurement_port.Eval(context), dtype=float)
-        u = np.asarray(self._wrench_port.Eval(context), dtype=float)
+        u = np.array(self._wrench_port.Eval(context), dtype=float)
+        c = u.copy()  # the command; u becomes the wrench the payload receives by the filter's model
+        if self._lag is not None:
+            if s[_INIT] == 1.0:  # the lag of the horizontal command held since the last update
+                s[self._Y] = self._lag.propagate(s[self._Y], s[_C][:2], t - s[_T])
+            else:  # the team starts at rest: no horizontal cable force yet
+                s[self._Y] = self._lag.steady(np.zeros(2))
+            u[:2] = s[self._Y][:2]
         if s[_INIT] == 0.0:
             x, P = self._from_measurement(z), self._P0
         else:
@@ -170,7 +186,7 @@ class PayloadEstimator(LeafSystem):
             if s[_INIT] != _GIVEN:  # a given initial estimate is of now: no prediction
                 x, P = self._ekf.predict(x, P, 0.5 * (s[_U] + u), t - s[_T])
             x, P, _ = self._ekf.correct(x, P, z, self._R_std, self._pose_only)
-        s[_X], s[_P], s[_U] = x, P.ravel(), u
+        s[_X], s[_P], s[_U], s[_C] = x, P.ravel(), u, c
         s[_T], s[_INIT] = t, 1.0
         discrete_state.get_mutable_vector(self._state_index).SetFromVector(s)
 

@@ -32,7 +32,7 @@ from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.nmpc.trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
 
-__all__ = ["EventTriggeredNmpc", "EtNmpcParams", "SolveRecord", "NmpcRunState", "MODES"]
+__all__ = ["EventTriggeredNmpc", "EtNmpcParams", "SolveRecord", "NmpcRunState", "MODES", "compensated_disturbance"]
 
 MODES = ("event", "periodic")
 STATE_SIZE = RIGID_BODY_STATE_SIZE  # the payload state [p, q, v, Ω] (DESIGN.md 3.1)
@@ -199,6 +199,17 @@ class _Decision:
     cause: str
     horizon: int
     admissible: bool
+
+
+def compensated_disturbance(disturbance, threshold: float) -> np.ndarray:
+    """The robust variant's disturbance ``[F_d, M_d]`` (6,) the NMPC compensates: the force
+    estimate scaled by ``clip(‖F̂_d‖ / threshold − 1, 0, 1)`` (none below ``threshold``, all from
+    twice it; continuous), the moment as estimated. Below the threshold the force estimate is what
+    the cable layer's own transients leave in it (docs/robust.md); ``threshold = 0``: all of it."""
+    d = np.array(disturbance, dtype=float)
+    if threshold > 0.0:
+        d[:3] *= min(max(float(np.linalg.norm(d[:3])) / threshold - 1.0, 0.0), 1.0)
+    return d
 
 
 def _steps(duration: float, h: float) -> int:
@@ -466,8 +477,8 @@ class EventTriggeredNmpc(LeafSystem):
         x = np.asarray(self._payload_state_port.Eval(context), dtype=float).copy()
         if not self._robust:
             return x, None, None
-        return (x, np.asarray(self._std_port.Eval(context), dtype=float).copy(),
-                np.asarray(self._disturbance_port.Eval(context), dtype=float).copy())
+        d = compensated_disturbance(self._disturbance_port.Eval(context), self._params.nmpc.disturbance_threshold)
+        return x, np.asarray(self._std_port.Eval(context), dtype=float).copy(), d
 
     def _check(self, s: NmpcRunState, t: float, k: int, x_meas: np.ndarray, std=None, disturbance=None) -> _Check:
         """The measurement against the plan's prediction ``ξ*(k|k_j)`` (eq. 16's two sides; robust:
