@@ -117,3 +117,23 @@ def test_noise_alone_rarely_exceeds_kappa_sigma_w():
         fired += err > bound
     assert fired / n <= 1 / 9
     assert fired / n < 0.01  # Gaussian errors
+
+
+def test_compensated_disturbance_gates_the_force_estimate_by_its_norm():
+    """[nmpc] disturbance_threshold: no force compensation below the threshold, all of it from
+    twice it, continuous in between, by the norm (not per axis); the moment is passed as is."""
+    from drake_etnmpc.nmpc.et_nmpc import compensated_disturbance
+
+    thr = 0.05
+    m = np.array([0.001, -0.002, 0.003])
+    direction = np.array([0.6, -0.8, 0.0])
+    for r, scale in ((0.5, 0.0), (1.0, 0.0), (1.5, 0.5), (2.0, 1.0), (10.0, 1.0)):
+        d = np.concatenate([r * thr * direction, m])
+        out = compensated_disturbance(d, thr)
+        np.testing.assert_allclose(out[:3], scale * d[:3], atol=1e-15)
+        np.testing.assert_array_equal(out[3:], m)
+    # by the norm: each axis below the threshold, the vector at 1.5x it
+    d = np.concatenate([np.full(3, 1.5 * thr / np.sqrt(3.0)), m])
+    np.testing.assert_allclose(compensated_disturbance(d, thr)[:3], 0.5 * d[:3])
+    d = np.concatenate([[0.01, -0.02, 0.03], m])
+    np.testing.assert_array_equal(compensated_disturbance(d, 0.0), d)  # 0: all of it

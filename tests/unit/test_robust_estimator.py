@@ -12,6 +12,7 @@ from pydrake.systems.analysis import Simulator
 from drake_etnmpc import load_scenario
 from drake_etnmpc.core.rotations import quat_error_vector
 from drake_etnmpc.nmpc.ekf import ERROR_SIZE, ESTIMATE_SIZE, PayloadEkf, box_minus, box_plus
+from drake_etnmpc.nmpc.cable_lag import CableLag
 from drake_etnmpc.nmpc.estimator import PayloadEstimator
 
 RATE = 256.0
@@ -94,14 +95,15 @@ def _pushed_hover(t):
     return x, np.array([0.0, 0.0, M * G, 0.0, 0.0, 0.0])
 
 
-def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed=0):
+def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed=0, input_lag=None):
     """Drive a PayloadEstimator at RATE with ``truth(t)`` (measurement, noisy if ``noise``
     (12,) std) and the truth's wrench; returns (t, true states, estimates, stds, disturbances)."""
     nz = dataclasses.replace(SC.noise, measurement="pose" if pose else "full")
     if noise is not None:
         nz = dataclasses.replace(nz, position_std=noise[0], attitude_std=noise[1],
                                  velocity_std=0.0 if pose else noise[2], angular_velocity_std=0.0 if pose else noise[3])
-    est = PayloadEstimator(SYS, SC.estimator, nz, period=1 / RATE, initial_estimate=initial_estimate)
+    est = PayloadEstimator(SYS, SC.estimator, nz, period=1 / RATE, initial_estimate=initial_estimate,
+                           input_lag=input_lag)
     sim = Simulator(est)
     ctx = sim.get_mutable_context()
     rng = np.random.default_rng(seed)
@@ -198,3 +200,35 @@ def test_first_update_initialises_from_the_measurement():
     np.testing.assert_array_equal(e[7:], 0.0)  # pose only: the rates start at rest
     with pytest.raises(ValueError, match="initial_estimate"):
         PayloadEstimator(SYS, SC.estimator, SC.noise, period=1 / RATE, initial_estimate=np.zeros(13))
+
+
+def _lagged_steps(lag, duration):
+    """A payload at rest whose horizontal force is ``lag``'s response (exact, zero-order hold at
+    RATE) to commanded steps at 0 s and 0.6 s; truth(t) -> (state, the command)."""
+    n = int(round(duration * RATE)) + 1
+    t = np.arange(n) / RATE
+    u = np.zeros((n, 2))
+    u[:] = [0.3, -0.2]  # from the first update on: the lag starts at rest, not at the command
+    u[t >= 0.6] = [-0.1, 0.25]
+    pv, _ = lag.roll(np.zeros((2, 2)), lag.steady(np.zeros(2)), u[:-1], 1.0 / RATE)
+
+    def truth(tk):
+        k = int(round(tk * RATE))
+        x = np.concatenate([[pv[k, 0, 0], pv[k, 1, 0], 0.0], [1.0, 0.0, 0.0, 0.0], [pv[k, 0, 1], pv[k, 1, 1], 0.0],
+                            np.zeros(3)])
+        return x, np.array([u[k, 0], u[k, 1], M * G, 0.0, 0.0, 0.0])
+    return truth
+
+
+def test_input_lag_models_the_cable_layer_between_command_and_force():
+    """Fed the command, with the cable-lag model the filter sees no disturbance where the force is
+    the lag's; without it the lag's shortfall shows up as one (the comm-loss case before)."""
+    e = SC.estimator
+    lag = CableLag(e.input_lag_wn, e.input_lag_zeta, M, e.input_lag_tau)
+    truth = _lagged_steps(lag, 1.5)
+    step = np.linalg.norm([0.3, -0.2])
+    d_lag = _run(truth, 1.5, input_lag=lag)[4]
+    d_raw = _run(truth, 1.5)[4]
+    # exact model: only the trapezoid over a 1/256 s step is left, far below 1 % of the step
+    assert np.abs(d_lag[:, 0:3]).max() < 0.01 * step
+    assert np.abs(d_raw[:, 0:2]).max() > 0.1 * step  # the test can tell the two apart
