@@ -480,7 +480,8 @@ class EstimatorParams:
     """``[estimator]``: the payload estimator of the robust variant (``nmpc/estimator.py``).
 
     An EKF on the payload rigid body with a random-walk force and moment disturbance, fed the
-    commanded cable wrench. The noise densities are of continuous white noise (√ of the power
+    wrench the NMPC expects the payload to receive (under ``[comm]``: the team's received command
+    through the ``input_lag_*`` cable-lag model). The noise densities are of continuous white noise (√ of the power
     spectral density); the measurement noise is the ``[noise]`` section's, at least
     ``measurement_std_floor``. Tuning: docs/robust.md.
     """

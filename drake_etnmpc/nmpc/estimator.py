@@ -47,7 +47,8 @@ class PayloadEstimator(LeafSystem):
         measurement (13): the measured ``[p, q, v, Ω]``; with ``[noise] measurement = "pose"``
             only ``p`` and ``q`` are used.
         wrench (6): the wrench ``[F world (N), M body (N m)]`` the payload is expected to receive
-            (the NMPC's ``expected_wrench``), sampled at each update. The prediction to an update
+            (the NMPC's ``expected_wrench``; with ``input_lag``, the command whose horizontal force
+            the lag model turns into that), sampled at each update. The prediction to an update
             takes the mean of the samples at its ends; the outputs between updates hold the last.
         payload_estimate (13): the estimate ``[p, q, v, Ω]`` at the context time.
         estimate_std (18): standard deviations of ``[δp, δθ, δv, δΩ, δF_d, δM_d]`` (m, rad, m/s,

@@ -58,3 +58,25 @@ def test_constant_push_is_corrected():
     assert err[t >= 6.0].mean() < 0.02
     d = tr["disturbance_estimate"][t >= 6.0, :3].mean(axis=0)
     assert 0.25 < d[0] < 0.55 and abs(d[1]) < 0.05  # the push along +x, as the NMPC's model sees it
+
+
+def _rmse_after_2s(scenario, controller, robust, **kw):
+    return simulate(scenario, controller, 15.0, solver="osqp", robust=robust, **kw).summary[
+        "payload_position_rmse_after_settle_m"]
+
+
+def test_robust_does_not_hurt_without_a_disturbance():
+    """Issue #15: on the nominal paper-circle (nothing to be robust against) ET medium --robust
+    tracks within 1.1x the paper's periodic NMPC after 2 s (the start transient's cable shortfall
+    must not stay in the compensated disturbance)."""
+    periodic = _rmse_after_2s("paper-circle", "periodic-nmpc", False)
+    robust = _rmse_after_2s("paper-circle", "etnmpc", True, trigger="medium")
+    assert robust <= 1.1 * periodic
+
+
+def test_robust_periodic_under_comm_loss_is_not_worse_than_the_paper():
+    """Issue #15: under comm-loss the robust periodic NMPC tracks within 1.1x the paper's (the
+    estimator's input is the team's received command; the cable layer's lag must be modelled)."""
+    periodic = _rmse_after_2s("comm-loss", "periodic-nmpc", False)
+    robust = _rmse_after_2s("comm-loss", "periodic-nmpc", True)
+    assert robust <= 1.1 * periodic
