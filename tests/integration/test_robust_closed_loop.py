@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from drake_etnmpc import load_scenario, simulate
+from tests.runs import PAPER_CIRCLE_15S
 
 
 def _noisy_hover():
@@ -60,23 +61,27 @@ def test_constant_push_is_corrected():
     assert 0.25 < d[0] < 0.55 and abs(d[1]) < 0.05  # the push along +x, as the NMPC's model sees it
 
 
-def _rmse_after_2s(scenario, controller, robust, **kw):
-    return simulate(scenario, controller, 15.0, solver="osqp", robust=robust, **kw).summary[
-        "payload_position_rmse_after_settle_m"]
+def _rmse_after_2s(runs, scenario, controller, robust, **kw):
+    """RMSE after 2 s of a 15 s OSQP run, through the session's runs (the paper's periodic run on
+    paper-circle is test_closed_loop_nmpc's)."""
+    if robust:
+        kw["robust"] = True
+    return runs(scenario, controller, 15.0, solver="osqp", **kw).summary["payload_position_rmse_after_settle_m"]
 
 
-def test_robust_does_not_hurt_without_a_disturbance():
+@PAPER_CIRCLE_15S
+def test_robust_does_not_hurt_without_a_disturbance(closed_loop_runs):
     """Issue #15: on the nominal paper-circle (nothing to be robust against) ET medium --robust
     tracks within 1.1x the paper's periodic NMPC after 2 s (the start transient's cable shortfall
     must not stay in the compensated disturbance)."""
-    periodic = _rmse_after_2s("paper-circle", "periodic-nmpc", False)
-    robust = _rmse_after_2s("paper-circle", "etnmpc", True, trigger="medium")
+    periodic = _rmse_after_2s(closed_loop_runs, "paper-circle", "periodic-nmpc", False)
+    robust = _rmse_after_2s(closed_loop_runs, "paper-circle", "etnmpc", True, trigger="medium")
     assert robust <= 1.1 * periodic
 
 
-def test_robust_periodic_under_comm_loss_is_not_worse_than_the_paper():
+def test_robust_periodic_under_comm_loss_is_not_worse_than_the_paper(closed_loop_runs):
     """Issue #15: under comm-loss the robust periodic NMPC tracks within 1.1x the paper's (the
     estimator's input is the team's received command; the cable layer's lag must be modelled)."""
-    periodic = _rmse_after_2s("comm-loss", "periodic-nmpc", False)
-    robust = _rmse_after_2s("comm-loss", "periodic-nmpc", True)
+    periodic = _rmse_after_2s(closed_loop_runs, "comm-loss", "periodic-nmpc", False)
+    robust = _rmse_after_2s(closed_loop_runs, "comm-loss", "periodic-nmpc", True)
     assert robust <= 1.1 * periodic
