@@ -40,7 +40,7 @@ def pytest_configure(config):
 
         from tests import kernel_cache
 
-        ready = Path(tempfile.mkdtemp(prefix="drake-etnmpc-kernels-")) / "ready"
+        ready = Path(tempfile.mkdtemp(prefix="drake-etnmpc-kernels-"))
         os.environ[kernel_cache.READY_ENV] = str(ready)  # the workers inherit it
         config.stash[_WARM_UP] = kernel_cache.start_warm_up(ready)
 
@@ -51,19 +51,29 @@ def pytest_unconfigure(config):
 
         from tests import kernel_cache
 
-        config.stash[_WARM_UP].join(timeout=60)
-        shutil.rmtree(Path(os.environ.pop(kernel_cache.READY_ENV)).parent, ignore_errors=True)
+        for thread in config.stash[_WARM_UP]:
+            thread.join(timeout=60)
+        shutil.rmtree(os.environ.pop(kernel_cache.READY_ENV), ignore_errors=True)
 
 
 _WARM_UP = pytest.StashKey[object]()
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _kernels_cached():
-    """In a worker: the controller's kernel cache warm-up has finished before the first test."""
+def _team_kernels_cached():
+    """In a worker: the controller's warm-up of the team's kernels has ended before the first test."""
     from tests.kernel_cache import wait_until_warm
 
-    wait_until_warm()
+    wait_until_warm("team")
+
+
+@pytest.fixture(autouse=True)
+def _estimator_kernels_cached(request):
+    """... and of the estimator's before a test named for the robust variant's estimator."""
+    from tests.kernel_cache import ESTIMATOR_WORDS, wait_until_warm
+
+    if any(word in request.node.nodeid for word in ESTIMATOR_WORDS):
+        wait_until_warm("estimator")
 
 
 def _cpu_seconds():
