@@ -184,6 +184,35 @@ def transition(x, u, dt, mass, J, Jinv):
     return Phi
 
 
+@compile_inline
+def _gain(S, PHt):
+    """``K = PHt S⁻¹`` for the SPD innovation covariance ``S`` (n, n) by Cholesky ``S = L Lᵀ``
+    (numba's ``np.linalg.solve`` took 10 s of the correction's 13 s compilation)."""
+    n = S.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = math.sqrt(s) if i == j else s / L[j, j]
+    m = PHt.shape[0]
+    K = np.empty((m, n))
+    y = np.empty(n)
+    for r in range(m):  # row r of K: L Lᵀ K[r]ᵀ = PHt[r]ᵀ
+        for i in range(n):
+            s = PHt[r, i]
+            for k in range(i):
+                s -= L[i, k] * y[k]
+            y[i] = s / L[i, i]
+        for i in range(n - 1, -1, -1):
+            s = y[i]
+            for k in range(i + 1, n):
+                s -= L[k, i] * K[r, k]
+            K[r, i] = s / L[i, i]
+    return K
+
+
 def _predict(x, P, u, dt, mass, gravity, J, Jinv, D):
     """``(x⁺, P⁺)`` after ``dt``: :func:`propagate` and ``P⁺ = Φ P Φᵀ + Q_d`` with the
     trapezoidal ``Q_d = ½ (Φ D Φᵀ + D) dt`` of the noise densities ``D`` (18, 18)."""
@@ -204,7 +233,7 @@ def _correct(x, P, z, R_std, n_rows):
     R = np.diag(R_std[:n_rows] ** 2)
     PHt = P[:, :n_rows].copy()
     S = PHt[:n_rows, :] + R
-    K = np.linalg.solve(S, PHt.T).T
+    K = _gain(S, PHt)
     d = K @ r
     IKH = np.eye(ERROR_SIZE)
     for i in range(ERROR_SIZE):  # IKH[:, :n_rows] -= K
