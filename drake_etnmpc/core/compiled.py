@@ -12,7 +12,9 @@ the allocator's outputs (:mod:`drake_etnmpc.control.allocation`), the cable cont
 law (:mod:`drake_etnmpc.control.cable_controller`) and the NMPC model's rotational step and
 stage rows (:mod:`drake_etnmpc.nmpc.kernels`, whose reference is the model's numpy form).
 
-Compiling them all takes about 15 s (a minute on a busy machine), once per cache: inside
+Compiling them takes about 10 s for the geometric controller's run, 17 s with the NMPC and
+35 s with the robust variant's estimator (unloaded; several times that on a busy machine),
+once per cache: inside
 :func:`compilation_notice` the first compilation of a process (numba's ``numba:compile`` event,
 which fires only when no cached machine code was found) says so in one line.
 """
@@ -25,7 +27,7 @@ import numba.core.event  # binds numba too: one import of numba in the package
 
 __all__ = ["compile_kernel", "compile_inline", "compilation_notice", "COMPILING_NOTICE"]
 
-COMPILING_NOTICE = "compiling the numerical kernels (first run only, ~15 s) ..."
+COMPILING_NOTICE = "compiling the numerical kernels (first run only, 10-35 s) ..."
 
 
 def compile_kernel(fn):
