@@ -78,9 +78,12 @@ def start_warm_up(ready: Path) -> list[threading.Thread]:
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
 
     def run(group):
+        # The team's kernels hold every worker; the estimator's only the robust tests: it yields
+        # the CPU to the team's compilation and the workers' collection (nice 10).
+        nice = (lambda: os.nice(10)) if group == "estimator" else None
         try:
             subprocess.run([sys.executable, "-m", "tests.kernel_cache", group], cwd=ROOT, env=env,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600, preexec_fn=nice)
         except subprocess.TimeoutExpired:
             pass
         finally:
