@@ -108,7 +108,8 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
     bvec = np.empty(n)
     nvec = np.empty((n, 3))
     aq = np.empty((n, 3))
-    taut = np.empty(n, dtype=np.bool_)
+    ix = np.empty(n, dtype=np.int64)  # the taut cables' indices, the first k entries
+    k = 0
     for i in range(n):
         rho = np.empty(3)
         for j in range(3):
@@ -118,7 +119,10 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
             d[j] = S[1 + i, j] - S[0, j] - rho[j]
         dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         err = dist - l[i]
-        taut[i] = (flags[i] and err >= -taut_band) or err > missed_stretch
+        tension[i] = 0.0
+        if (flags[i] and err >= -taut_band) or err > missed_stretch:
+            ix[k] = i
+            k += 1
         nv = d / dist
         # ω × ρ, α × ρ, ω × (ω × ρ)
         wr0 = om[1] * rho[2] - om[2] * rho[1]
@@ -160,13 +164,6 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
         G[i, i] += 1.0 / mq
     # The taut cables' block of G t = b by Cholesky G = L Lᵀ, then L y = b, Lᵀ t = y (on the
     # indices ``ix`` of the taut cables; slack cables: zero tension).
-    ix = np.empty(n, dtype=np.int64)
-    k = 0
-    for i in range(n):
-        tension[i] = 0.0
-        if taut[i]:
-            ix[k] = i
-            k += 1
     L = np.zeros((k, k))
     for a in range(k):
         for c in range(a + 1):
