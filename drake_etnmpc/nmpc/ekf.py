@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from drake_etnmpc.core.compiled import compile_inline, compile_kernel
+from drake_etnmpc.core.compiled import compile_kernel
 
 __all__ = ["ESTIMATE_SIZE", "ERROR_SIZE", "DISTURBANCE_SIZE", "PayloadEkf", "box_plus", "box_minus",
            "so3_right_jacobian", "propagate", "transition", "predict", "correct"]
@@ -33,7 +33,7 @@ ERROR_SIZE = 18
 DISTURBANCE_SIZE = 6
 
 
-@compile_inline
+@compile_kernel
 def _put(out, start, v):
     """``out[start:start + len(v)] = v``, element by element: numba compiles a slice assignment
     with its shape-mismatch message (string formatting), which made these kernels' compilation
@@ -42,7 +42,7 @@ def _put(out, start, v):
         out[start + i] = v[i]
 
 
-@compile_inline
+@compile_kernel
 def _put_block(A, r, c, B):
     """``A[r:r + rows, c:c + cols] = B``, element by element (see :func:`_put`)."""
     for i in range(B.shape[0]):
@@ -50,17 +50,17 @@ def _put_block(A, r, c, B):
             A[r + i, c + j] = B[i, j]
 
 
-@compile_inline
+@compile_kernel
 def _hat(a):
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
-@compile_inline
+@compile_kernel
 def _cross(a, b):
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-@compile_inline
+@compile_kernel
 def _qmul(p, q):
     return np.array([p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
                      p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
@@ -68,7 +68,7 @@ def _qmul(p, q):
                      p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0]])
 
 
-@compile_inline
+@compile_kernel
 def _qexp(v):
     """The unit quaternion of the rotation vector ``v``."""
     th = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
@@ -76,7 +76,7 @@ def _qexp(v):
     return np.array([math.cos(0.5 * th), k * v[0], k * v[1], k * v[2]])
 
 
-@compile_inline
+@compile_kernel
 def _qlog(q):
     """The rotation vector of a unit quaternion (sign-invariant, ``|θ| ≤ π``)."""
     s = -1.0 if q[0] < 0.0 else 1.0
@@ -85,7 +85,7 @@ def _qlog(q):
     return np.array([k * q[1], k * q[2], k * q[3]])
 
 
-@compile_inline
+@compile_kernel
 def _rot(q):
     """``R(q)`` of a unit quaternion ``[w, x, y, z]`` (body to world)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -94,7 +94,7 @@ def _rot(q):
                      [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]])
 
 
-@compile_inline
+@compile_kernel
 def so3_right_jacobian(phi):
     """Right Jacobian of SO(3): ``Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ)``."""
     th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
@@ -106,7 +106,7 @@ def so3_right_jacobian(phi):
     return np.eye(3) - (1.0 - math.cos(th)) / th2 * Phi + (th - math.sin(th)) / (th2 * th) * Phi2
 
 
-@compile_inline
+@compile_kernel
 def box_plus(x, d):
     """``x ⊞ δ``: the estimate (19,) moved by the error state (18,)."""
     out = np.empty(ESTIMATE_SIZE)
@@ -117,7 +117,7 @@ def box_plus(x, d):
     return out
 
 
-@compile_inline
+@compile_kernel
 def box_minus(y, x):
     """``y ⊟ x``: the error (``min(len) - 1`` entries) from ``x`` to ``y``, estimates (19,) or
     rigid-body states (13,)."""
@@ -130,18 +130,18 @@ def box_minus(y, x):
     return out
 
 
-@compile_inline
+@compile_kernel
 def _omega_dot(w, moment, J, Jinv):
     return Jinv @ (moment - _cross(w, J @ w))
 
 
-@compile_inline
+@compile_kernel
 def _omega_jac(w, J, Jinv):
     """``∂Ω̇/∂Ω = J⁻¹(hat(JΩ) − hat(Ω) J)``."""
     return Jinv @ (_hat(J @ w) - _hat(w) @ J)
 
 
-@compile_inline
+@compile_kernel
 def propagate(x, u, dt, mass, gravity, J, Jinv):
     """The estimate (19,) after ``dt`` seconds under the held wrench ``u`` (6,)."""
     out = x.copy()
@@ -160,7 +160,7 @@ def propagate(x, u, dt, mass, gravity, J, Jinv):
     return out
 
 
-@compile_inline
+@compile_kernel
 def transition(x, u, dt, mass, J, Jinv):
     """``Φ`` (18, 18): the Jacobian of :func:`propagate` in the error coordinates."""
     Phi = np.eye(ERROR_SIZE)
@@ -184,7 +184,7 @@ def transition(x, u, dt, mass, J, Jinv):
     return Phi
 
 
-@compile_inline
+@compile_kernel
 def _gain(S, PHt):
     """``K = PHt S⁻¹`` for the SPD innovation covariance ``S`` (n, n) by Cholesky ``S = L Lᵀ``
     (numba's ``np.linalg.solve`` took 10 s of the correction's 13 s compilation)."""
