@@ -212,6 +212,9 @@ def build_diagram(
     if robust:  # under [comm] the team's received wrench (the NMPC does not know what was lost)
         expected = wrench_port if scenario.comm.active else payload_ctrl.GetOutputPort("expected_wrench")
         estimator = _add_estimator(builder, scenario, measured_state, payload_ctrl, expected)
+        if scenario.comm.active:  # the team's acknowledgement of what it received
+            builder.Connect(wrench_port.get_system().GetOutputPort("received_plan"),
+                            payload_ctrl.GetInputPort("team_plan"))
 
     # The allocator (and the payload controller upstream of it) at allocation_rate_hz:
     # the quadrotor controllers read the held cable commands.

@@ -52,6 +52,7 @@ from drake_etnmpc.config.params import (
     WindParams,
 )
 from drake_etnmpc.config.scenario import Scenario
+from drake_etnmpc.nmpc.broadcast import sent_time
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 
 __all__ = [
@@ -394,16 +395,21 @@ class PlanChannel(LeafSystem):
         output_ports:
         - wrench
         - lambda
+        - received_plan
 
     Ports:
         plan (abstract): the NMPC's current plan (``EventTriggeredNmpc`` output ``plan``;
-            ``None`` before its first).
+            ``None`` before its first), or the plan sent again (``nmpc.broadcast.Resent``).
         wrench (6), lambda (3N−6): ``plan.input_at(t)`` of the newest plan the
             team has *received* by time ``t``; before the first one, the hover
             wrench ``[m_L g e3, 0]`` and λ = 0 (what the NMPC outputs before its
             first plan).
+        received_plan (abstract): that plan (``None`` before the first arrives): the team's
+            acknowledgement, which the robust NMPC reads (``EventTriggeredNmpc`` input
+            ``team_plan``; docs/robust.md).
 
-    A plan sent at ``t_s`` (the time of its solve, ``plan.t0``) is lost when
+    A plan sent at ``t_s`` (the time of its solve, ``plan.t0``; of a resent one, its
+    ``sent_at``: :func:`~drake_etnmpc.nmpc.broadcast.sent_time`) is lost when
     :func:`message_lost` says so, and otherwise received at ``t_s + delay``; the
     team keeps the last plan it received and applies it at the current time
     (``input_at`` clamps to the plan's last stage once it runs out).
@@ -439,12 +445,15 @@ class PlanChannel(LeafSystem):
         prereqs = {self.time_ticket(), self.all_state_ticket(), self.all_input_ports_ticket()}
         self.DeclareVectorOutputPort("wrench", WRENCH_SIZE, self.CalcWrench, prerequisites_of_calc=prereqs)
         self.DeclareVectorOutputPort("lambda", self._n_lambda, self.CalcLambda, prerequisites_of_calc=prereqs)
+        self.DeclareAbstractOutputPort("received_plan", lambda: AbstractValue.Make(None),
+                                       lambda context, value: value.set_value(self.received_plan(context)),
+                                       prerequisites_of_calc=prereqs)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
 
     # ---- helpers
 
     def _key(self, plan) -> int:
-        return int(round(float(plan.t0) / self._period))
+        return int(round(sent_time(plan) / self._period))
 
     def lost(self, t_sent: float) -> bool:
         """Whether the plan sent at ``t_sent`` (s) is lost (memoised :func:`message_lost`)."""
@@ -459,7 +468,7 @@ class PlanChannel(LeafSystem):
         return self._plan_in.Eval(context) if self._plan_in.HasValue(context) else None
 
     def _arrived(self, plan, t: float) -> bool:
-        return float(plan.t0) + self._delay <= t + _TIME_TOL
+        return sent_time(plan) + self._delay <= t + _TIME_TOL
 
     def received_plan(self, context):
         """The plan the team applies at the context's time (``None`` before the first arrives)."""
@@ -467,11 +476,11 @@ class PlanChannel(LeafSystem):
         t = context.get_time()
         best = s.held
         for p in s.pending:
-            if self._arrived(p, t) and (best is None or p.t0 > best.t0):
+            if self._arrived(p, t) and (best is None or sent_time(p) > sent_time(best)):
                 best = p
         p = self._input_plan(context)
-        if (p is not None and (s.last_key is None or self._key(p) > s.last_key) and not self.lost(float(p.t0))
-                and self._arrived(p, t) and (best is None or p.t0 > best.t0)):
+        if (p is not None and (s.last_key is None or self._key(p) > s.last_key) and not self.lost(sent_time(p))
+                and self._arrived(p, t) and (best is None or sent_time(p) > sent_time(best))):
             best = p
         return best
 
@@ -496,7 +505,7 @@ class PlanChannel(LeafSystem):
         if p is not None and (last_key is None or self._key(p) > last_key):
             last_key = self._key(p)
             seen += 1
-            if self.lost(float(p.t0)):
+            if self.lost(sent_time(p)):
                 lost += 1
             else:
                 pending.append(p)
@@ -504,7 +513,7 @@ class PlanChannel(LeafSystem):
         keep = []
         for q in pending:
             if self._arrived(q, t):
-                if held is None or q.t0 > held.t0:
+                if held is None or sent_time(q) > sent_time(held):
                     held = q
             else:
                 keep.append(q)

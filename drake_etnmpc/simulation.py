@@ -270,6 +270,7 @@ def simulate(
         extra.update(
             nmpc_failures=int(stats["nmpc_failures"]),
             messages_sent=int(stats["messages_sent"]),
+            messages_resent=int(stats.get("messages_resent", 0)),
             floats_sent=int(stats.get("floats_sent", 0)),
             trigger={"mode": "event" if controller == "etnmpc" else "periodic", "preset": scenario.trigger.preset,
                      "alpha": scenario.trigger.alpha, "beta": scenario.trigger.beta,
@@ -288,7 +289,7 @@ def simulate(
         extra["robust"] = robust_metrics(scenario, traj, stats) if scenario.nmpc.robust else None
         if diagram.HasSubsystemNamed("plan_channel"):
             channel = diagram.GetSubsystemByName("plan_channel")
-            sent = [s["t"] for s in solves if s["success"]]
+            sent = [s["t"] for s in solves if s["success"]] + list(stats.get("resent_times", ()))
             t_end = float(traj["t"][-1]) if traj["t"].size else 0.0
             extra.update(channel.message_fates(sent, t_end))
     summary = compute_summary(scenario, traj, controller=controller, solver=solver_name, wall_time_s=wall, extra=extra)

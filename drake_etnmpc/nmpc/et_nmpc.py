@@ -26,7 +26,7 @@ from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, Resent, frozen_plan, sent_time
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
@@ -55,6 +55,9 @@ class EtNmpcParams:
         gravity: m/s².
         attachments: (N, 3) attachment points (payload frame, m), for the feedback's
             tension check.
+        ack_delay: robust variant under ``[comm]``: the channel's delay (s); the NMPC reads the
+            team's acknowledged plan (input ``team_plan``) and resends a plan lost on the way.
+            None: no acknowledgement (the paper's scheme, and no ``[comm]``).
     """
 
     trigger: TriggerParams
@@ -63,6 +66,7 @@ class EtNmpcParams:
     payload_mass: float
     gravity: float
     attachments: np.ndarray
+    ack_delay: float | None = None
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
@@ -72,8 +76,10 @@ class EtNmpcParams:
         trigger = scenario.trigger
         if scenario.nmpc.robust and not scenario.comm.active and not trigger.ancillary:
             trigger = dataclasses.replace(trigger, ancillary=True)
+        ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
-                   payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments)
+                   payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
+                   ack_delay=ack_delay)
 
     @property
     def robust(self) -> bool:
@@ -174,6 +180,13 @@ class NmpcRunState(SharedWhenCopied):
     corrections: int = 0
     corrections_limited: int = 0
     correction_max_n: float = 0.0
+    #: The message last put on the ``plan`` port: the current plan, or the plan sent again
+    #: (:class:`~drake_etnmpc.nmpc.broadcast.Resent`); None before the first.
+    message: object = None
+    #: Acknowledged channel (``EtNmpcParams.ack_delay``): messages found lost, and the times of
+    #: the retransmissions (resent plans, no solve).
+    losses_seen: int = 0
+    resent_times: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -324,6 +337,9 @@ class EventTriggeredNmpc(LeafSystem):
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
+        self._ack_delay = params.ack_delay
+        if self._ack_delay is not None:  # the team's acknowledgement (faults.PlanChannel received_plan)
+            self._team_plan_port = self.DeclareAbstractInputPort("team_plan", AbstractValue.Make(None))
         self._robust = params.robust
         if self._robust:
             self._std_port = self.DeclareVectorInputPort("estimate_std", ERROR_SIZE)
@@ -436,7 +452,8 @@ class EventTriggeredNmpc(LeafSystem):
             output.SetFromVector(np.asarray(plan.state_at(t)))
 
     def CalcPlan(self, context, output):
-        output.set_value(self._run_state(context).plan)
+        s = self._run_state(context)
+        output.set_value(s.plan if s.message is None else s.message)
 
     # ------------------------------------------------------------------ update
 
@@ -444,14 +461,37 @@ class EventTriggeredNmpc(LeafSystem):
         """The check at ``t = k h``: propagate, measure, decide; then solve, or hold the plan."""
         t = context.get_time()
         k = int(round(t / self._period))
-        s = self._propagate_lag(self._run_state(context), t)
+        s, lost = self._acknowledged(self._run_state(context), context, t)
+        s = self._propagate_lag(s, t)
         check = self._check(s, t, k, *self._measure(context))
         decision = self._decide(s, check)
         if decision is None:
             s = dataclasses.replace(self._with_correction(s, check), checks=s.checks + 1)
         else:
             s = self._solve_and_record(s, check, decision, self._request(s, check, decision))
+        if lost and sent_time(s.message) < t - 1e-9:  # no new plan went out: send the plan again
+            s = self._resend(s, t)
         state.get_mutable_abstract_state(self._state_index).set_value(s)
+
+    def _acknowledged(self, s: NmpcRunState, context, t: float) -> tuple:
+        """``(s, lost)``: with an acknowledged channel, whether the last message is lost (the
+        team's plan, input ``team_plan``, is not the current plan once the message is due), and
+        ``s`` with that message out of the history (what the team applied is its own plan)."""
+        if self._ack_delay is None or s.message is None or sent_time(s.message) + self._ack_delay > t + 1e-9:
+            return s, False
+        team = self._team_plan_port.Eval(context)
+        if team is not None and abs(float(team.t0) - float(s.plan.t0)) < 1e-9:
+            return s, False
+        history = tuple(p for p in s.history if p is not s.message)
+        return dataclasses.replace(s, history=history, losses_seen=s.losses_seen + 1), True
+
+    def _resend(self, s: NmpcRunState, t: float) -> NmpcRunState:
+        """``s`` with the current plan sent again at ``t`` (a message, not a solve)."""
+        msg = Resent(s.plan, t)
+        return dataclasses.replace(
+            s, message=msg, history=(s.history + (msg,))[-self._history_len:], messages_sent=s.messages_sent + 1,
+            floats_sent=s.floats_sent + int(s.plan.horizon) * (WRENCH_SIZE + self._n_lambda),
+            resent_times=s.resent_times + (float(t),))
 
     def _propagate_lag(self, s: NmpcRunState, t: float) -> NmpcRunState:
         """``s`` with the lag state at ``t``, propagated from the input sent over ``[t - h, t)``
@@ -560,7 +600,8 @@ class EventTriggeredNmpc(LeafSystem):
         ref = self._reference.evaluate_many(plan.t0 + plan.dt * np.arange(H + 1)).state()
         errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
         errors.flags.writeable = False
-        return dict(plan=plan, plan_step=k, plan_errors=errors, history=(s.history + (plan,))[-self._history_len:],
+        return dict(plan=plan, message=plan, plan_step=k, plan_errors=errors,
+                    history=(s.history + (plan,))[-self._history_len:],
                     messages_sent=s.messages_sent + 1, floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
                     plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)
 
@@ -637,7 +678,10 @@ class EventTriggeredNmpc(LeafSystem):
             * ``nmpc_solves``: solve attempts (successful or not);
             * ``nmpc_failures``: attempts whose plan was rejected;
             * ``messages_sent``: successful solves (each broadcasts a plan to
-              the team);
+              the team) and retransmissions;
+            * ``messages_resent``, ``resent_times``: retransmissions of a lost plan (acknowledged
+              channel, ``EtNmpcParams.ack_delay``) and their times (s); ``losses_seen``: messages
+              found lost;
             * ``floats_sent``: total size of the broadcast plans,
               ``Σ horizon × (6 + n_lambda)``;
             * ``trigger_checks``: trigger evaluations (update events);
@@ -654,6 +698,9 @@ class EventTriggeredNmpc(LeafSystem):
             "nmpc_failures": s.failures,
             "messages_sent": s.messages_sent,
             "floats_sent": s.floats_sent,
+            "messages_resent": len(s.resent_times),
+            "resent_times": list(s.resent_times),
+            "losses_seen": s.losses_seen,
             "trigger_checks": s.checks,
             "ancillary_corrections": s.corrections,
             "ancillary_max_correction_n": s.correction_max_n,
