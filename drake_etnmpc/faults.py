@@ -52,7 +52,7 @@ from drake_etnmpc.config.params import (
     WindParams,
 )
 from drake_etnmpc.config.scenario import Scenario
-from drake_etnmpc.nmpc.broadcast import sent_time
+from drake_etnmpc.nmpc.broadcast import PlanMessage, sent_time
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 
 __all__ = [
@@ -399,9 +399,11 @@ class PlanChannel(LeafSystem):
 
     Ports:
         plan (abstract): the NMPC's current plan (``EventTriggeredNmpc`` output ``plan``;
-            ``None`` before its first), or the plan sent again (``nmpc.broadcast.Resent``).
+            ``None`` before its first), or a message without a solve (``nmpc.broadcast.PlanMessage``:
+            the plan again, with the ancillary correction to add for one period).
         wrench (6), lambda (3N−6): ``plan.input_at(t)`` of the newest plan the
-            team has *received* by time ``t``; before the first one, the hover
+            team has *received* by time ``t``, plus its correction for one period from its
+            arrival (a ``PlanMessage``); before the first one, the hover
             wrench ``[m_L g e3, 0]`` and λ = 0 (what the NMPC outputs before its
             first plan).
         received_plan (abstract): that plan (``None`` before the first arrives): the team's
@@ -488,7 +490,13 @@ class PlanChannel(LeafSystem):
         plan = self.received_plan(context)
         if plan is None:
             return self._hover
-        return np.asarray(plan.input_at(context.get_time()), dtype=float)
+        t = context.get_time()
+        u = np.array(plan.input_at(t), dtype=float)
+        if isinstance(plan, PlanMessage) and plan.correction is not None:
+            t_arrival = plan.sent_at + self._delay
+            if t < t_arrival + self._period - _TIME_TOL:
+                u[:WRENCH_SIZE] += plan.correction
+        return u
 
     def CalcWrench(self, context, output: BasicVector):
         output.SetFromVector(self._output(context)[:WRENCH_SIZE])

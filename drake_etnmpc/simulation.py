@@ -289,7 +289,7 @@ def simulate(
         extra["robust"] = robust_metrics(scenario, traj, stats) if scenario.nmpc.robust else None
         if diagram.HasSubsystemNamed("plan_channel"):
             channel = diagram.GetSubsystemByName("plan_channel")
-            sent = [s["t"] for s in solves if s["success"]] + list(stats.get("resent_times", ()))
+            sent = [s["t"] for s in solves if s["success"]] + list(stats.get("message_times", ()))
             t_end = float(traj["t"][-1]) if traj["t"].size else 0.0
             extra.update(channel.message_fates(sent, t_end))
     summary = compute_summary(scenario, traj, controller=controller, solver=solver_name, wall_time_s=wall, extra=extra)

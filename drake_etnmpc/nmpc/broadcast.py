@@ -14,7 +14,7 @@ import numpy as np
 
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 
-__all__ = ["LeadPlan", "Resent", "Broadcast", "frozen_plan", "sent_time", "WRENCH_SIZE"]
+__all__ = ["LeadPlan", "PlanMessage", "Broadcast", "frozen_plan", "sent_time", "WRENCH_SIZE"]
 
 #: Size of the wrench part ``[F world, M body]`` of an input ``[F, M, λ]``.
 WRENCH_SIZE = 6
@@ -61,33 +61,35 @@ class LeadPlan(SharedWhenCopied):
         return u
 
 
-class Resent(SharedWhenCopied):
-    """A broadcast plan sent again at ``sent_at`` (a retransmission: no new solve).
+class PlanMessage(SharedWhenCopied):
+    """A message to the team sent at ``sent_at`` without a new solve: the current plan again, and
+    the ancillary correction to add for one period (None: none).
 
-    Everything is the wrapped plan's (its ``t0``, stages and ``input_at``); only the send time
-    differs, which a communication channel draws the message's loss from and the team orders its
-    messages by (:func:`sent_time`).
+    Everything else is the wrapped plan's (its ``t0``, stages and ``input_at``). A communication
+    channel draws the message's loss from its send time, and the team orders its messages by it
+    (:func:`sent_time`). The plan part costs nothing when the team already holds that plan.
     """
 
-    __slots__ = ("_plan", "sent_at")
+    __slots__ = ("_plan", "sent_at", "correction")
 
-    def __init__(self, plan, sent_at: float):
-        self._plan = plan.plan if isinstance(plan, Resent) else plan
+    def __init__(self, plan, sent_at: float, correction: np.ndarray | None = None):
+        self._plan = plan.plan if isinstance(plan, PlanMessage) else plan
         self.sent_at = float(sent_at)
+        self.correction = correction
 
     def __getattr__(self, name):
         return getattr(self._plan, name)
 
     @property
     def plan(self):
-        """The plan sent again."""
+        """The plan the message carries."""
         return self._plan
 
 
 def sent_time(message) -> float:
-    """When ``message`` (a broadcast plan, or a :class:`Resent` one) was sent: its ``sent_at``,
+    """When ``message`` (a broadcast plan, or a :class:`PlanMessage`) was sent: its ``sent_at``,
     else its solve time ``t0``."""
-    return float(message.sent_at) if isinstance(message, Resent) else float(message.t0)
+    return float(message.sent_at) if isinstance(message, PlanMessage) else float(message.t0)
 
 
 class Broadcast:
@@ -118,7 +120,7 @@ class Broadcast:
     @staticmethod
     def plan_active(history, t: float):
         """The plan in use at time ``t``: the latest of ``history`` sent at or before ``t``
-        (:func:`sent_time`: a plan's ``t0``, a :class:`Resent` one's ``sent_at``)."""
+        (:func:`sent_time`: a plan's ``t0``, a :class:`PlanMessage`'s ``sent_at``)."""
         for plan in reversed(history):
             if sent_time(plan) <= t + 1e-9:
                 return plan

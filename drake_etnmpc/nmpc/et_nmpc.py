@@ -26,7 +26,7 @@ from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, Resent, frozen_plan, sent_time
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, PlanMessage, frozen_plan, sent_time
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
@@ -56,8 +56,9 @@ class EtNmpcParams:
         attachments: (N, 3) attachment points (payload frame, m), for the feedback's
             tension check.
         ack_delay: robust variant under ``[comm]``: the channel's delay (s); the NMPC reads the
-            team's acknowledged plan (input ``team_plan``) and resends a plan lost on the way.
-            None: no acknowledgement (the paper's scheme, and no ``[comm]``).
+            team's acknowledged message (input ``team_plan``), resends a plan lost on the way and
+            sends the ancillary correction as a message. None: no acknowledgement (the paper's
+            scheme, and no ``[comm]``).
     """
 
     trigger: TriggerParams
@@ -70,11 +71,11 @@ class EtNmpcParams:
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
-        """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on,
-        except under ``[comm]`` (the team does not receive the NMPC's outputs; docs/robust.md)."""
+        """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on
+        (under ``[comm]`` it travels in the messages, so only without a delay; docs/robust.md)."""
         sysp = scenario.system
         trigger = scenario.trigger
-        if scenario.nmpc.robust and not scenario.comm.active and not trigger.ancillary:
+        if scenario.nmpc.robust and scenario.comm.delay == 0.0 and not trigger.ancillary:
             trigger = dataclasses.replace(trigger, ancillary=True)
         ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
@@ -180,12 +181,13 @@ class NmpcRunState(SharedWhenCopied):
     corrections: int = 0
     corrections_limited: int = 0
     correction_max_n: float = 0.0
-    #: The message last put on the ``plan`` port: the current plan, or the plan sent again
-    #: (:class:`~drake_etnmpc.nmpc.broadcast.Resent`); None before the first.
+    #: The message last put on the ``plan`` port: the current plan, or a message without a solve
+    #: (:class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`); None before the first.
     message: object = None
-    #: Acknowledged channel (``EtNmpcParams.ack_delay``): messages found lost, and the times of
-    #: the retransmissions (resent plans, no solve).
+    #: Acknowledged channel (``EtNmpcParams.ack_delay``): messages found lost, the times of the
+    #: messages sent without a solve, and of those among them that carried the plan again.
     losses_seen: int = 0
+    message_times: tuple = ()
     resent_times: tuple = ()
 
 
@@ -461,7 +463,7 @@ class EventTriggeredNmpc(LeafSystem):
         """The check at ``t = k h``: propagate, measure, decide; then solve, or hold the plan."""
         t = context.get_time()
         k = int(round(t / self._period))
-        s, lost = self._acknowledged(self._run_state(context), context, t)
+        s, resend = self._acknowledged(self._run_state(context), context, t)
         s = self._propagate_lag(s, t)
         check = self._check(s, t, k, *self._measure(context))
         decision = self._decide(s, check)
@@ -469,29 +471,40 @@ class EventTriggeredNmpc(LeafSystem):
             s = dataclasses.replace(self._with_correction(s, check), checks=s.checks + 1)
         else:
             s = self._solve_and_record(s, check, decision, self._request(s, check, decision))
-        if lost and sent_time(s.message) < t - 1e-9:  # no new plan went out: send the plan again
-            s = self._resend(s, t)
+        if self._ack_delay is not None and s.plan is not None and sent_time(s.message) < t - 1e-9:
+            s = self._send(s, t, resend)  # no new plan went out at this check
         state.get_mutable_abstract_state(self._state_index).set_value(s)
 
     def _acknowledged(self, s: NmpcRunState, context, t: float) -> tuple:
-        """``(s, lost)``: with an acknowledged channel, whether the last message is lost (the
-        team's plan, input ``team_plan``, is not the current plan once the message is due), and
-        ``s`` with that message out of the history (what the team applied is its own plan)."""
+        """``(s, resend)`` with an acknowledged channel, once the last message is due: if the team's
+        newest message (input ``team_plan``) is not it, the message is lost and leaves the history
+        and the corrections in flight; ``resend``: the team's plan is not the current one."""
         if self._ack_delay is None or s.message is None or sent_time(s.message) + self._ack_delay > t + 1e-9:
             return s, False
         team = self._team_plan_port.Eval(context)
-        if team is not None and abs(float(team.t0) - float(s.plan.t0)) < 1e-9:
+        if team is not None and abs(sent_time(team) - sent_time(s.message)) < 1e-9:
             return s, False
-        history = tuple(p for p in s.history if p is not s.message)
-        return dataclasses.replace(s, history=history, losses_seen=s.losses_seen + 1), True
+        resend = team is None or abs(float(team.t0) - float(s.plan.t0)) >= 1e-9
+        t_lost = sent_time(s.message)
+        changes = dict(history=tuple(p for p in s.history if p is not s.message), losses_seen=s.losses_seen + 1)
+        if getattr(s.message, "correction", None) is not None:  # the payload does not receive it
+            changes.update(feedback=None, correction_log=tuple(e for e in s.correction_log if e[0] != t_lost),
+                           offset_log=tuple(e for e in s.offset_log if e[0] != t_lost))
+        return dataclasses.replace(s, **changes), resend
 
-    def _resend(self, s: NmpcRunState, t: float) -> NmpcRunState:
-        """``s`` with the current plan sent again at ``t`` (a message, not a solve)."""
-        msg = Resent(s.plan, t)
+    def _send(self, s: NmpcRunState, t: float, resend: bool) -> NmpcRunState:
+        """``s`` after the message of a check without a new plan: the ancillary correction set at
+        this check (the plan's id with it), and the plan again when ``resend``; nothing when
+        neither. Floats counted: the correction's, the plan's when it goes again."""
+        if s.feedback is None and not resend:
+            return s
+        msg = PlanMessage(s.plan, t, s.feedback)
+        floats = (int(s.plan.horizon) * (WRENCH_SIZE + self._n_lambda) if resend else 0) + (
+            WRENCH_SIZE if s.feedback is not None else 0)
         return dataclasses.replace(
             s, message=msg, history=(s.history + (msg,))[-self._history_len:], messages_sent=s.messages_sent + 1,
-            floats_sent=s.floats_sent + int(s.plan.horizon) * (WRENCH_SIZE + self._n_lambda),
-            resent_times=s.resent_times + (float(t),))
+            floats_sent=s.floats_sent + floats, message_times=s.message_times + (float(t),),
+            resent_times=s.resent_times + ((float(t),) if resend else ()))
 
     def _propagate_lag(self, s: NmpcRunState, t: float) -> NmpcRunState:
         """``s`` with the lag state at ``t``, propagated from the input sent over ``[t - h, t)``
@@ -679,9 +692,10 @@ class EventTriggeredNmpc(LeafSystem):
             * ``nmpc_failures``: attempts whose plan was rejected;
             * ``messages_sent``: successful solves (each broadcasts a plan to
               the team) and retransmissions;
-            * ``messages_resent``, ``resent_times``: retransmissions of a lost plan (acknowledged
-              channel, ``EtNmpcParams.ack_delay``) and their times (s); ``losses_seen``: messages
-              found lost;
+            * ``message_times``: the times (s) of the messages sent without a solve (acknowledged
+              channel, ``EtNmpcParams.ack_delay``: ancillary corrections, retransmissions);
+              ``messages_resent``: those that carried a lost plan again; ``losses_seen``:
+              messages found lost;
             * ``floats_sent``: total size of the broadcast plans,
               ``Σ horizon × (6 + n_lambda)``;
             * ``trigger_checks``: trigger evaluations (update events);
@@ -699,7 +713,7 @@ class EventTriggeredNmpc(LeafSystem):
             "messages_sent": s.messages_sent,
             "floats_sent": s.floats_sent,
             "messages_resent": len(s.resent_times),
-            "resent_times": list(s.resent_times),
+            "message_times": list(s.message_times),
             "losses_seen": s.losses_seen,
             "trigger_checks": s.checks,
             "ancillary_corrections": s.corrections,
