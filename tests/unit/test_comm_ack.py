@@ -1,0 +1,109 @@
+"""The robust NMPC over a lossy channel: the team's acknowledgement, retransmission, corrections as
+messages (docs/robust.md, "Under [comm]"), with a fake NMPC (no solver)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from drake_etnmpc.config.loading import load_scenario
+from drake_etnmpc.config.params import CommParams
+from drake_etnmpc.faults import PlanChannel, message_lost
+from drake_etnmpc.nmpc.broadcast import PlanMessage, sent_time
+from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
+from drake_etnmpc.nmpc.plan import Plan
+from tests.unit.test_et_nmpc import FakeNmpc, ref_state
+
+H = 0.1  # the hover scenario's check period
+COMM = CommParams(loss_probability=0.3)
+SEED = 0
+
+
+def _lost(k: int) -> bool:
+    return message_lost(COMM, SEED, k * H, H)
+
+
+def test_seed_loses_the_first_message_and_delivers_the_second():
+    """The draws the tests below rely on (seed 0, p = 0.3): k = 0 lost, k = 1 delivered, k = 2 lost."""
+    assert [_lost(k) for k in range(3)] == [True, False, True]
+
+
+def _plan(t0: float, value: float) -> Plan:
+    inputs = np.zeros((20, 12))
+    inputs[:, 0] = value
+    return Plan(t0=t0, dt=H, states=np.zeros((21, 13)), inputs=inputs, horizon=20, cost=0.0, success=True,
+                status="ok", iterations=1, solve_time_s=0.0, solver="fake")
+
+
+def test_a_message_is_drawn_at_its_send_time_and_adds_its_correction_for_one_period():
+    """A plan lost at t = 0 and sent again at 0.1 (a PlanMessage, with a correction) is received:
+    the loss draw is the send time's, the correction is added for one period, the acknowledgement
+    port gives the message."""
+    ch = PlanChannel(COMM, seed=SEED, period=H, n_lambda=6, payload_weight=2.0)
+    ctx = ch.CreateDefaultContext()
+    plan = _plan(0.0, 1.0)
+    correction = np.array([0.5, -0.25, 0.0, 0.0, 0.0, 0.0])
+    ch.GetInputPort("plan").FixValue(ctx, plan)
+    ctx.SetTime(0.05)
+    assert ch.GetOutputPort("received_plan").Eval(ctx) is None  # the plan of t = 0 is lost
+    assert ch.GetOutputPort("wrench").Eval(ctx)[2] == 2.0  # hover
+    msg = PlanMessage(plan, 0.1, correction)
+    assert sent_time(msg) == 0.1 and sent_time(plan) == 0.0 and msg.t0 == 0.0
+    ch.GetInputPort("plan").FixValue(ctx, msg)
+    ctx.SetTime(0.15)
+    assert ch.GetOutputPort("received_plan").Eval(ctx) is msg
+    assert np.allclose(ch.GetOutputPort("wrench").Eval(ctx), [1.5, -0.25, 0.0, 0.0, 0.0, 0.0])
+    ctx.SetTime(0.25)  # a period after its arrival: the plan alone
+    assert np.allclose(ch.GetOutputPort("wrench").Eval(ctx), [1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    ch.GetInputPort("plan").FixValue(ctx, PlanMessage(plan, 0.2, correction))
+    assert ch.GetOutputPort("received_plan").Eval(ctx) is None  # k = 2 is lost, the state held nothing
+
+
+def _robust_loop(robust: bool):
+    """hover with [comm] p = 0.3, seed 0: the NMPC (fake) -> channel, the channel's acknowledgement
+    back to the NMPC (robust), the payload state at the reference, zero estimate std and disturbance."""
+    s = load_scenario("hover")
+    s = s.replace(comm=COMM, seed=SEED, nmpc=dataclasses.replace(s.nmpc, robust=robust))
+    fake = FakeNmpc(s)
+    b = DiagramBuilder()
+    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, nmpc=fake))
+    ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
+                                                      n_lambda=nmpc.n_lambda, payload_weight=1.0))
+    b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
+    b.Connect(b.AddSystem(ConstantVectorSource(ref_state(s))).get_output_port(), nmpc.GetInputPort("payload_state"))
+    if robust:
+        b.Connect(ch.GetOutputPort("received_plan"), nmpc.GetInputPort("team_plan"))
+        for name, n in (("estimate_std", 18), ("disturbance_estimate", 6)):
+            b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(n))).get_output_port(), nmpc.GetInputPort(name))
+    d = b.Build()
+    sim = Simulator(d)
+    return sim, nmpc, ch, fake
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_a_lost_plan_is_sent_again_without_a_solve(robust):
+    """The first plan (t = 0) is lost. Robust: the acknowledgement shows it at the next check, the
+    plan goes again at 0.1 with no new solve and the team applies it from then (stage 1 at 0.15:
+    the fake tags M_y with the stage); the corrections between solves then go as messages, one a
+    check. The paper's scheme: the team hovers until a later solve gets through."""
+    sim, nmpc, ch, fake = _robust_loop(robust)
+    sim.AdvanceTo(0.15)
+    ctx = sim.get_context()
+    stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(ctx))
+    team = ch.GetOutputPort("wrench").Eval(ch.GetMyContextFromRoot(ctx))
+    assert stats["nmpc_solves"] == len(fake.calls) == 1
+    if robust:
+        assert stats["messages_resent"] == 1 and stats["losses_seen"] == 1 and stats["messages_sent"] == 2
+        assert stats["message_times"] == pytest.approx([0.1])
+        assert team[4] == 1.0  # the plan's stage 1
+        sim.AdvanceTo(0.35)  # k = 2 (a correction) lost, k = 3 delivered: no plan lost, none resent
+        stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
+        assert stats["nmpc_solves"] == 1 and stats["messages_resent"] == 1 and stats["losses_seen"] == 2
+        assert stats["message_times"] == pytest.approx([0.1, 0.2, 0.3])
+    else:
+        assert stats["messages_resent"] == 0 and stats["losses_seen"] == 0
+        assert team[4] == 0.0  # hover: nothing received
