@@ -491,7 +491,7 @@ class EstimatorParams:
     angular_acceleration_noise: float = param(3.0, ">0", unit="rad/s²/√Hz", doc="unmodelled angular acceleration")
     force_rate_noise: tuple[float, float, float] = param((0.1, 0.1, 0.1), ">0", unit="N/s/√Hz",
                                                          doc="random walk of the force disturbance, per world axis")
-    moment_rate_noise: float = param(0.002, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
+    moment_rate_noise: float = param(0.02, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
     initial_force_std: float = param(0.2, ">0", unit="N", doc="initial standard deviation of the force disturbance")
     initial_moment_std: float = param(0.005, ">0", unit="N m",
                                       doc="initial standard deviation of the moment disturbance")

@@ -51,7 +51,8 @@ def test_estimate_is_logged_and_inside_its_3_sigma(noisy_hover_runs):
 
 def test_constant_push_is_corrected():
     """0.47 N along +x from t = 0 (constant-push): the paper's scheme keeps an offset of tens of
-    centimetres; offset-free, the mean error over the last 2 s of 8 is below 2 cm."""
+    centimetres; offset-free, the mean error over the last 2 s of 8 is below 2 cm, and from 4 s on
+    ET medium solves at most at a third of the checks."""
     res = simulate("constant-push", "etnmpc", 8.0, solver="osqp", trigger="medium", robust=True)
     tr = res.trajectory
     t = tr["t"]
@@ -59,6 +60,11 @@ def test_constant_push_is_corrected():
     assert err[t >= 6.0].mean() < 0.02
     d = tr["disturbance_estimate"][t >= 6.0, :3].mean(axis=0)
     assert 0.25 < d[0] < 0.55 and abs(d[1]) < 0.05  # the push along +x, as the NMPC's model sees it
+    # Issue #15's solve target (50 of 150 checks) once the start transient is over: the pitch
+    # moment the cable layer's force shortfall leaves must be in the estimate, or every plan
+    # predicts a rotation that does not come and the threshold fires at every σ.
+    late = [r for r in res.solves if r["t"] >= 4.0 - 1e-9]
+    assert 3 * len(late) <= res.summary["trigger_checks"] * (8.0 - 4.0) / 8.0
 
 
 def _rmse_after_2s(runs, scenario, controller, robust, **kw):
