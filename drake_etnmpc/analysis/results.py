@@ -277,7 +277,7 @@ def fault_metrics(scenario: Scenario, traj: dict, err: np.ndarray, sat_mask: np.
 def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     """The summary's ``robust`` entry of a robust-variant run (docs/robust.md).
 
-    ``feedback``: the feedback between solves was on (off under ``[comm]``); ``measurement``;
+    ``feedback``: the feedback between solves was on (off under a ``[comm]`` delay); ``measurement``;
     ``kappa``; ``threshold_triggers`` and ``trigger_checks``; the estimate's errors against the
     logged truth, RMS over the run of ``|p̂ − p|``, ``|v̂ − v|``, the geodesic attitude and
     ``|Ω̂ − Ω|`` (``estimate_*_error_rms_*``); ``estimate_within_3sigma``: the share of (sample,
@@ -286,7 +286,7 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     active, ``disturbance_true`` (the constant wrench of that section).
     """
     est, std, dist = traj.get("payload_estimate"), traj.get("estimate_std"), traj.get("disturbance_estimate")
-    out = {"feedback": bool(scenario.trigger.ancillary or not scenario.comm.active),
+    out = {"feedback": bool(scenario.trigger.ancillary or scenario.comm.delay == 0.0),  # EtNmpcParams.from_scenario
            "measurement": scenario.noise.measurement, "kappa": scenario.trigger.kappa,
            "threshold_triggers": sum(1 for r in stats.get("solves", []) if r["cause"] == "threshold"),
            "trigger_checks": int(stats.get("trigger_checks", 0))}
