@@ -25,8 +25,9 @@ from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
+from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, PlanMessage, frozen_plan, sent_time
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
@@ -339,8 +340,9 @@ class EventTriggeredNmpc(LeafSystem):
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
-        self._ack_delay = params.ack_delay
-        if self._ack_delay is not None:  # the team's acknowledgement (faults.PlanChannel received_plan)
+        self._link = None
+        if params.ack_delay is not None:  # the team's acknowledgement (faults.PlanChannel received_plan)
+            self._link = AcknowledgedLink(params.ack_delay, self._n_lambda, self._history_len)
             self._team_plan_port = self.DeclareAbstractInputPort("team_plan", AbstractValue.Make(None))
         self._robust = params.robust
         if self._robust:
@@ -463,7 +465,9 @@ class EventTriggeredNmpc(LeafSystem):
         """The check at ``t = k h``: propagate, measure, decide; then solve, or hold the plan."""
         t = context.get_time()
         k = int(round(t / self._period))
-        s, resend = self._acknowledged(self._run_state(context), context, t)
+        s, resend = self._run_state(context), False
+        if self._link is not None:
+            s, resend = self._link.acknowledge(s, self._team_plan_port.Eval(context), t)
         s = self._propagate_lag(s, t)
         check = self._check(s, t, k, *self._measure(context))
         decision = self._decide(s, check)
@@ -471,40 +475,9 @@ class EventTriggeredNmpc(LeafSystem):
             s = dataclasses.replace(self._with_correction(s, check), checks=s.checks + 1)
         else:
             s = self._solve_and_record(s, check, decision, self._request(s, check, decision))
-        if self._ack_delay is not None and s.plan is not None and sent_time(s.message) < t - 1e-9:
-            s = self._send(s, t, resend)  # no new plan went out at this check
+        if self._link is not None and s.plan is not None and sent_time(s.message) < t - 1e-9:
+            s = self._link.send(s, t, resend)  # no new plan went out at this check
         state.get_mutable_abstract_state(self._state_index).set_value(s)
-
-    def _acknowledged(self, s: NmpcRunState, context, t: float) -> tuple:
-        """``(s, resend)`` with an acknowledged channel, once the last message is due: if the team's
-        newest message (input ``team_plan``) is not it, the message is lost and leaves the history
-        and the corrections in flight; ``resend``: the team's plan is not the current one."""
-        if self._ack_delay is None or s.message is None or sent_time(s.message) + self._ack_delay > t + 1e-9:
-            return s, False
-        team = self._team_plan_port.Eval(context)
-        if team is not None and abs(sent_time(team) - sent_time(s.message)) < 1e-9:
-            return s, False
-        resend = team is None or abs(float(team.t0) - float(s.plan.t0)) >= 1e-9
-        t_lost = sent_time(s.message)
-        changes = dict(history=tuple(p for p in s.history if p is not s.message), losses_seen=s.losses_seen + 1)
-        if getattr(s.message, "correction", None) is not None:  # the payload does not receive it
-            changes.update(feedback=None, correction_log=tuple(e for e in s.correction_log if e[0] != t_lost),
-                           offset_log=tuple(e for e in s.offset_log if e[0] != t_lost))
-        return dataclasses.replace(s, **changes), resend
-
-    def _send(self, s: NmpcRunState, t: float, resend: bool) -> NmpcRunState:
-        """``s`` after the message of a check without a new plan: the ancillary correction set at
-        this check (the plan's id with it), and the plan again when ``resend``; nothing when
-        neither. Floats counted: the correction's, the plan's when it goes again."""
-        if s.feedback is None and not resend:
-            return s
-        msg = PlanMessage(s.plan, t, s.feedback)
-        floats = (int(s.plan.horizon) * (WRENCH_SIZE + self._n_lambda) if resend else 0) + (
-            WRENCH_SIZE if s.feedback is not None else 0)
-        return dataclasses.replace(
-            s, message=msg, history=(s.history + (msg,))[-self._history_len:], messages_sent=s.messages_sent + 1,
-            floats_sent=s.floats_sent + floats, message_times=s.message_times + (float(t),),
-            resent_times=s.resent_times + ((float(t),) if resend else ()))
 
     def _propagate_lag(self, s: NmpcRunState, t: float) -> NmpcRunState:
         """``s`` with the lag state at ``t``, propagated from the input sent over ``[t - h, t)``

@@ -1,0 +1,68 @@
+"""The robust NMPC's side of an acknowledged, lossy channel to the team (docs/robust.md, "Under
+``[comm]``").
+
+At each check the NMPC reads the team's newest message (``faults.PlanChannel`` output
+``received_plan``). A message due by then (sent ``delay`` earlier) that is not the team's is lost:
+it leaves the NMPC's record of what was sent, and the plan goes again if it was the plan that
+was lost. A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
+the ancillary correction set at that check, with the plan again when the team does not hold it.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, PlanMessage, sent_time
+
+__all__ = ["AcknowledgedLink"]
+
+_TIME_TOL = 1e-9
+
+
+class AcknowledgedLink:
+    """The bookkeeping of an acknowledged channel on an ``EventTriggeredNmpc`` run state.
+
+    The run state ``s`` is any frozen dataclass with the fields ``plan``, ``message``,
+    ``history``, ``feedback``, ``correction_log``, ``offset_log``, ``messages_sent``,
+    ``floats_sent``, ``losses_seen``, ``message_times`` and ``resent_times``
+    (``et_nmpc.NmpcRunState``); the methods return a changed copy.
+
+    Args:
+        delay: the channel's delay (s): when a message is due.
+        n_lambda: 3N − 6 (the size of a plan's stage, for the floats sent).
+        history_len: the plans kept in the history.
+    """
+
+    def __init__(self, delay: float, n_lambda: int, history_len: int):
+        self.delay = float(delay)
+        self.stage_floats = WRENCH_SIZE + int(n_lambda)
+        self.history_len = int(history_len)
+
+    def acknowledge(self, s, team, t: float) -> tuple:
+        """``(s, resend)`` at the check at ``t`` given the team's newest message ``team`` (None:
+        none yet): a due message that is not the team's leaves the history and, with a correction,
+        the corrections in flight; ``resend``: the team's plan is not the current one."""
+        if s.message is None or sent_time(s.message) + self.delay > t + _TIME_TOL:
+            return s, False
+        if team is not None and abs(sent_time(team) - sent_time(s.message)) < _TIME_TOL:
+            return s, False
+        resend = team is None or abs(float(team.t0) - float(s.plan.t0)) >= _TIME_TOL
+        t_lost = sent_time(s.message)
+        changes = dict(history=tuple(p for p in s.history if p is not s.message), losses_seen=s.losses_seen + 1)
+        if getattr(s.message, "correction", None) is not None:  # the payload does not receive it
+            changes.update(feedback=None, correction_log=tuple(e for e in s.correction_log if e[0] != t_lost),
+                           offset_log=tuple(e for e in s.offset_log if e[0] != t_lost))
+        return dataclasses.replace(s, **changes), resend
+
+    def send(self, s, t: float, resend: bool):
+        """``s`` after the message of a check at ``t`` without a new plan: the correction set at
+        this check (``s.feedback``, with the plan's id), and the plan again when ``resend``;
+        nothing when neither. Floats counted: the correction's, the plan's when it goes again."""
+        if s.feedback is None and not resend:
+            return s
+        msg = PlanMessage(s.plan, t, s.feedback)
+        floats = (int(s.plan.horizon) * self.stage_floats if resend else 0) + (
+            WRENCH_SIZE if s.feedback is not None else 0)
+        return dataclasses.replace(
+            s, message=msg, history=(s.history + (msg,))[-self.history_len:], messages_sent=s.messages_sent + 1,
+            floats_sent=s.floats_sent + floats, message_times=s.message_times + (float(t),),
+            resent_times=s.resent_times + ((float(t),) if resend else ()))
