@@ -252,6 +252,8 @@ class TriggerParams:
         3, ">0", doc="QPs of an osqp solve whose look-ahead is not admissible (active clearance constraints)")
     kappa: float = param(3.0, ">=0", doc="robust variant: the threshold grows by kappa x the estimate's weighted "
                                          "standard deviation")
+    sigma_waiver: float = param(20.0, ">=0", doc="robust variant: a deviation beyond sigma_waiver x the threshold "
+                                                 "fires before sigma steps (0: never)")
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:

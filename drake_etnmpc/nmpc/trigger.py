@@ -27,7 +27,8 @@ Trigger rule (:func:`should_trigger`), first match wins:
 2. ``"forced"``: the plan is used up, ``m ≥ N_kj`` (paper: trigger at
    ``k_j + N_kj``); this one ignores ``σ``;
 3. ``"threshold"``: ``m ≥ σ`` and ``‖ξ(k) ⊖ ξ*(k|k_j)‖_W > α ‖ξ(k)‖_W + β``
-   (paper eq. 16 with eq. 28's minimum inter-execution time ``σ``);
+   (paper eq. 16 with eq. 28's minimum inter-execution time ``σ``; robust variant: also before
+   ``σ`` when the deviation exceeds ``sigma_waiver`` times the bound);
 4. otherwise no trigger (cause ``None``).
 
 Robust variant (``[nmpc] robust``, docs/robust.md): ``ξ(k)`` is the estimator's estimate and the
@@ -208,9 +209,10 @@ def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pre
     m = k - k_j
     if m >= N_kj:
         return True, "forced"
-    if m >= params.sigma:
+    waiver = params.sigma_waiver if std is not None else 0.0  # robust variant only
+    if m >= params.sigma or waiver > 0.0:
         error, bound = trigger_error(x_meas, x_pred, params, std)
-        if error > bound:
+        if error > bound and (m >= params.sigma or error > waiver * bound):
             return True, "threshold"
     return False, None
 

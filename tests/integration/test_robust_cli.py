@@ -15,6 +15,7 @@ run = run_main
 BAD_KEYS = [
     ('[nmpc]\nrobust = "yes"\n', ["[nmpc] robust", "yes"]),
     ("[trigger]\nkappa = -1.0\n", ["[trigger] kappa", "-1"]),
+    ("[trigger]\nsigma_waiver = -1.0\n", ["[trigger] sigma_waiver", "-1"]),
     ('[noise]\nmeasurement = "lidar"\n', ["[noise] measurement", "lidar", "full, pose"]),
     ("[noise]\nvelocity_cutoff_hz = 0.0\n", ["[noise] velocity_cutoff_hz"]),
     ('[noise]\nmeasurement = "pose"\nvelocity_std = 0.01\n', ["[noise] velocity_std", "pose"]),

@@ -10,7 +10,7 @@ import pytest
 from drake_etnmpc import load_scenario
 from drake_etnmpc.nmpc.model import PayloadModel
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
-from drake_etnmpc.nmpc.trigger import trigger_error, weighted_tangent_norm
+from drake_etnmpc.nmpc.trigger import should_trigger, trigger_error, weighted_tangent_norm
 
 SC = load_scenario("paper-circle")
 PUSH = np.array([0.47, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -95,6 +95,28 @@ def test_trigger_bound_grows_by_kappa_sigma_w():
     std2 = std.copy()
     std2[12:] = 1.0
     assert trigger_error(x, x_pred, p, std2)[1] == b1
+
+
+def test_a_deviation_far_beyond_the_bound_fires_before_sigma_in_the_robust_variant_only():
+    """σ gives way to a deviation beyond sigma_waiver × the bound with the estimate's std (the robust
+    trigger); the paper's rule (no std) waits σ steps whatever the deviation."""
+    p = dataclasses.replace(SC.trigger, sigma=4, sigma_waiver=20.0)
+    x = np.concatenate([[0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0], np.zeros(6)])
+    std = np.zeros(18)
+    bound = trigger_error(x, x, p, std)[1]
+
+    def pred(ratio):  # a plan off along x by ratio × the bound (‖·‖_W with w_p)
+        xp = x.copy()
+        xp[0] += ratio * bound / np.sqrt(p.weights[0])
+        return xp
+
+    for m in (1, 3):
+        assert should_trigger(m, 0, 20, x, pred(25.0), p, std) == (True, "threshold")
+        assert should_trigger(m, 0, 20, x, pred(15.0), p, std) == (False, None)
+        assert should_trigger(m, 0, 20, x, pred(25.0), p) == (False, None)
+    assert should_trigger(4, 0, 20, x, pred(1.5), p, std) == (True, "threshold")
+    off = dataclasses.replace(p, sigma_waiver=0.0)
+    assert should_trigger(1, 0, 20, x, pred(1e6), off, std) == (False, None)
 
 
 def test_noise_alone_rarely_exceeds_kappa_sigma_w():
