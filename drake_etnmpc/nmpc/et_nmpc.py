@@ -182,11 +182,9 @@ class NmpcRunState(SharedWhenCopied):
     corrections: int = 0
     corrections_limited: int = 0
     correction_max_n: float = 0.0
-    #: The message last put on the ``plan`` port: the current plan, or a message without a solve
-    #: (:class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`); None before the first.
+    #: The message last on the ``plan`` port: the plan, or a ``broadcast.PlanMessage`` (no solve).
     message: object = None
-    #: Acknowledged channel (``EtNmpcParams.ack_delay``): messages found lost, the times of the
-    #: messages sent without a solve, and of those among them that carried the plan again.
+    #: Acknowledged channel: messages found lost; times of the messages without a solve, of resends.
     losses_seen: int = 0
     message_times: tuple = ()
     resent_times: tuple = ()
@@ -470,7 +468,7 @@ class EventTriggeredNmpc(LeafSystem):
             s, resend = self._link.acknowledge(s, self._team_plan_port.Eval(context), t)
         s = self._propagate_lag(s, t)
         check = self._check(s, t, k, *self._measure(context))
-        decision = self._decide(s, check)
+        decision = self._decide(s, check, plan_lost=resend)
         if decision is None:
             s = dataclasses.replace(self._with_correction(s, check), checks=s.checks + 1)
         else:
@@ -517,8 +515,9 @@ class EventTriggeredNmpc(LeafSystem):
         return _Check(t=t, k=k, x_meas=x_meas, m=k - s.plan_step, x_pred=x_pred, error=error, bound=bound, std=std,
                       disturbance=disturbance)
 
-    def _decide(self, s: NmpcRunState, c: _Check) -> _Decision | None:
-        """Whether to solve (None: hold the plan), and the cause and horizon of the solve."""
+    def _decide(self, s: NmpcRunState, c: _Check, plan_lost: bool = False) -> _Decision | None:
+        """Whether to solve (None: hold the plan), and the cause and horizon of the solve; σ does
+        not hold back a plan the team never received (``plan_lost``: it has not been in use)."""
         has_plan = s.plan is not None
         if self._mode == "periodic":  # DESIGN's baseline: fixed horizon, the NMPC's own QPs
             return _Decision("periodic" if has_plan else "first", self._max_horizon, True)
@@ -526,6 +525,8 @@ class EventTriggeredNmpc(LeafSystem):
         # delayed channels reach the end of the horizon L earlier.
         N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)) if has_plan else 0
         fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std)
+        if not fire and plan_lost and c.error > c.bound:
+            fire, cause = True, "threshold"
         if not fire:
             return None
         admissible = bool(self._nmpc.reference_admissible(c.t, self._max_horizon))

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_etnmpc.config.loading import load_scenario
@@ -63,9 +63,24 @@ def test_a_message_is_drawn_at_its_send_time_and_adds_its_correction_for_one_per
     assert ch.GetOutputPort("received_plan").Eval(ctx) is None  # k = 2 is lost, the state held nothing
 
 
-def _robust_loop(robust: bool):
+class _Drifting(LeafSystem):
+    """The payload state ``x0`` moving along x at ``speed`` (m/s)."""
+
+    def __init__(self, x0, speed):
+        super().__init__()
+        self._x0, self._speed = np.asarray(x0, dtype=float), float(speed)
+        self.DeclareVectorOutputPort("x", 13, self._calc)
+
+    def _calc(self, context, out: BasicVector):
+        x = self._x0.copy()
+        x[0] += self._speed * context.get_time()
+        out.SetFromVector(x)
+
+
+def _robust_loop(robust: bool, speed: float = 0.0):
     """hover with [comm] p = 0.3, seed 0: the NMPC (fake) -> channel, the channel's acknowledgement
-    back to the NMPC (robust), the payload state at the reference, zero estimate std and disturbance."""
+    back to the NMPC (robust), the payload state at the reference (moving along x at ``speed``),
+    zero estimate std and disturbance."""
     s = load_scenario("hover")
     s = s.replace(comm=COMM, seed=SEED, nmpc=dataclasses.replace(s.nmpc, robust=robust))
     fake = FakeNmpc(s)
@@ -74,7 +89,7 @@ def _robust_loop(robust: bool):
     ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
                                                       n_lambda=nmpc.n_lambda, payload_weight=1.0))
     b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
-    b.Connect(b.AddSystem(ConstantVectorSource(ref_state(s))).get_output_port(), nmpc.GetInputPort("payload_state"))
+    b.Connect(b.AddSystem(_Drifting(ref_state(s), speed)).get_output_port(), nmpc.GetInputPort("payload_state"))
     if robust:
         b.Connect(ch.GetOutputPort("received_plan"), nmpc.GetInputPort("team_plan"))
         for name, n in (("estimate_std", 18), ("disturbance_estimate", 6)):
@@ -107,3 +122,16 @@ def test_a_lost_plan_is_sent_again_without_a_solve(robust):
     else:
         assert stats["messages_resent"] == 0 and stats["losses_seen"] == 0
         assert team[4] == 0.0  # hover: nothing received
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_sigma_does_not_hold_back_a_plan_the_team_never_received(robust):
+    """The payload drifts off the fake's plan (0.5 m/s), the first plan is lost. Robust: at 0.1 s
+    the deviation is over the bound and the team holds no plan, so the NMPC solves there although
+    σ = 2 steps have not passed. The paper's scheme: the next solve is at σ (0.2 s)."""
+    sim, nmpc, ch, fake = _robust_loop(robust, speed=0.5)
+    assert load_scenario("hover").trigger.sigma == 2  # the medium preset
+    sim.AdvanceTo(0.15)
+    stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
+    steps = [(round(r["t"] / H), r["cause"]) for r in stats["solves"]]
+    assert steps == ([(0, "first"), (1, "threshold")] if robust else [(0, "first")])
