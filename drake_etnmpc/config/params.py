@@ -252,6 +252,8 @@ class TriggerParams:
         3, ">0", doc="QPs of an osqp solve whose look-ahead is not admissible (active clearance constraints)")
     kappa: float = param(3.0, ">=0", doc="robust variant: the threshold grows by kappa x the estimate's weighted "
                                          "standard deviation")
+    sigma_waiver: float = param(20.0, ">=0", doc="robust variant: a deviation beyond sigma_waiver x the threshold "
+                                                 "fires before sigma steps (0: never)")
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:
@@ -491,7 +493,7 @@ class EstimatorParams:
     angular_acceleration_noise: float = param(3.0, ">0", unit="rad/s²/√Hz", doc="unmodelled angular acceleration")
     force_rate_noise: tuple[float, float, float] = param((0.1, 0.1, 0.1), ">0", unit="N/s/√Hz",
                                                          doc="random walk of the force disturbance, per world axis")
-    moment_rate_noise: float = param(0.002, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
+    moment_rate_noise: float = param(0.02, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
     initial_force_std: float = param(0.2, ">0", unit="N", doc="initial standard deviation of the force disturbance")
     initial_moment_std: float = param(0.005, ">0", unit="N m",
                                       doc="initial standard deviation of the moment disturbance")

@@ -25,8 +25,9 @@ from drake_etnmpc.control.reference import make_reference
 from drake_etnmpc.core.rotations import quat_to_rot
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
+from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
@@ -55,6 +56,10 @@ class EtNmpcParams:
         gravity: m/s².
         attachments: (N, 3) attachment points (payload frame, m), for the feedback's
             tension check.
+        ack_delay: robust variant under ``[comm]``: the channel's delay (s); the NMPC reads the
+            team's acknowledged message (input ``team_plan``), resends a plan lost on the way and
+            sends the ancillary correction as a message. None: no acknowledgement (the paper's
+            scheme, and no ``[comm]``).
     """
 
     trigger: TriggerParams
@@ -63,17 +68,20 @@ class EtNmpcParams:
     payload_mass: float
     gravity: float
     attachments: np.ndarray
+    ack_delay: float | None = None
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
-        """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on,
-        except under ``[comm]`` (the team does not receive the NMPC's outputs; docs/robust.md)."""
+        """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on
+        (under ``[comm]`` it travels in the messages, so only without a delay; docs/robust.md)."""
         sysp = scenario.system
         trigger = scenario.trigger
-        if scenario.nmpc.robust and not scenario.comm.active and not trigger.ancillary:
+        if scenario.nmpc.robust and scenario.comm.delay == 0.0 and not trigger.ancillary:
             trigger = dataclasses.replace(trigger, ancillary=True)
+        ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
-                   payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments)
+                   payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
+                   ack_delay=ack_delay)
 
     @property
     def robust(self) -> bool:
@@ -174,6 +182,12 @@ class NmpcRunState(SharedWhenCopied):
     corrections: int = 0
     corrections_limited: int = 0
     correction_max_n: float = 0.0
+    #: The message last on the ``plan`` port: the plan, or a ``broadcast.PlanMessage`` (no solve).
+    message: object = None
+    #: Acknowledged channel: messages found lost; times of the messages without a solve, of resends.
+    losses_seen: int = 0
+    message_times: tuple = ()
+    resent_times: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -324,6 +338,10 @@ class EventTriggeredNmpc(LeafSystem):
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
+        self._link = None
+        if params.ack_delay is not None:  # the team's acknowledgement (faults.PlanChannel received_plan)
+            self._link = AcknowledgedLink(params.ack_delay, self._n_lambda, self._history_len)
+            self._team_plan_port = self.DeclareAbstractInputPort("team_plan", AbstractValue.Make(None))
         self._robust = params.robust
         if self._robust:
             self._std_port = self.DeclareVectorInputPort("estimate_std", ERROR_SIZE)
@@ -436,7 +454,8 @@ class EventTriggeredNmpc(LeafSystem):
             output.SetFromVector(np.asarray(plan.state_at(t)))
 
     def CalcPlan(self, context, output):
-        output.set_value(self._run_state(context).plan)
+        s = self._run_state(context)
+        output.set_value(s.plan if s.message is None else s.message)
 
     # ------------------------------------------------------------------ update
 
@@ -444,13 +463,18 @@ class EventTriggeredNmpc(LeafSystem):
         """The check at ``t = k h``: propagate, measure, decide; then solve, or hold the plan."""
         t = context.get_time()
         k = int(round(t / self._period))
-        s = self._propagate_lag(self._run_state(context), t)
+        s, resend = self._run_state(context), False
+        if self._link is not None:
+            s, resend = self._link.acknowledge(s, self._team_plan_port.Eval(context), t)
+        s = self._propagate_lag(s, t)
         check = self._check(s, t, k, *self._measure(context))
-        decision = self._decide(s, check)
+        decision = self._decide(s, check, plan_lost=resend)
         if decision is None:
             s = dataclasses.replace(self._with_correction(s, check), checks=s.checks + 1)
         else:
             s = self._solve_and_record(s, check, decision, self._request(s, check, decision))
+        if self._link is not None and s.plan is not None and sent_time(s.message) < t - 1e-9:
+            s = self._link.send(s, t, resend)  # no new plan went out at this check
         state.get_mutable_abstract_state(self._state_index).set_value(s)
 
     def _propagate_lag(self, s: NmpcRunState, t: float) -> NmpcRunState:
@@ -491,8 +515,9 @@ class EventTriggeredNmpc(LeafSystem):
         return _Check(t=t, k=k, x_meas=x_meas, m=k - s.plan_step, x_pred=x_pred, error=error, bound=bound, std=std,
                       disturbance=disturbance)
 
-    def _decide(self, s: NmpcRunState, c: _Check) -> _Decision | None:
-        """Whether to solve (None: hold the plan), and the cause and horizon of the solve."""
+    def _decide(self, s: NmpcRunState, c: _Check, plan_lost: bool = False) -> _Decision | None:
+        """Whether to solve (None: hold the plan), and the cause and horizon of the solve; σ does
+        not hold back a plan the team never received (``plan_lost``: it has not been in use)."""
         has_plan = s.plan is not None
         if self._mode == "periodic":  # DESIGN's baseline: fixed horizon, the NMPC's own QPs
             return _Decision("periodic" if has_plan else "first", self._max_horizon, True)
@@ -500,6 +525,8 @@ class EventTriggeredNmpc(LeafSystem):
         # delayed channels reach the end of the horizon L earlier.
         N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)) if has_plan else 0
         fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std)
+        if not fire and plan_lost and c.error > c.bound:
+            fire, cause = True, "threshold"
         if not fire:
             return None
         admissible = bool(self._nmpc.reference_admissible(c.t, self._max_horizon))
@@ -560,7 +587,8 @@ class EventTriggeredNmpc(LeafSystem):
         ref = self._reference.evaluate_many(plan.t0 + plan.dt * np.arange(H + 1)).state()
         errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
         errors.flags.writeable = False
-        return dict(plan=plan, plan_step=k, plan_errors=errors, history=(s.history + (plan,))[-self._history_len:],
+        return dict(plan=plan, message=plan, plan_step=k, plan_errors=errors,
+                    history=(s.history + (plan,))[-self._history_len:],
                     messages_sent=s.messages_sent + 1, floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
                     plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)
 
@@ -637,7 +665,11 @@ class EventTriggeredNmpc(LeafSystem):
             * ``nmpc_solves``: solve attempts (successful or not);
             * ``nmpc_failures``: attempts whose plan was rejected;
             * ``messages_sent``: successful solves (each broadcasts a plan to
-              the team);
+              the team) and retransmissions;
+            * ``message_times``: the times (s) of the messages sent without a solve (acknowledged
+              channel, ``EtNmpcParams.ack_delay``: ancillary corrections, retransmissions);
+              ``messages_resent``: those that carried a lost plan again; ``losses_seen``:
+              messages found lost;
             * ``floats_sent``: total size of the broadcast plans,
               ``Σ horizon × (6 + n_lambda)``;
             * ``trigger_checks``: trigger evaluations (update events);
@@ -654,6 +686,9 @@ class EventTriggeredNmpc(LeafSystem):
             "nmpc_failures": s.failures,
             "messages_sent": s.messages_sent,
             "floats_sent": s.floats_sent,
+            "messages_resent": len(s.resent_times),
+            "message_times": list(s.message_times),
+            "losses_seen": s.losses_seen,
             "trigger_checks": s.checks,
             "ancillary_corrections": s.corrections,
             "ancillary_max_correction_n": s.correction_max_n,
