@@ -252,6 +252,8 @@ class TriggerParams:
         3, ">0", doc="QPs of an osqp solve whose look-ahead is not admissible (active clearance constraints)")
     kappa: float = param(3.0, ">=0", doc="robust variant: the threshold grows by kappa x the estimate's weighted "
                                          "standard deviation")
+    feedback_shrink: bool = param(True, doc="robust variant: the feedback between solves acts on each position and "
+                                  "velocity deviation shrunk by e²/(e² + σ²), σ the estimate's std")
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:
@@ -486,13 +488,13 @@ class EstimatorParams:
     ``measurement_std_floor``. Tuning: docs/robust.md.
     """
 
-    acceleration_noise: float = param(0.5, ">0", unit="m/s²/√Hz",
+    acceleration_noise: float = param(0.1, ">0", unit="m/s²/√Hz",
                                       doc="unmodelled acceleration (what the cable layer does not deliver exactly)")
-    angular_acceleration_noise: float = param(3.0, ">0", unit="rad/s²/√Hz", doc="unmodelled angular acceleration")
-    force_rate_noise: tuple[float, float, float] = param((0.1, 0.1, 0.1), ">0", unit="N/s/√Hz",
+    angular_acceleration_noise: float = param(0.3, ">0", unit="rad/s²/√Hz", doc="unmodelled angular acceleration")
+    force_rate_noise: tuple[float, float, float] = param((0.02, 0.02, 0.02), ">0", unit="N/s/√Hz",
                                                          doc="random walk of the force disturbance, per world axis")
     moment_rate_noise: float = param(0.002, ">0", unit="N m/s/√Hz", doc="random walk of the moment disturbance")
-    initial_force_std: float = param(0.2, ">0", unit="N", doc="initial standard deviation of the force disturbance")
+    initial_force_std: float = param(0.04, ">0", unit="N", doc="initial standard deviation of the force disturbance")
     initial_moment_std: float = param(0.005, ">0", unit="N m",
                                       doc="initial standard deviation of the moment disturbance")
     initial_rate_std: tuple[float, float] = param((0.5, 0.5), ">0", unit="m/s, rad/s",

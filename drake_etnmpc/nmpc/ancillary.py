@@ -100,7 +100,7 @@ if TYPE_CHECKING:
     from drake_etnmpc.nmpc.cable_lag import CableLag
     from drake_etnmpc.config.params import NmpcParams
 
-__all__ = ["AncillaryFeedback", "delay_matrices"]
+__all__ = ["AncillaryFeedback", "delay_matrices", "significant"]
 
 
 _SCALES = np.linspace(1.0, 0.0, 21)
@@ -135,6 +135,16 @@ def delay_matrices(h: float, m: float, delay: float):
     for k in range(1, D):
         A[2 + k, 1 + k] = 1.0  # c_{k+1} <- c_k
     return A, B
+
+
+def significant(e, std) -> np.ndarray:
+    """``e · e² / (e² + σ²)`` per entry: the part of a deviation ``e`` of the estimate from the plan
+    that its own error (standard deviation ``σ``) does not explain (docs/robust.md, "Feedback
+    between solves"): about ``e`` for ``|e| ≫ σ``, about ``e³/σ²`` (nothing) for ``|e| ≪ σ``."""
+    e = np.asarray(e, dtype=float)
+    e2 = e * e
+    s2 = np.asarray(std, dtype=float) ** 2
+    return np.where(e2 + s2 > 0.0, e * e2 / np.maximum(e2 + s2, 1e-300), 0.0)
 
 
 class AncillaryFeedback:
@@ -207,7 +217,8 @@ class AncillaryFeedback:
         k = int(np.argmax(ok))  # the first (largest) scale that is fine; s = 0 always is
         return _SCALES[k] * delta, float(_SCALES[k])
 
-    def correction(self, x_meas, x_pred, *, lag_state=None, plan_lag_state=None, past=None) -> np.ndarray:
+    def correction(self, x_meas, x_pred, *, lag_state=None, plan_lag_state=None, past=None,
+                   std=None) -> np.ndarray:
         """The wrench correction (6,): ``[ΔF world (N), 0, 0, 0]``.
 
         Args:
@@ -217,9 +228,15 @@ class AncillaryFeedback:
             past: delay model: ``(n_past, 2)`` horizontal corrections sent 1 … n_past
                 checks ago that the plan does not know of (zero rows for the others);
                 None: all zero.
+            std: robust variant: the estimate's standard deviations (at least 9: ``[p, θ, v]``
+                per axis); each position and velocity deviation ``e`` is then shrunk to
+                :func:`significant` ``(e, σ)``. None: used as it is.
         """
         e = np.asarray(x_meas, dtype=float) - np.asarray(x_pred, dtype=float)
         ep, ev = e[P_SLICE], e[V_SLICE]
+        if std is not None:
+            sd = np.asarray(std, dtype=float)
+            ep, ev = significant(ep, sd[0:3]), significant(ev, sd[6:9])
         if self.lag is not None:
             extra = (np.asarray(lag_state, dtype=float) - np.asarray(plan_lag_state, dtype=float)
                      ).reshape(self.lag.n, 2)

@@ -573,8 +573,10 @@ class EventTriggeredNmpc(LeafSystem):
         if self._ancillary is None:
             return s
         t_now, x_meas, x_pred = c.t, c.x_meas, c.x_pred
+        shrink = c.std if self._trigger.feedback_shrink else None
         if self._lag is not None:
-            fb = self._ancillary.correction(x_meas, x_pred, lag_state=s.lag_state, plan_lag_state=s.plan_lag_state)
+            fb = self._ancillary.correction(x_meas, x_pred, lag_state=s.lag_state, plan_lag_state=s.plan_lag_state,
+                                            std=shrink)
         else:  # the corrections sent since the plan's solve, newest first (older ones it knows of)
             past = np.zeros((self._ancillary.n_past, 2))
             for i in range(self._ancillary.n_past):
@@ -586,7 +588,7 @@ class EventTriggeredNmpc(LeafSystem):
                     off_i = self._broadcast.correction_at(s.offset_log, ti)
                     if off_i is not None:
                         past[i] -= off_i[:2]
-            fb = self._ancillary.correction(x_meas, x_pred, past=past)
+            fb = self._ancillary.correction(x_meas, x_pred, past=past, std=shrink)
         offset = None
         if c.disturbance is not None and s.plan_disturbance is not None:
             offset = np.zeros(WRENCH_SIZE)
