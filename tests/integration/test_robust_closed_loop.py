@@ -61,6 +61,20 @@ def test_constant_push_is_corrected():
     assert 0.25 < d[0] < 0.55 and abs(d[1]) < 0.05  # the push along +x, as the NMPC's model sees it
 
 
+@pytest.mark.parametrize("scenario", ["sensor-noise", "mocap-noise"])
+def test_noise_costs_the_robust_et_at_most_the_issue_target(scenario):
+    """Issue #15's sensor-noise target, 6 mm RMSE after 2 s with --robust (the paper's periodic
+    NMPC: 8.9 mm), for ET medium --robust in 8 s, with at most the suite's solve budget (50 in
+    15 s). mocap-noise (the pose only, 2 mm and 0.005 rad) is held to the same bound: its
+    position noise is a fifth of sensor-noise's. The estimator's noise densities set this:
+    with the old acceleration_noise 0.5 sensor-noise gave 7.4 mm, with
+    angular_acceleration_noise 3.0 mocap-noise's attitude ran away (27.6 mm)."""
+    res = simulate(scenario, "etnmpc", 8.0, solver="osqp", trigger="medium", robust=True)
+    s = res.summary
+    assert s["nmpc_solves"] <= 50 * 8.0 / 15.0
+    assert s["payload_position_rmse_after_settle_m"] <= 0.006
+
+
 def _rmse_after_2s(runs, scenario, controller, robust, **kw):
     """RMSE after 2 s of a 15 s OSQP run, through the session's runs (the paper's periodic run on
     paper-circle is test_closed_loop_nmpc's)."""

@@ -13,7 +13,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from drake_etnmpc import load_scenario
-from drake_etnmpc.nmpc.ancillary import AncillaryFeedback, delay_matrices
+from drake_etnmpc.nmpc.ancillary import AncillaryFeedback, delay_matrices, significant
 from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
 from drake_etnmpc.nmpc import CableLag, PayloadNmpc
 from drake_etnmpc.control.reference import make_reference
@@ -98,6 +98,39 @@ def test_delay_gain_is_the_lqr_of_the_delay_model(scen, delay):
     past[0, 0] = -0.01
     now = fb.correction(e, x)[0]
     assert now < 0.0 and (delay == 0.0 or fb.correction(e, x, past=past)[0] > now)
+
+
+def test_significant_part_of_a_deviation():
+    """The robust variant's shrink ``e · e² / (e² + σ²)``: the deviation itself far above the
+    estimate's std, half of it at one std, (almost) nothing far below, exactly ``e`` at σ = 0."""
+    sd = np.array([0.01, 0.01, 0.0])
+    out = significant(np.array([1.0, -0.01, 0.003]), sd)
+    assert out[0] == pytest.approx(1.0 / (1.0 + 1e-4), rel=1e-12)
+    assert out[1] == pytest.approx(-0.005, rel=1e-12)
+    assert out[2] == 0.003
+    tiny = significant(np.array([1e-4]), np.array([0.01]))[0]
+    assert 0.0 < tiny < 1e-7
+    assert significant(np.zeros(2), np.zeros(2)).tolist() == [0.0, 0.0]
+
+
+def test_correction_acts_on_the_significant_deviation(scen):
+    """With ``std`` the correction is ``-K`` on the shrunk position and velocity deviations: a
+    velocity deviation of one std gives half the velocity feedback, a large one all of it."""
+    fb = AncillaryFeedback(scen.system.payload_mass, scen.nmpc, 0.1, 3.0, delay=0.23)
+    x = np.zeros(13)
+    x[3] = 1.0
+    std = np.zeros(18)
+    std[0:3], std[6:9] = 0.001, 0.02
+    e = x.copy()
+    e[7], e[9] = 0.02, 0.02  # v_x and v_z at one std
+    kv_h, kv_v = fb.K_horizontal[0, 1], fb.K_vertical[0, 1]
+    out = fb.correction(e, x, std=std)
+    assert out[0] == pytest.approx(-0.5 * kv_h * 0.02, rel=1e-12)
+    assert out[2] == pytest.approx(-0.5 * kv_v * 0.02, rel=1e-12)
+    assert np.array_equal(fb.correction(e, x), np.r_[-kv_h * 0.02, 0.0, -kv_v * 0.02, 0.0, 0.0, 0.0])
+    big = x.copy()
+    big[0] = 1.0  # p_x 1000 std off
+    assert fb.correction(big, x, std=std)[0] == pytest.approx(-fb.K_horizontal[0, 0], rel=1e-5)
 
 
 def test_limited_keeps_the_commanded_tensions_within_bounds(scen):
