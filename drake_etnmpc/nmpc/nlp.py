@@ -73,8 +73,13 @@ class NlpProgram(ProgramBase):
         # SNOPT and IPOPT start from an identity Hessian (quasi-Newton): scaling every variable
         # by 1/sqrt(its cost curvature) cut SNOPT's evaluations per warm-started solve from ~30
         # to ~6 (H = 20, N = 4). (Drake's SetVariableScaling does the same for SNOPT only.)
-        super().__init__(model, options, horizon,
-                         variable_scaling(options.params, options.rate_weights, model.n_lambda, horizon))
+        # SNOPT: the input-rate term lifted to auxiliary variables, so that the identity it
+        # starts from is the cost's exact Hessian (ProgramBase, lifted_rates). IPOPT did not
+        # converge on the lifted program (the obstacle scenario: iteration limit).
+        lifted = solver_name == "snopt"
+        rates = 0.0 * options.rate_weights if lifted else options.rate_weights
+        super().__init__(model, options, horizon, variable_scaling(options.params, rates, model.n_lambda, horizon),
+                         lifted_rates=lifted)
         m = self.model
         H, nu = self.H, self.nu
         prog = self.prog
@@ -137,7 +142,7 @@ class NlpProgram(ProgramBase):
             self.solver = SnoptSolver()
         else:
             self.solver = IpoptSolver()
-        self.solver_options = nlp_solver_options(solver_name, self.nz, options.params.max_iterations,
+        self.solver_options = nlp_solver_options(solver_name, self.prog.num_vars(), options.params.max_iterations,
                                                  options.solver_options)
 
     def apply_relaxed(self) -> None:
@@ -175,8 +180,12 @@ class NlpProgram(ProgramBase):
 
     def solve(self, z_init: np.ndarray, max_iterations: int):
         self.counter[0] = 0
-        result = self.solver.Solve(self.prog, z_init / self.scale, self.solver_options)
-        z = result.get_x_val() * self.scale  # the program's variables are self.z, in order
+        y0 = z_init / self.scale
+        if self.aux is not None:  # the lifted rates D_k = U_k − U_(k−1) of the initial guess
+            U = z_init[self.Ui][:, self.rate_channels]
+            y0 = np.concatenate([y0, np.diff(U, axis=0).ravel() / self.aux_scale])
+        result = self.solver.Solve(self.prog, y0, self.solver_options)
+        z = result.get_x_val()[: self.nz] * self.scale  # the program's variables: self.z, then self.aux
         if self.solver_name == "snopt":
             info = int(result.get_solver_details().info)
             ok = info in (1, 2, 3)

@@ -146,10 +146,16 @@ class ProgramBase:
             the quadratic ones only when their Hessians change. (For OSQP the sum of the linear
             terms is the same to the bit: each entry has one nonzero term besides a curvature
             correction; the NLP keeps the per-stage form, whose objective sums in that order.)
+        lifted_rates: write the input-rate term with auxiliary variables ``D_k = U_k − U_(k−1)``
+            (the rated channels, k = 1 .. H−1; linear equalities) and a diagonal cost on them,
+            so that every quadratic cost is separable: a quasi-Newton solver that starts from
+            the identity in the scaled variables (SNOPT, IPOPT) then starts from the exact cost
+            Hessian. The program's variables are ``self.z`` and then ``self.aux``.
     """
 
     def __init__(self, model: PayloadModel, options: ProgramOptions, horizon: int,
-                 scale: np.ndarray | None = None, *, linear_cost_apart: bool = False):
+                 scale: np.ndarray | None = None, *, linear_cost_apart: bool = False,
+                 lifted_rates: bool = False):
         self.model = model
         self.options = options
         self.H = H = horizon
@@ -224,7 +230,25 @@ class ProgramBase:
         # (the k = 0 term, against the applied input, is part of stage 0's cost).
         self.rate_w = options.rate_weights
         self.rate_costs = []
-        if np.any(self.rate_w > 0.0):
+        self.has_rate_cost = bool(np.any(self.rate_w > 0.0))
+        self.aux = self.aux_scale = self.rate_channels = None
+        if self.has_rate_cost and lifted_rates:
+            ch = np.flatnonzero(self.rate_w > 0.0)
+            self.rate_channels = ch
+            n_aux = (H - 1) * ch.size
+            self.aux = prog.NewContinuousVariables(n_aux, "d")
+            wd = np.tile(self.rate_w[ch], H - 1)
+            self.aux_scale = 1.0 / np.sqrt(2.0 * wd)
+            # s_k U_k − s_(k−1) U_(k−1) − s_D D_k = 0 in the scaled variables.
+            cur = self.Ui[1:, ch].ravel()
+            prev = self.Ui[:-1, ch].ravel()
+            rows = np.arange(n_aux)
+            A = sp.csc_matrix((np.concatenate([self.scale[cur], -self.scale[prev], -self.aux_scale]),
+                               (np.tile(rows, 3), np.concatenate([cur, prev, self.nz + rows]))),
+                              shape=(n_aux, self.nz + n_aux))
+            prog.AddLinearEqualityConstraint(A, np.zeros(n_aux), np.concatenate([self.z, self.aux]))
+            prog.AddQuadraticCost(np.eye(n_aux), np.zeros(n_aux), 0.0, self.aux, is_convex=True)
+        elif self.has_rate_cost:
             Wd = np.diag(self.rate_w)
             Qr = 2.0 * np.block([[Wd, -Wd], [-Wd, Wd]])
             for k in range(1, H):
@@ -340,7 +364,7 @@ class ProgramBase:
         H = self.H
         val = 0.5 * np.einsum("ki,kij,kj->", Z, self.Qs[:H], Z) + np.sum(self.bs[:H] * Z) + self.cs.sum()
         val += 0.5 * zt @ self.Qs[H, :NX, :NX] @ zt + self.bs[H, :NX] @ zt
-        if self.rate_costs:
+        if self.has_rate_cost:
             dU = np.diff(z[self.Ui], axis=0)
             val += np.sum(self.rate_w * dU * dU)
         return float(val)
@@ -352,7 +376,7 @@ class ProgramBase:
         np.add.at(grad, self.cidx, np.einsum("kij,kj->ki", self.Qs[:H], Z) + self.bs[:H])
         zt = z[self.Xi[H]]
         grad[self.Xi[H]] += self.Qs[H, :NX, :NX] @ zt + self.bs[H, :NX]
-        if self.rate_costs:
+        if self.has_rate_cost:
             g = 2.0 * self.rate_w * np.diff(z[self.Ui], axis=0)
             grad[self.Ui[1:]] += g
             grad[self.Ui[:-1]] -= g

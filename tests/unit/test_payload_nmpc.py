@@ -289,6 +289,26 @@ def test_solvers_reach_the_same_optimal_cost():
     assert abs(c["osqp"] - c["snopt"]) <= 0.01 * c["snopt"], c
 
 
+def test_snopt_with_lifted_input_rates_reaches_ipopts_optimum():
+    """SNOPT's program writes the input-rate term with auxiliary variables D_k = U_k − U_(k−1)
+    (transcription.ProgramBase, lifted_rates); IPOPT's keeps it on [U_(k−1), U_k]. Both are the
+    same problem: the same optimal cost and the same inputs, with every rate weight on and the
+    tension bounds active."""
+    scenario = scenario_from_dict({"name": "tight-rates", "nmpc": {
+        "tension_max": 0.75, "r_force_rate": 3.0, "r_moment_rate": 400.0, "r_lambda_rate": 3000.0}})
+    x0 = _offset_state(scenario)
+    u_prev = np.r_[0.3, -0.2, 2.0, 0.01, -0.02, 0.005, np.zeros(PayloadNmpc(scenario, solver="osqp").n_lambda)]
+    plans = {s: PayloadNmpc(scenario, solver=s, horizon=10).solve(0.0, x0, converge=True, u_prev=u_prev)
+             for s in ("snopt", "ipopt")}
+    assert all(p.success for p in plans.values()), {s: p.status for s, p in plans.items()}
+    c = {s: p.cost for s, p in plans.items()}
+    assert c["snopt"] > 1.0
+    # Measured: costs 6.5e-10 apart (relative), inputs 8.6e-7; the auxiliary variables' scale
+    # doubled in their equality (the rate term weighted 1/4) gives 1.5e-4 and 0.01.
+    assert c["snopt"] == pytest.approx(c["ipopt"], rel=1e-7), c
+    np.testing.assert_allclose(plans["snopt"].inputs, plans["ipopt"].inputs, atol=1e-5)
+
+
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_infeasible_problem_reports_failure_without_raising(solver):
     """t_max below the hover share and a wrench bound that forbids letting the payload sink.
