@@ -254,6 +254,8 @@ class TriggerParams:
                                          "standard deviation")
     sigma_waiver: float = param(20.0, ">=0", doc="robust variant: a deviation beyond sigma_waiver x the threshold "
                                                  "fires before sigma steps (0: never)")
+    keep_lookahead: bool = param(True, doc="robust variant: every solve with the full horizon, and a forced solve "
+                                 "when fewer than [nmpc] horizon_min stages of the plan are left ahead")
     feedback_shrink: bool = param(True, doc="robust variant: the feedback between solves acts on each position and "
                                   "velocity deviation shrunk by e²/(e² + σ²), σ the estimate's std")
 

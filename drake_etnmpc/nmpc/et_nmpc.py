@@ -521,9 +521,12 @@ class EventTriggeredNmpc(LeafSystem):
         has_plan = s.plan is not None
         if self._mode == "periodic":  # DESIGN's baseline: fixed horizon, the NMPC's own QPs
             return _Decision("periodic" if has_plan else "first", self._max_horizon, True)
-        # The plan is used up when it has no fresh input left to send: with the lead L its
-        # delayed channels reach the end of the horizon L earlier.
-        N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)) if has_plan else 0
+        # The plan is used up when it has no fresh input left to send (the lead L: L earlier).
+        # Robust (keep_lookahead, docs/robust.md "Look-ahead"): the full horizon, N_min stages ahead.
+        keep, N_steps = self._robust and self._trigger.keep_lookahead, 0
+        if has_plan:
+            N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)
+                          - (_steps(self._min_horizon * s.plan.dt, self._period) if keep else 0))
         fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std)
         if not fire and plan_lost and c.error > c.bound:
             fire, cause = True, "threshold"
@@ -537,7 +540,7 @@ class EventTriggeredNmpc(LeafSystem):
             epsilon=self._trigger.epsilon, N_min=self._min_horizon, N_max=self._max_horizon, cause=cause,
             drift_ratio=c.error / c.bound if c.bound > 0 else math.inf, grow_factor=self._grow_factor,
             admissible=admissible)
-        return _Decision(cause, horizon, admissible)
+        return _Decision(cause, self._max_horizon if keep else horizon, admissible)
 
     def _request(self, s: NmpcRunState, c: _Check, d: _Decision) -> SolveRequest:
         """The request of this solve: the measured state, what the payload received over the

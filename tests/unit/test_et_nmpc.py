@@ -608,3 +608,27 @@ def test_an_nmpc_without_the_interface_is_refused(hover):
 
     with pytest.raises(TypeError, match="DuckNmpc.*NmpcInterface"):
         EventTriggeredNmpc(EtNmpcParams.from_scenario(hover), DuckNmpc())
+
+
+def _robust_leaf(scenario):
+    """The robust variant alone: the payload on the plan, a zero-std estimate, no disturbance."""
+    scenario = scenario.replace(nmpc=dataclasses.replace(scenario.nmpc, robust=True))
+    sys = EventTriggeredNmpc.from_scenario(scenario, nmpc=FakeNmpc(scenario))
+    sim = Simulator(sys)
+    ctx = sim.get_mutable_context()
+    sys.get_payload_state_input_port().FixValue(ctx, ref_state(scenario))
+    sys.GetInputPort("estimate_std").FixValue(ctx, np.zeros(18))
+    sys.GetInputPort("disturbance_estimate").FixValue(ctx, np.zeros(6))
+    sim.AdvanceTo(3.05)
+    return sys, ctx
+
+
+def test_robust_variant_keeps_the_horizon_and_n_min_stages_ahead(hover):
+    """Robust ``keep_lookahead``: every solve with N_max = 20 stages, forced when fewer than
+    N_min = 5 stages of the plan are ahead (k = 20 − 5 = 15, 30); off: the paper's rule (forced
+    at the plan's end, k = 20, then shrunk to N_min: test_forced_triggers_and_shrink_in_simulation)."""
+    sys, ctx = _robust_leaf(hover)
+    assert solves(sys, ctx) == [(0, "first", 20), (15, "forced", 20), (30, "forced", 20)]
+    off = hover.replace(trigger=dataclasses.replace(hover.trigger, keep_lookahead=False))
+    sys, ctx = _robust_leaf(off)
+    assert solves(sys, ctx) == [(0, "first", 20), (20, "forced", 5), (25, "forced", 5), (30, "forced", 5)]
