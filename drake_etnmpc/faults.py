@@ -75,6 +75,8 @@ __all__ = [
 STREAM_NOISE = 1
 STREAM_COMM = 2
 STREAM_SOLVER = 3
+#: The loss draws of the messages sent between checks (``PlanChannel`` ``message_period``).
+STREAM_COMM_BETWEEN = 4
 #: Noise samples drawn per random block (one generator call per block).
 NOISE_BLOCK = 1024
 _TIME_TOL = 1e-9
@@ -366,6 +368,14 @@ def message_lost(comm: CommParams, seed: int, t_sent: float, period: float) -> b
     return _uniform(seed, STREAM_COMM, int(round(t_sent / period))) < comm.loss_probability
 
 
+def message_lost_between(comm: CommParams, seed: int, t_sent: float, step: float) -> bool:
+    """Whether a message sent between checks at ``t_sent`` (a multiple of ``step``) is lost: a draw
+    of its own, ``U(seed, 4, round(t_sent/step)) < p``, independent of the checks' draws."""
+    if comm.loss_probability <= 0.0 or comm.loss_probability >= 1.0:
+        return comm.loss_probability >= 1.0
+    return _uniform(seed, STREAM_COMM_BETWEEN, int(round(t_sent / step))) < comm.loss_probability
+
+
 @dataclass(frozen=True)
 class ChannelState(SharedWhenCopied):
     """Abstract state of :class:`PlanChannel` (immutable; copies share it).
@@ -430,13 +440,18 @@ class PlanChannel(LeafSystem):
         period: the NMPC's period (s).
         n_lambda: 3N − 6.
         payload_weight: ``m_L g`` (N), the hover wrench's force before the first plan.
+        message_period: the step of the messages (s): ``period`` (the default), or ``period / n``
+            when the NMPC also sends between its checks (a lost message again); a message sent
+            between checks has a loss draw of its own (:func:`message_lost_between`).
     """
 
-    def __init__(self, comm: CommParams, *, seed: int, period: float, n_lambda: int, payload_weight: float):
+    def __init__(self, comm: CommParams, *, seed: int, period: float, n_lambda: int, payload_weight: float,
+                 message_period: float | None = None):
         super().__init__()
         self._comm = comm
         self._seed = int(seed)
         self._period = float(period)
+        self._step = self._period if message_period is None else float(message_period)
         self._delay = float(comm.delay)
         self._n_lambda = int(n_lambda)
         self._hover = np.zeros(WRENCH_SIZE + self._n_lambda)
@@ -450,19 +465,22 @@ class PlanChannel(LeafSystem):
         self.DeclareAbstractOutputPort("received_plan", lambda: AbstractValue.Make(None),
                                        lambda context, value: value.set_value(self.received_plan(context)),
                                        prerequisites_of_calc=prereqs)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._step, 0.0, self._update)
 
     # ---- helpers
 
     def _key(self, plan) -> int:
-        return int(round(sent_time(plan) / self._period))
+        return int(round(sent_time(plan) / self._step))
 
     def lost(self, t_sent: float) -> bool:
-        """Whether the plan sent at ``t_sent`` (s) is lost (memoised :func:`message_lost`)."""
-        k = int(round(t_sent / self._period))
+        """Whether the plan sent at ``t_sent`` (s) is lost (memoised :func:`message_lost`, or
+        :func:`message_lost_between` for a message sent between checks)."""
+        k = int(round(t_sent / self._step))
         v = self._lost_memo.get(k)
         if v is None:
-            v = message_lost(self._comm, self._seed, t_sent, self._period)
+            on_check = abs(t_sent / self._period - round(t_sent / self._period)) < 1e-6
+            v = (message_lost(self._comm, self._seed, t_sent, self._period) if on_check
+                 else message_lost_between(self._comm, self._seed, t_sent, self._step))
             self._lost_memo[k] = v
         return v
 
@@ -600,6 +618,7 @@ def add_plan_channel(builder, comm: CommParams, nmpc_system, *, seed: int, paylo
     if not comm.active:
         return nmpc_system.GetOutputPort("wrench"), nmpc_system.GetOutputPort("lambda")
     ch = builder.AddNamedSystem("plan_channel", PlanChannel(
-        comm, seed=seed, period=nmpc_system.period, n_lambda=nmpc_system.n_lambda, payload_weight=payload_weight))
+        comm, seed=seed, period=nmpc_system.period, n_lambda=nmpc_system.n_lambda, payload_weight=payload_weight,
+        message_period=nmpc_system.message_period))
     builder.Connect(nmpc_system.GetOutputPort("plan"), ch.GetInputPort("plan"))
     return ch.GetOutputPort("wrench"), ch.GetOutputPort("lambda")

@@ -53,6 +53,23 @@ class AcknowledgedLink:
                            offset_log=tuple(e for e in s.offset_log if e[0] != t_lost))
         return dataclasses.replace(s, **changes), resend
 
+    def retry(self, s, team, t: float):
+        """``s`` at ``t`` between checks: the last message, if found lost, goes again at once with
+        what it carried (the plan when the team does not hold it, the correction, re-logged at
+        ``t``); unchanged when it was not lost or not yet due."""
+        msg = s.message
+        after, resend = self.acknowledge(s, team, t)
+        if after.losses_seen == s.losses_seen:
+            return s
+        fb = getattr(msg, "correction", None)
+        if fb is not None:
+            t_lost = sent_time(msg)
+            after = dataclasses.replace(
+                after, feedback=fb,
+                correction_log=after.correction_log + tuple((t, f) for tk, f in s.correction_log if tk == t_lost),
+                offset_log=after.offset_log + tuple((t, f) for tk, f in s.offset_log if tk == t_lost))
+        return self.send(after, t, resend)
+
     def send(self, s, t: float, resend: bool):
         """``s`` after the message of a check at ``t`` without a new plan: the correction set at
         this check (``s.feedback``, with the plan's id), and the plan again when ``resend``;

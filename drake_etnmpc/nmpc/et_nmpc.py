@@ -364,7 +364,10 @@ class EventTriggeredNmpc(LeafSystem):
         self._plan_port = self.DeclareAbstractOutputPort(
             "plan", lambda: AbstractValue.Make(None), self.CalcPlan,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+        # Acknowledged channel: the update also runs between checks, where it only sends a lost
+        # message again (resend_substeps per period; the checks themselves are unchanged).
+        self._substeps = int(params.trigger.resend_substeps) if self._link is not None else 1
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.message_period, 0.0, self._update)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, *, mode: str = "event", solver: str | None = None,
@@ -401,6 +404,12 @@ class EventTriggeredNmpc(LeafSystem):
     def period(self) -> float:
         """Trigger period ``h`` (s)."""
         return self._period
+
+    @property
+    def message_period(self) -> float:
+        """The step (s) at which the ``plan`` output can change: ``period``, or ``period /
+        resend_substeps`` on an acknowledged channel (a lost message goes again between checks)."""
+        return self._period / self._substeps
 
     @property
     def nmpc(self):
@@ -463,6 +472,10 @@ class EventTriggeredNmpc(LeafSystem):
         """The check at ``t = k h``: propagate, measure, decide; then solve, or hold the plan."""
         t = context.get_time()
         k = int(round(t / self._period))
+        if abs(t / self._period - k) > _STEP_TOL:  # between checks (acknowledged channel only)
+            s = self._link.retry(self._run_state(context), self._team_plan_port.Eval(context), t)
+            state.get_mutable_abstract_state(self._state_index).set_value(s)
+            return
         s, resend = self._run_state(context), False
         if self._link is not None:
             s, resend = self._link.acknowledge(s, self._team_plan_port.Eval(context), t)
