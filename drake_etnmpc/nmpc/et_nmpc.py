@@ -60,6 +60,8 @@ class EtNmpcParams:
             team's acknowledged message (input ``team_plan``), resends a plan lost on the way and
             sends the ancillary correction as a message. None: no acknowledgement (the paper's
             scheme, and no ``[comm]``).
+        ack_substeps: on a lossy acknowledged channel, the steps per period at which a lost
+            message goes again (``[trigger] resend_substeps``); 1: at the next check only.
     """
 
     trigger: TriggerParams
@@ -69,6 +71,7 @@ class EtNmpcParams:
     gravity: float
     attachments: np.ndarray
     ack_delay: float | None = None
+    ack_substeps: int = 1
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
@@ -79,9 +82,10 @@ class EtNmpcParams:
         if scenario.nmpc.robust and scenario.comm.delay == 0.0 and not trigger.ancillary:
             trigger = dataclasses.replace(trigger, ancillary=True)
         ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
+        lossy = ack_delay is not None and scenario.comm.loss_probability > 0.0
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
                    payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
-                   ack_delay=ack_delay)
+                   ack_delay=ack_delay, ack_substeps=int(trigger.resend_substeps) if lossy else 1)
 
     @property
     def robust(self) -> bool:
@@ -365,8 +369,8 @@ class EventTriggeredNmpc(LeafSystem):
             "plan", lambda: AbstractValue.Make(None), self.CalcPlan,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
         # Acknowledged channel: the update also runs between checks, where it only sends a lost
-        # message again (resend_substeps per period; the checks themselves are unchanged).
-        self._substeps = int(params.trigger.resend_substeps) if self._link is not None else 1
+        # message again (ack_substeps per period on a lossy link; the checks are unchanged).
+        self._substeps = int(params.ack_substeps) if self._link is not None else 1
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.message_period, 0.0, self._update)
 
     @classmethod
