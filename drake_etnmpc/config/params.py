@@ -254,7 +254,7 @@ class TriggerParams:
                                          "standard deviation")
     sigma_waiver: float = param(20.0, ">=0", doc="robust variant: a deviation beyond sigma_waiver x the threshold "
                                                  "fires before sigma steps (0: never)")
-    resend_substeps: int = param(4, ">0", doc="robust variant under [comm]: the NMPC looks for a lost message this "
+    resend_substeps: int = param(10, ">0", doc="robust variant under [comm]: the NMPC looks for a lost message this "
                                  "many times per period h and sends it again at once (1: at the next check)")
     feedback_shrink: bool = param(True, doc="robust variant: the feedback between solves acts on each position and "
                                   "velocity deviation shrunk by e²/(e² + σ²), σ the estimate's std")

@@ -12,7 +12,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_etnmpc.config.loading import load_scenario
 from drake_etnmpc.config.params import CommParams
-from drake_etnmpc.faults import PlanChannel, message_lost
+from drake_etnmpc.faults import PlanChannel, message_lost, message_lost_between
 from drake_etnmpc.nmpc.broadcast import PlanMessage, sent_time
 from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
 from drake_etnmpc.nmpc.plan import Plan
@@ -77,17 +77,20 @@ class _Drifting(LeafSystem):
         out.SetFromVector(x)
 
 
-def _robust_loop(robust: bool, speed: float = 0.0):
+def _robust_loop(robust: bool, speed: float = 0.0, substeps: int = 1):
     """hover with [comm] p = 0.3, seed 0: the NMPC (fake) -> channel, the channel's acknowledgement
     back to the NMPC (robust), the payload state at the reference (moving along x at ``speed``),
-    zero estimate std and disturbance."""
+    zero estimate std and disturbance; ``substeps``: ``[trigger] resend_substeps`` (1: a lost
+    message goes again at the next check)."""
     s = load_scenario("hover")
-    s = s.replace(comm=COMM, seed=SEED, nmpc=dataclasses.replace(s.nmpc, robust=robust))
+    s = s.replace(comm=COMM, seed=SEED, nmpc=dataclasses.replace(s.nmpc, robust=robust),
+                  trigger=dataclasses.replace(s.trigger, resend_substeps=substeps))
     fake = FakeNmpc(s)
     b = DiagramBuilder()
     nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, nmpc=fake))
     ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
-                                                      n_lambda=nmpc.n_lambda, payload_weight=1.0))
+                                                      n_lambda=nmpc.n_lambda, payload_weight=1.0,
+                                                      message_period=nmpc.message_period))
     b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
     b.Connect(b.AddSystem(_Drifting(ref_state(s), speed)).get_output_port(), nmpc.GetInputPort("payload_state"))
     if robust:
@@ -135,3 +138,25 @@ def test_sigma_does_not_hold_back_a_plan_the_team_never_received(robust):
     stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
     steps = [(round(r["t"] / H), r["cause"]) for r in stats["solves"]]
     assert steps == ([(0, "first"), (1, "threshold")] if robust else [(0, "first")])
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_a_lost_plan_goes_again_between_checks(robust):
+    """resend_substeps = 10: the first plan (t = 0, lost) goes again at 0.01 s and, while lost
+    (draws of their own), at each 0.01 s after, until the team holds it: without a new solve and
+    before the check at 0.1. The paper's scheme sends at its checks only."""
+    sim, nmpc, ch, fake = _robust_loop(robust, substeps=10)
+    step = H / 10
+    assert nmpc.message_period == pytest.approx(step if robust else H)
+    first = next(j for j in range(1, 10) if not message_lost_between(COMM, SEED, j * step, step))
+    sim.AdvanceTo((first + 0.5) * step)
+    ctx = sim.get_context()
+    stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(ctx))
+    team = ch.GetOutputPort("received_plan").Eval(ch.GetMyContextFromRoot(ctx))
+    assert stats["nmpc_solves"] == len(fake.calls) == 1
+    if not robust:
+        assert team is None and stats["messages_sent"] == 1
+        return
+    assert stats["message_times"] == pytest.approx([j * step for j in range(1, first + 1)])
+    assert stats["messages_resent"] == first and stats["losses_seen"] == first
+    assert team is not None and sent_time(team) == pytest.approx(first * step) and team.t0 == 0.0
