@@ -6,6 +6,7 @@ At each check the NMPC reads the team's newest message (``faults.PlanChannel`` o
 it leaves the NMPC's record of what was sent, and the plan goes again if it was the plan that
 was lost. A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
 the ancillary correction set at that check, with the plan again when the team does not hold it.
+Between checks (on a lossy link), :meth:`AcknowledgedLink.retry` sends a lost message again at once.
 """
 from __future__ import annotations
 

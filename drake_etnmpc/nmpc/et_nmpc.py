@@ -368,8 +368,7 @@ class EventTriggeredNmpc(LeafSystem):
         self._plan_port = self.DeclareAbstractOutputPort(
             "plan", lambda: AbstractValue.Make(None), self.CalcPlan,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
-        # Acknowledged channel: the update also runs between checks, where it only sends a lost
-        # message again (ack_substeps per period on a lossy link; the checks are unchanged).
+        # On a lossy acknowledged link the update also runs between checks (a lost message again).
         self._substeps = int(params.ack_substeps) if self._link is not None else 1
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.message_period, 0.0, self._update)
 
@@ -411,8 +410,7 @@ class EventTriggeredNmpc(LeafSystem):
 
     @property
     def message_period(self) -> float:
-        """The step (s) at which the ``plan`` output can change: ``period``, or ``period /
-        resend_substeps`` on an acknowledged channel (a lost message goes again between checks)."""
+        """The step (s) of the ``plan`` output: ``period / EtNmpcParams.ack_substeps``."""
         return self._period / self._substeps
 
     @property
