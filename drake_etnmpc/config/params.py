@@ -256,6 +256,8 @@ class TriggerParams:
                                                  "fires before sigma steps (0: never)")
     keep_lookahead: bool = param(True, doc="robust variant: every solve with the full horizon, and a forced solve "
                                  "when fewer than [nmpc] horizon_min stages of the plan are left ahead")
+    resend_substeps: int = param(10, ">0", doc="robust variant under [comm]: the NMPC looks for a lost message this "
+                                 "many times per period h and sends it again at once (1: at the next check)")
     feedback_shrink: bool = param(True, doc="robust variant: the feedback between solves acts on each position and "
                                   "velocity deviation shrunk by e²/(e² + σ²), σ the estimate's std")
 

@@ -6,6 +6,7 @@ At each check the NMPC reads the team's newest message (``faults.PlanChannel`` o
 it leaves the NMPC's record of what was sent, and the plan goes again if it was the plan that
 was lost. A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
 the ancillary correction set at that check, with the plan again when the team does not hold it.
+Between checks (on a lossy link), :meth:`AcknowledgedLink.retry` sends a lost message again at once.
 """
 from __future__ import annotations
 
@@ -52,6 +53,23 @@ class AcknowledgedLink:
             changes.update(feedback=None, correction_log=tuple(e for e in s.correction_log if e[0] != t_lost),
                            offset_log=tuple(e for e in s.offset_log if e[0] != t_lost))
         return dataclasses.replace(s, **changes), resend
+
+    def retry(self, s, team, t: float):
+        """``s`` at ``t`` between checks: the last message, if found lost, goes again at once with
+        what it carried (the plan when the team does not hold it, the correction, re-logged at
+        ``t``); unchanged when it was not lost or not yet due."""
+        msg = s.message
+        after, resend = self.acknowledge(s, team, t)
+        if after.losses_seen == s.losses_seen:
+            return s
+        fb = getattr(msg, "correction", None)
+        if fb is not None:
+            t_lost = sent_time(msg)
+            after = dataclasses.replace(
+                after, feedback=fb,
+                correction_log=after.correction_log + tuple((t, f) for tk, f in s.correction_log if tk == t_lost),
+                offset_log=after.offset_log + tuple((t, f) for tk, f in s.offset_log if tk == t_lost))
+        return self.send(after, t, resend)
 
     def send(self, s, t: float, resend: bool):
         """``s`` after the message of a check at ``t`` without a new plan: the correction set at

@@ -60,6 +60,8 @@ class EtNmpcParams:
             team's acknowledged message (input ``team_plan``), resends a plan lost on the way and
             sends the ancillary correction as a message. None: no acknowledgement (the paper's
             scheme, and no ``[comm]``).
+        ack_substeps: on a lossy acknowledged channel, the steps per period at which a lost
+            message goes again (``[trigger] resend_substeps``); 1: at the next check only.
     """
 
     trigger: TriggerParams
@@ -69,6 +71,7 @@ class EtNmpcParams:
     gravity: float
     attachments: np.ndarray
     ack_delay: float | None = None
+    ack_substeps: int = 1
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
@@ -79,9 +82,10 @@ class EtNmpcParams:
         if scenario.nmpc.robust and scenario.comm.delay == 0.0 and not trigger.ancillary:
             trigger = dataclasses.replace(trigger, ancillary=True)
         ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
+        lossy = ack_delay is not None and scenario.comm.loss_probability > 0.0
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
                    payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
-                   ack_delay=ack_delay)
+                   ack_delay=ack_delay, ack_substeps=int(trigger.resend_substeps) if lossy else 1)
 
     @property
     def robust(self) -> bool:
@@ -364,7 +368,9 @@ class EventTriggeredNmpc(LeafSystem):
         self._plan_port = self.DeclareAbstractOutputPort(
             "plan", lambda: AbstractValue.Make(None), self.CalcPlan,
             prerequisites_of_calc={self.abstract_state_ticket(self._state_index)})
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self._period, 0.0, self._update)
+        # On a lossy acknowledged link the update also runs between checks (a lost message again).
+        self._substeps = int(params.ack_substeps) if self._link is not None else 1
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.message_period, 0.0, self._update)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, *, mode: str = "event", solver: str | None = None,
@@ -401,6 +407,11 @@ class EventTriggeredNmpc(LeafSystem):
     def period(self) -> float:
         """Trigger period ``h`` (s)."""
         return self._period
+
+    @property
+    def message_period(self) -> float:
+        """The step (s) of the ``plan`` output: ``period / EtNmpcParams.ack_substeps``."""
+        return self._period / self._substeps
 
     @property
     def nmpc(self):
@@ -463,6 +474,10 @@ class EventTriggeredNmpc(LeafSystem):
         """The check at ``t = k h``: propagate, measure, decide; then solve, or hold the plan."""
         t = context.get_time()
         k = int(round(t / self._period))
+        if abs(t / self._period - k) > _STEP_TOL:  # between checks (acknowledged channel only)
+            s = self._link.retry(self._run_state(context), self._team_plan_port.Eval(context), t)
+            state.get_mutable_abstract_state(self._state_index).set_value(s)
+            return
         s, resend = self._run_state(context), False
         if self._link is not None:
             s, resend = self._link.acknowledge(s, self._team_plan_port.Eval(context), t)
