@@ -29,11 +29,11 @@ from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
 from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
-from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRequest
+from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRecord, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.nmpc.trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
 
-__all__ = ["EventTriggeredNmpc", "EtNmpcParams", "SolveRecord", "NmpcRunState", "MODES", "compensated_disturbance"]
+__all__ = ["EventTriggeredNmpc", "EtNmpcParams", "NmpcRunState", "MODES", "compensated_disturbance"]
 
 MODES = ("event", "periodic")
 STATE_SIZE = RIGID_BODY_STATE_SIZE  # the payload state [p, q, v, Ω] (DESIGN.md 3.1)
@@ -98,48 +98,6 @@ class EtNmpcParams:
         w = np.zeros(WRENCH_SIZE)
         w[2] = self.payload_mass * self.gravity
         return w
-
-
-@dataclass(frozen=True)
-class SolveRecord:
-    """One NMPC solve attempt.
-
-    Attributes:
-        t: simulation time of the solve (s).
-        step: trigger step ``k = t / h``.
-        cause: ``"first"``, ``"forced"``, ``"threshold"`` or ``"periodic"``.
-        horizon: horizon of this solve (stages): the plan's when accepted, the
-            requested one otherwise.
-        solve_time_s: the solver's own time (``Plan.solve_time_s``).
-        wall_time_s: wall time of the ``nmpc.solve`` call, overhead included.
-        success: the plan was accepted (``Plan.success`` and finite).
-        status: the solver's status string.
-        iterations: solver iterations.
-        cost: optimal cost (nan when not reported).
-        steps_since_last: ``m = k − k_j`` (``-1`` without a previous plan).
-        error: ``‖ξ ⊖ ξ*‖_W`` at the trigger (nan without a plan).
-        bound: ``α‖ξ‖_W + β`` at the trigger (nan without a plan).
-        constrained: the reference ahead was not admissible (event mode): the
-            solve kept the full horizon and got ``constrained_sqp_iterations``.
-    """
-
-    t: float
-    step: int
-    cause: str
-    horizon: int
-    solve_time_s: float
-    wall_time_s: float
-    success: bool
-    status: str
-    iterations: int
-    cost: float
-    steps_since_last: int
-    error: float
-    bound: float
-    constrained: bool = False
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)

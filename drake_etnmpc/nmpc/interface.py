@@ -1,4 +1,5 @@
-"""The interface between :class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` and an NMPC.
+"""The interface between :class:`~drake_etnmpc.nmpc.et_nmpc.EventTriggeredNmpc` and an NMPC, and the record
+of one solve (:class:`SolveRecord`).
 
 The event-triggered system asks for a plan with a :class:`SolveRequest` and relies on the
 attributes of :class:`NmpcInterface` and nothing else: ``PayloadNmpc``, the fault-injecting
@@ -9,6 +10,7 @@ channels early and fills in ``u_committed``, or propagates the lag state and fil
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +18,7 @@ import numpy as np
 from drake_etnmpc.nmpc.cable_lag import CableLag
 from drake_etnmpc.nmpc.plan import Plan
 
-__all__ = ["SolveRequest", "NmpcInterface"]
+__all__ = ["SolveRequest", "SolveRecord", "NmpcInterface"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,3 +85,45 @@ class NmpcInterface:
     def solve_request(self, request: SolveRequest) -> Plan:
         """The plan for ``request``; never raises because of the solver (``success`` False)."""
         raise NotImplementedError(f"{type(self).__name__}.solve_request")
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One NMPC solve attempt.
+
+    Attributes:
+        t: simulation time of the solve (s).
+        step: trigger step ``k = t / h``.
+        cause: ``"first"``, ``"forced"``, ``"threshold"`` or ``"periodic"``.
+        horizon: horizon of this solve (stages): the plan's when accepted, the
+            requested one otherwise.
+        solve_time_s: the solver's own time (``Plan.solve_time_s``).
+        wall_time_s: wall time of the ``nmpc.solve`` call, overhead included.
+        success: the plan was accepted (``Plan.success`` and finite).
+        status: the solver's status string.
+        iterations: solver iterations.
+        cost: optimal cost (nan when not reported).
+        steps_since_last: ``m = k − k_j`` (``-1`` without a previous plan).
+        error: ``‖ξ ⊖ ξ*‖_W`` at the trigger (nan without a plan).
+        bound: ``α‖ξ‖_W + β`` at the trigger (nan without a plan).
+        constrained: the reference ahead was not admissible (event mode): the
+            solve kept the full horizon and got ``constrained_sqp_iterations``.
+    """
+
+    t: float
+    step: int
+    cause: str
+    horizon: int
+    solve_time_s: float
+    wall_time_s: float
+    success: bool
+    status: str
+    iterations: int
+    cost: float
+    steps_since_last: int
+    error: float
+    bound: float
+    constrained: bool = False
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
