@@ -9,8 +9,13 @@ import time
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-def screenshot(url, png, tmp_path, *, attempts=3, wait_s=60.0, budget_ms=8000):
+def screenshot(url, png, tmp_path, *, attempts=3, wait_s=60.0, budget_ms=8000, live_ms=None):
     """Headless Chromium's screenshot of ``url`` into ``png``; returns the tail of Chromium's log.
+
+    A page is given ``budget_ms`` of virtual time (``--virtual-time-budget``), a live page
+    (``live_ms``: a websocket keeps it busy) that many milliseconds of real time (``--timeout``).
+    On the live Meshcat page the virtual-time budget took 45-90 s of real time and often
+    never ended (3 attempts, 270 s); 3000 ms of real time draws the team in about 4 s.
 
     Chromium sometimes writes the screenshot and then does not exit (CI once waited 120 s on such a
     process; a page kept open by a live websocket never lets it end). So the picture is taken as
@@ -24,7 +29,9 @@ def screenshot(url, png, tmp_path, *, attempts=3, wait_s=60.0, budget_ms=8000):
                "--use-angle=swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
                "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
                f"--user-data-dir={tmp_path / f'chromium{attempt}'}",
-               "--window-size=800,600", f"--virtual-time-budget={budget_ms}", f"--screenshot={png}", url]
+               "--window-size=800,600",
+               f"--timeout={live_ms}" if live_ms is not None else f"--virtual-time-budget={budget_ms}",
+               f"--screenshot={png}", url]
         with open(log, "ab") as err:
             proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
         deadline, size = time.monotonic() + wait_s, -1

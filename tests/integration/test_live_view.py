@@ -78,7 +78,7 @@ def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
         run.wait_for(r"[1-9][0-9.]*/600\.0 s")  # simulating (and drawing) for a second at least
         wall0, sim0 = time.monotonic(), run.simulated()
         png = tmp_path / "live.png"
-        log = screenshot(url, png, tmp_path, wait_s=90.0, budget_ms=5000)
+        log = screenshot(url, png, tmp_path, wait_s=90.0, live_ms=3000)
         wall, sim = time.monotonic() - wall0, run.simulated() - sim0
         assert run.proc.poll() is None, run.text()[-2000:]  # still running while the page was loaded
     finally:
@@ -88,7 +88,9 @@ def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
     img = np.asarray(Image.open(png).convert("RGB")).astype(float)
     assert img.std() > 10.0, "blank page"
     orange = orange_pixels(png)
-    assert orange > 50, f"payload not drawn in the live view ({orange} orange pixels)"
+    # Measured: 3300-4300 orange pixels with the payload; Meshcat's axes triad alone (the payload's
+    # SetObject removed) has 61, which the old bound of 50 let through.
+    assert orange > 1000, f"payload not drawn in the live view ({orange} orange pixels)"
     # paced at real time: never ahead of the wall clock (the progress bar lags by < 0.1 s + a refresh)
     assert sim <= wall + 0.5, (sim, wall)
     assert (out / "summary.json").is_file()
