@@ -286,7 +286,7 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     active, ``disturbance_true`` (the constant wrench of that section).
     """
     est, std, dist = traj.get("payload_estimate"), traj.get("estimate_std"), traj.get("disturbance_estimate")
-    out = {"feedback": bool(scenario.trigger.ancillary or scenario.comm.delay == 0.0),  # EtNmpcParams.from_scenario
+    out = {"feedback": scenario.feedback_between_solves,
            "measurement": scenario.noise.measurement, "kappa": scenario.trigger.kappa,
            "threshold_triggers": sum(1 for r in stats.get("solves", []) if r["cause"] == "threshold"),
            "trigger_checks": int(stats.get("trigger_checks", 0))}

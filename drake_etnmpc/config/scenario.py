@@ -49,6 +49,13 @@ class Scenario:
         """A copy with whole sections replaced (``scenario.replace(nmpc=...)``)."""
         return dataclasses.replace(self, **sections)
 
+    @property
+    def feedback_between_solves(self) -> bool:
+        """Whether the NMPC's ancillary feedback runs between solves: ``[trigger] ancillary``, or
+        the robust variant without a ``[comm]`` delay (under ``[comm]`` the corrections travel in
+        the messages; docs/robust.md)."""
+        return bool(self.trigger.ancillary or (self.nmpc.robust and self.comm.delay == 0.0))
+
     def plant_system(self) -> SystemParams:
         """The physical team the plant simulates: ``system`` with ``[mismatch]`` applied.
 

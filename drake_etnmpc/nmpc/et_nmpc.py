@@ -79,7 +79,7 @@ class EtNmpcParams:
         (under ``[comm]`` it travels in the messages, so only without a delay; docs/robust.md)."""
         sysp = scenario.system
         trigger = scenario.trigger
-        if scenario.nmpc.robust and scenario.comm.delay == 0.0 and not trigger.ancillary:
+        if scenario.feedback_between_solves and not trigger.ancillary:
             trigger = dataclasses.replace(trigger, ancillary=True)
         ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
         lossy = ack_delay is not None and scenario.comm.loss_probability > 0.0
