@@ -54,10 +54,10 @@ def run_anchor(anchors: Path | None, solver: str, horizon: int = 20, cpu: int | 
     ``cpu``: the anchor's own loop (``casadi_payload_ocp.py``'s ``__main__``: ten solves along the
     circle, each warm-started from the last) timed in wall and process CPU time; or
     ``{"missing": why}``."""
-    if importlib.util.find_spec("casadi") is None:
-        return {"missing": "casadi is not installed (pip install drake_etnmpc[bench])"}
     if anchors is None or not (Path(anchors) / ANCHOR_SCRIPT).is_file():
         return {"missing": f"no {ANCHOR_SCRIPT} in {anchors} (give --anchors DIR)"}
+    if importlib.util.find_spec("casadi") is None:
+        return {"missing": "casadi is not installed (pip install drake_etnmpc[bench])"}
     preexec = None
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         def preexec():

@@ -269,8 +269,9 @@ class CableSuspendedPayloadPlant(LeafSystem):
             kernel.normalise_quaternions(S)
             return S
         q = S[:, Q_SLICE]
-        # Batched q @ q (matmul, bit-identical to the per-row dot product).
-        q /= np.sqrt(q[:, None, :] @ q[:, :, None])[:, 0]
+        # The sum of squares written out left to right, as the kernel sums it: a BLAS dot product
+        # (q @ q) sums in an order of its own on some processors (AVX-512), so not bit for bit.
+        q /= np.sqrt(((q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1]) + q[:, 2] * q[:, 2]) + q[:, 3] * q[:, 3])[:, None]
         return S
 
     def CalcPayloadState(self, context, output):

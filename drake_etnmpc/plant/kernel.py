@@ -257,7 +257,7 @@ def state_mode_margin(x, r, l, flags, tol):
 def normalise_quaternions(S):
     """Divide each row's quaternion ``S[k, 3:7]`` of the body states ``S`` (K, 13) by its norm, in
     place: the plant's state outputs. The same arithmetic as the numpy form
-    (``q / sqrt(q @ q)``, the sum of squares left to right), so bit for bit the same values."""
+    (the sum of squares written out left to right), so bit for bit the same values."""
     for k in range(S.shape[0]):
         w, a, b, c = S[k, 3], S[k, 4], S[k, 5], S[k, 6]
         norm = np.sqrt(w * w + a * a + b * b + c * c)

@@ -31,6 +31,13 @@ def test_missing_anchor_script_is_reported(tmp_path):
     assert "missing" in sf.run_anchor(None, "ipopt")
 
 
+def test_missing_casadi_is_reported(tmp_path, monkeypatch):
+    (tmp_path / sf.ANCHOR_SCRIPT).write_text("import casadi\n")
+    real = sf.importlib.util.find_spec
+    monkeypatch.setattr(sf.importlib.util, "find_spec", lambda name, *a: None if name == "casadi" else real(name, *a))
+    assert "casadi is not installed" in sf.run_anchor(tmp_path, "sqp")["missing"]
+
+
 def test_anchor_output_is_parsed_and_a_failure_reported(tmp_path):
     pytest.importorskip("casadi")
     # A stand-in anchor with the real one's interface: build() -> (opti, X, U, X0, Xref, Fh) and
