@@ -563,10 +563,20 @@ class EventTriggeredNmpc(LeafSystem):
         ref = self._reference.evaluate_many(plan.t0 + plan.dt * np.arange(H + 1)).state()
         errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
         errors.flags.writeable = False
-        return dict(plan=plan, message=plan, plan_step=k, plan_errors=errors,
-                    history=(s.history + (plan,))[-self._history_len:],
-                    messages_sent=s.messages_sent + 1, floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
-                    plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)
+        changes = dict(plan=plan, message=plan, plan_step=k, plan_errors=errors,
+                       history=(s.history + (plan,))[-self._history_len:],
+                       messages_sent=s.messages_sent + 1,
+                       floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
+                       plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)
+        t0 = float(plan.t0)
+        if self._link is not None and self._broadcast.correction_at(s.correction_log, t0) is not None:
+            # A correction sent again between checks is still held at t0; the team drops it when
+            # the new plan arrives (its newest message), so the record ends it there too.
+            zero = np.zeros(WRENCH_SIZE)
+            zero.flags.writeable = False
+            end = (t0, zero)
+            changes.update(correction_log=s.correction_log + (end,), offset_log=s.offset_log + (end,))
+        return changes
 
     def _with_correction(self, s: NmpcRunState, c: _Check) -> NmpcRunState:
         """``s`` with the ancillary correction to hold from now (unchanged without the feedback).

@@ -3,6 +3,7 @@ messages (docs/robust.md, "Under [comm]"), with a fake NMPC (no solver)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -77,15 +78,16 @@ class _Drifting(LeafSystem):
         out.SetFromVector(x)
 
 
-def _robust_loop(robust: bool, speed: float = 0.0, substeps: int = 1):
+def _robust_loop(robust: bool, speed: float = 0.0, substeps: int = 1, tag: bool = True):
     """hover with [comm] p = 0.3, seed 0: the NMPC (fake) -> channel, the channel's acknowledgement
     back to the NMPC (robust), the payload state at the reference (moving along x at ``speed``),
     zero estimate std and disturbance; ``substeps``: ``[trigger] resend_substeps`` (1: a lost
-    message goes again at the next check)."""
+    message goes again at the next check); ``tag``: the fake's stage tags (off: hover inputs, whose
+    cable forces leave room for the feedback's corrections)."""
     s = load_scenario("hover")
     s = s.replace(comm=COMM, seed=SEED, nmpc=dataclasses.replace(s.nmpc, robust=robust),
                   trigger=dataclasses.replace(s.trigger, resend_substeps=substeps))
-    fake = FakeNmpc(s)
+    fake = FakeNmpc(s, tag=tag)
     b = DiagramBuilder()
     nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, nmpc=fake))
     ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
@@ -160,3 +162,34 @@ def test_a_lost_plan_goes_again_between_checks(robust):
     assert stats["message_times"] == pytest.approx([j * step for j in range(1, first + 1)])
     assert stats["messages_resent"] == first and stats["losses_seen"] == first
     assert team is not None and sent_time(team) == pytest.approx(first * step) and team.t0 == 0.0
+
+
+def test_the_team_applies_what_the_nmpc_records_but_between_a_loss_and_its_resend():
+    """Robust, resend_substeps = 10, the payload drifting off the plan (a correction at every
+    check): over 2 s the NMPC's ``expected_wrench`` (its record of what the team applies: the
+    plans and corrections it holds as delivered) equals the team's ``wrench`` at every sample,
+    except within one substep after a lost message, which the NMPC learns of at its next substep
+    (docs/robust.md, "Seed 3 of comm-loss")."""
+    sim, nmpc, ch, fake = _robust_loop(True, speed=0.1, substeps=10, tag=False)
+    step = H / 10
+
+    def lost_at(tau):  # the loss draw of a message sent at tau (a check's, or a substep's own)
+        k = round(tau / H)
+        return message_lost(COMM, SEED, tau, H) if abs(tau - k * H) < 1e-9 else message_lost_between(COMM, SEED, tau, step)
+
+    bad = []
+    for t in np.arange(1, 401) * 0.005:
+        sim.AdvanceTo(t)
+        ctx = sim.get_context()
+        team = ch.GetOutputPort("wrench").Eval(ch.GetMyContextFromRoot(ctx))
+        expected = nmpc.GetOutputPort("expected_wrench").Eval(nmpc.GetMyContextFromRoot(ctx))
+        if not np.allclose(team, expected, rtol=0.0, atol=1e-12):
+            bad.append(t)
+    stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
+    assert stats["losses_seen"] >= 5 and stats["ancillary_corrections"] >= 5  # the case under test happened
+    assert bad, "no lost message changed what the team applied"
+    for t in bad:  # each inside the substep after a message that was lost
+        tau = math.floor(t / step + 1e-9) * step
+        if abs(t - tau) < 1e-9:
+            tau -= step
+        assert lost_at(tau), f"t = {t:.3f}: the team's wrench differs from the NMPC's record"
