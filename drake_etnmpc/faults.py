@@ -324,6 +324,8 @@ class FaultInjectingNmpc(NmpcInterface):
         self.n_lambda = nmpc.n_lambda
         self.input_delay = nmpc.input_delay
         self.committed_stages = nmpc.committed_stages
+        self.arrival_delay = nmpc.arrival_delay
+        self.arrival_stages = nmpc.arrival_stages
         self.delayed_channels = nmpc.delayed_channels
         self.cable_lag = nmpc.cable_lag
 

@@ -56,6 +56,13 @@ class Scenario:
         the messages; docs/robust.md)."""
         return bool(self.trigger.ancillary or (self.nmpc.robust and self.comm.delay == 0.0))
 
+    @property
+    def plan_arrival_delay(self) -> float:
+        """How late (s) a plan reaches the team in the NMPC's model: ``[comm] delay`` with the
+        robust variant, which commits every channel of the stages before its plan arrives
+        (docs/robust.md, "Under ``[comm]``"); 0 otherwise (the paper's scheme does not model it)."""
+        return float(self.comm.delay) if self.nmpc.robust else 0.0
+
     def plant_system(self) -> SystemParams:
         """The physical team the plant simulates: ``system`` with ``[mismatch]`` applied.
 

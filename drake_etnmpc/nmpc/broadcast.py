@@ -100,16 +100,20 @@ class Broadcast:
         period: the trigger period ``h`` (s): an ancillary correction is held for one period.
         lead: the input delay ``L`` (s) of the delayed channels (0: none).
         lead_mask: (6 + n_lambda,) bool, the delayed channels.
+        arrival: how late (s) a message reaches the team (``[comm] delay`` when the NMPC models
+            it): the team applies, at ``t``, the newest message sent by ``t - arrival``.
 
     ``history`` is the tuple of recent broadcast plans, oldest first; ``log`` the tuple of
     recent corrections ``(t_k, ΔF (6,))``, oldest first.
     """
 
-    def __init__(self, idle_input: np.ndarray, period: float, lead: float, lead_mask: np.ndarray):
+    def __init__(self, idle_input: np.ndarray, period: float, lead: float, lead_mask: np.ndarray,
+                 arrival: float = 0.0):
         self.idle_input = np.asarray(idle_input, dtype=float)
         self.period = float(period)
         self.lead = float(lead)
         self.lead_mask = lead_mask
+        self.arrival = float(arrival)
 
     def sent_input(self, plan, t: float) -> np.ndarray:
         """The input sent at ``t`` by a broadcast plan (the idle input without one)."""
@@ -141,13 +145,25 @@ class Broadcast:
             u[:WRENCH_SIZE] += fb
         return u
 
+    def applied_total(self, history, log, t: float) -> np.ndarray:
+        """What the team applies at ``t``: :meth:`sent_total` of the messages it has by then
+        (sent by ``t - arrival``), the plan's input at ``t``."""
+        if not self.arrival:
+            return self.sent_total(history, log, t)
+        u = self.sent_input(self.plan_active(history, t - self.arrival), t)
+        fb = self.correction_at(log, t - self.arrival)
+        if fb is not None:
+            u[:WRENCH_SIZE] += fb
+        return u
+
     def received(self, history, log, t0: float, t1: float, samples: int = 20) -> np.ndarray:
-        """Mean over ``[t0, t1)`` of the input the payload receives: the sent input (plan and
-        ancillary correction), its delayed channels as sent ``L`` earlier."""
+        """Mean over ``[t0, t1)`` of the input the payload receives: what the team applies (plan
+        and ancillary correction, :meth:`applied_total`), its delayed channels as applied ``L``
+        earlier."""
         acc = np.zeros(self.idle_input.size)
         for tau in t0 + (np.arange(samples) + 0.5) * (t1 - t0) / samples:
-            u = self.sent_total(history, log, tau)
+            u = self.applied_total(history, log, tau)
             if self.lead:
-                u[self.lead_mask] = self.sent_total(history, log, tau - self.lead)[self.lead_mask]
+                u[self.lead_mask] = self.applied_total(history, log, tau - self.lead)[self.lead_mask]
             acc += u
         return acc / samples

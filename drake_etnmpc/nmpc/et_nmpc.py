@@ -279,15 +279,22 @@ class EventTriggeredNmpc(LeafSystem):
         # over its first stages (already sent) as committed. Cable lag: the lag state is
         # propagated here from what was sent and handed to each request.
         self._lead = float(nmpc.input_delay)
-        self._n_committed = int(nmpc.committed_stages) if self._lead > 0 else 0
+        # Robust under a [comm] delay: a plan reaches the team that late, so the stages before
+        # it arrives run on the plans sent before (committed, every channel).
+        self._arrival = float(nmpc.arrival_delay)
+        if abs(self._arrival - (params.ack_delay or 0.0)) > 1e-12:
+            raise ValueError(f"nmpc: built for plans that reach the team {self._arrival} s late, the "
+                             f"channel's delay the NMPC models is {params.ack_delay or 0.0} s "
+                             "(build it from the same scenario)")
+        self._n_committed = int(nmpc.committed_stages) if self._lead > 0 or self._arrival > 0 else 0
         mask = nmpc.delayed_channels
         lead_mask = (np.ones(WRENCH_SIZE + self._n_lambda, dtype=bool) if mask is None
                      else np.asarray(mask, dtype=bool).copy())
         self._lag = nmpc.cable_lag
         # Plans kept to reconstruct what was sent over the last L + dt seconds.
-        self._history_len = 2 + int(math.ceil((self._lead + self._dt) / self._period + 1e-9))
+        self._history_len = 2 + int(math.ceil((self._lead + self._arrival + self._dt) / self._period + 1e-9))
         self._broadcast = Broadcast(np.concatenate([params.hover_wrench, np.zeros(self._n_lambda)]),
-                                    self._period, self._lead, lead_mask)
+                                    self._period, self._lead, lead_mask, self._arrival)
         self._ancillary = None
         if params.trigger.ancillary:
             if self._lead and not (lead_mask[0] and lead_mask[1] and not lead_mask[2]):
@@ -498,7 +505,7 @@ class EventTriggeredNmpc(LeafSystem):
         # Robust (keep_lookahead, docs/robust.md "Look-ahead"): the full horizon, N_min stages ahead.
         keep, N_steps = self._robust and self._trigger.keep_lookahead, 0
         if has_plan:
-            N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead, self._period)
+            N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead - self._arrival, self._period)
                           - (_steps(self._min_horizon * s.plan.dt, self._period) if keep else 0))
         fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std)
         if not fire and plan_lost and c.error > c.bound:

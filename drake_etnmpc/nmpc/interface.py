@@ -64,7 +64,10 @@ class NmpcInterface:
         n_lambda: null-space coefficients per stage, ``3N - 6``.
         input_delay: delay ``L`` (s) with which the lower layer realises the delayed channels
             (0: none).
-        committed_stages: whole stages of ``L`` a request fills in as ``u_committed``.
+        committed_stages: whole stages of ``L`` (plus ``arrival_delay``) a request fills in as
+            ``u_committed``.
+        arrival_delay: how late (s) a plan reaches the team (``Scenario.plan_arrival_delay``;
+            0: at once); every channel of its first ``arrival_stages`` whole stages is committed.
         delayed_channels: (6 + n_lambda,) bool, the channels sent ``L`` early; None: all.
         cable_lag: the cable-lag model of F_x, F_y (exclusive with the delay), or None.
     """
@@ -74,6 +77,8 @@ class NmpcInterface:
     n_lambda: int
     input_delay: float = 0.0
     committed_stages: int = 0
+    arrival_delay: float = 0.0
+    arrival_stages: int = 0
     delayed_channels: np.ndarray | None = None
     cable_lag: CableLag | None = None
 

@@ -73,7 +73,11 @@ class PayloadNmpc(NmpcInterface):
         #: Input delay (s) of the lower layer (``NmpcParams.input_delay``), and the whole
         #: stages of it that a caller can commit (``u_committed``).
         self.input_delay = float(self.params.input_delay)
-        self.committed_stages = int(math.floor(self.input_delay / self.dt + 1e-9))
+        #: How late a plan reaches the team (``Scenario.plan_arrival_delay``), and its whole
+        #: stages, of which a request commits every channel (they run on the plans sent before).
+        self.arrival_delay = float(scenario.plan_arrival_delay)
+        self.arrival_stages = int(math.floor(self.arrival_delay / self.dt + 1e-9))
+        self.committed_stages = int(math.floor((self.input_delay + self.arrival_delay) / self.dt + 1e-9))
         #: Input channels (nu, bool) the lower layer realises with that delay: the horizontal
         #: force, the yaw moment and λ (cable tilt); F_z, M_x, M_y (tension magnitudes) are
         #: realised at once.
@@ -87,6 +91,7 @@ class PayloadNmpc(NmpcInterface):
         self.program_options = ProgramOptions(
             params=self.params, rate_weights=input_rate_weights(self.params, self.n_lambda),
             delayed_channels=self.delayed_channels, committed_stages=self.committed_stages,
+            arrival_stages=self.arrival_stages,
             wrench_bounds=wrench_bounds, cable_lag=self.cable_lag, solver_options=self.extra_options)
         self.reference = make_reference(scenario.reference)
         self._programs: dict[int, ProgramBase] = {}
@@ -271,7 +276,8 @@ class PayloadNmpc(NmpcInterface):
                 :meth:`applied_input`.
             u_committed: inputs (at least ``d``, nu or 6 columns) already sent to
                 the lower layer, which it realises over the first ``d =
-                min(committed_stages, horizon - 1)`` stages: ``U_0 .. U_(d-1)`` are fixed
+                min(committed_stages, horizon - 1)`` stages: the delayed channels of
+                ``U_0 .. U_(d-1)`` (every channel of the first ``arrival_stages``) are fixed
                 to them. Default None: those stages are free (the plain OCP).
             lag_state: with a cable-lag model (``cable_lag_wn > 0``), the lag state
                 (:class:`CableLag`, ``[f_x, f_y, f'_x, f'_y, ...]``) of the horizontal force
@@ -323,7 +329,7 @@ class PayloadNmpc(NmpcInterface):
             if committed.shape[0] < prog.d or committed.shape[1] != self.n_inputs or not np.all(np.isfinite(committed)):
                 raise ValueError(f"u_committed: shape {committed.shape}, ({prog.d}, {self.n_inputs}) finite expected")
             committed = committed[: prog.d]
-            Ug[: prog.d, self.delayed_channels] = committed[:, self.delayed_channels]
+            Ug[: prog.d][prog.fix_mask] = committed[prog.fix_mask]
         y0 = self.lag_state(lag_state, u_prev)
         self._roll_translation(Xg, Ug, y0)
         try:

@@ -23,7 +23,7 @@ from drake_etnmpc.core.state import P_SLICE, Q_SLICE, RIGID_BODY_STATE_SIZE as N
 from drake_etnmpc.nmpc.cable_lag import CableLag
 from drake_etnmpc.nmpc.model import ROT_COLS, PayloadModel
 
-__all__ = ["ProgramOptions", "ProgramBase", "BlockEvaluator", "CscPattern", "CHUNK_VARS", "chunks",
+__all__ = ["ProgramOptions", "ProgramBase", "commit_pattern", "BlockEvaluator", "CscPattern", "CHUNK_VARS", "chunks",
            "rot_block", "input_rate_weights", "variable_scaling"]
 
 #: Target number of variables of one evaluator binding (docs/nmpc.md, "Programs and evaluators").
@@ -39,6 +39,8 @@ class ProgramOptions:
         rate_weights: diagonal weights (nu,) of the input-rate term (:func:`input_rate_weights`).
         delayed_channels: (nu,) bool, the input channels the lower layer realises late.
         committed_stages: stages whose delayed channels a solve may fix (input delay).
+        arrival_stages: of those, the first stages whose every channel a solve may fix (the plan
+            reaches the team that late: ``[comm] delay`` with the robust variant).
         wrench_bounds: optional ``(lower (6,), upper (6,))`` on ``[F, M]`` at every stage.
         cable_lag: the cable-lag model of F_x, F_y, or None.
         solver_options: extra solver options (the solver's own names) over the defaults.
@@ -48,9 +50,18 @@ class ProgramOptions:
     rate_weights: np.ndarray
     delayed_channels: np.ndarray
     committed_stages: int = 0
+    arrival_stages: int = 0
     wrench_bounds: tuple | None = None
     cable_lag: CableLag | None = None
     solver_options: dict = field(default_factory=dict)
+
+
+def commit_pattern(delayed_channels: np.ndarray, d: int, arrival_stages: int = 0) -> np.ndarray:
+    """(d, nu) bool: the inputs of the first ``d`` stages a solve fixes, the delayed channels of
+    every one of them and every channel of the first ``arrival_stages``."""
+    mask = np.tile(np.asarray(delayed_channels, dtype=bool), (max(int(d), 0), 1))
+    mask[: max(0, min(int(arrival_stages), int(d)))] = True
+    return mask
 
 
 def input_rate_weights(params: NmpcParams, n_lambda: int) -> np.ndarray:
@@ -273,10 +284,9 @@ class ProgramBase:
         if options.wrench_bounds is not None:
             lo, hi = (np.asarray(w, dtype=float) for w in options.wrench_bounds)
             lo_u[:6], hi_u[:6] = lo, hi
-        mask = options.delayed_channels
-        self.free_lb, self.free_ub = np.tile(lo_u[mask], d), np.tile(hi_u[mask], d)
-        self.fix_idx = self.Ui[:d][:, mask].ravel()
-        self.fix_mask = mask
+        self.fix_mask = mask = commit_pattern(options.delayed_channels, d, options.arrival_stages)
+        self.free_lb, self.free_ub = np.tile(lo_u, (d, 1))[mask], np.tile(hi_u, (d, 1))[mask]
+        self.fix_idx = self.Ui[:d][mask]
         self.fix_con = None
         if d > 0:
             self.fix_con = prog.AddBoundingBoxConstraint(self.free_lb / self.scale[self.fix_idx],
@@ -484,7 +494,7 @@ class ProgramBase:
         if u_fixed is None:
             self.fix_con.evaluator().set_bounds(self.free_lb / sc, self.free_ub / sc)
         else:
-            y = np.asarray(u_fixed, dtype=float)[: self.d][:, self.fix_mask].ravel() / sc
+            y = np.asarray(u_fixed, dtype=float)[: self.d][self.fix_mask] / sc
             self.fix_con.evaluator().set_bounds(y, y)
 
 

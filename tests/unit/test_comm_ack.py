@@ -193,3 +193,60 @@ def test_the_team_applies_what_the_nmpc_records_but_between_a_loss_and_its_resen
         if abs(t - tau) < 1e-9:
             tau -= step
         assert lost_at(tau), f"t = {t:.3f}: the team's wrench differs from the NMPC's record"
+
+
+class _ArrivalFake(FakeNmpc):
+    """The fake NMPC of a robust run under a [comm] delay of 0.2 s (``PayloadNmpc`` sets these
+    from ``Scenario.plan_arrival_delay``): every channel of the first 2 stages committed."""
+
+    arrival_delay = 0.2
+    arrival_stages = 2
+    committed_stages = 2
+
+
+def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_plan_arrives():
+    """Robust periodic NMPC, [comm] delay 0.2 s, no loss: the team applies each plan 0.2 s after its
+    solve. The NMPC's record of what the team applies (``expected_wrench``) is the channel's output
+    at every 5 ms over 2 s, and each solve's ``u_committed`` (its first two stages, every channel)
+    is what the team then applies: the plans sent before, not the one being solved."""
+    s = load_scenario("hover")
+    s = s.replace(comm=CommParams(delay=0.2), nmpc=dataclasses.replace(s.nmpc, robust=True))
+    assert s.plan_arrival_delay == 0.2
+    fake = _ArrivalFake(s)
+    b = DiagramBuilder()
+    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, mode="periodic", nmpc=fake))
+    mg = s.system.payload_mass * s.system.gravity
+    ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
+                                                      n_lambda=nmpc.n_lambda, payload_weight=mg))
+    b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
+    b.Connect(b.AddSystem(_Drifting(ref_state(s), 0.0)).get_output_port(), nmpc.GetInputPort("payload_state"))
+    b.Connect(ch.GetOutputPort("received_plan"), nmpc.GetInputPort("team_plan"))
+    for name, n in (("estimate_std", 18), ("disturbance_estimate", 6)):
+        b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(n))).get_output_port(), nmpc.GetInputPort(name))
+    sim = Simulator(b.Build())
+    team = {}
+    for i in range(1, 401):
+        t = i * 0.005
+        sim.AdvanceTo(t)
+        ctx = sim.get_context()
+        c = ch.GetMyContextFromRoot(ctx)
+        team[i] = np.concatenate([ch.GetOutputPort("wrench").Eval(c), ch.GetOutputPort("lambda").Eval(c)])
+        expected = nmpc.GetOutputPort("expected_wrench").Eval(nmpc.GetMyContextFromRoot(ctx))
+        np.testing.assert_array_equal(expected, team[i][:6], err_msg=f"t = {t:.3f}")
+    assert len(fake.requests) == 20
+    for req in fake.requests:
+        assert req.u_committed.shape == (2, 6 + fake.n_lambda)
+        for k in range(2):  # the middle of stage k: t + (k + 0.5) dt
+            i = round((req.t + (k + 0.5) * 0.1) / 0.005)
+            if i in team:
+                np.testing.assert_allclose(req.u_committed[k], team[i], rtol=0, atol=1e-12,
+                                           err_msg=f"solve at {req.t:.1f}, stage {k}")  # a mean of samples
+    # Each plan reaches the team 0.2 s after its solve: call c's stage 2 at t_c + 0.2.
+    np.testing.assert_array_equal(team[round(0.25 / 0.005)][3:5], [0.0, 2.0])
+
+
+def test_an_nmpc_built_for_another_arrival_delay_is_refused():
+    s = load_scenario("hover")
+    s = s.replace(comm=CommParams(delay=0.2), nmpc=dataclasses.replace(s.nmpc, robust=True))
+    with pytest.raises(ValueError, match="0.0 s late.*0.2 s"):
+        EventTriggeredNmpc.from_scenario(s, nmpc=FakeNmpc(s))

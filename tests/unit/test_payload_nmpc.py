@@ -5,6 +5,7 @@ tests/integration/test_payload_nmpc.py.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,6 +15,7 @@ from drake_etnmpc.analysis.bench import nmpc_benchmark
 from drake_etnmpc.nmpc import Plan, PayloadNmpc
 from drake_etnmpc.core.rotations import quat_error_vector, quat_from_axis_angle
 from drake_etnmpc.config.loading import load_scenario, scenario_from_dict
+from drake_etnmpc.config.params import CommParams
 from tests.nmpc_checks import plan_violations, quad_positions
 
 SOLVERS = ["snopt", "ipopt", "osqp"]
@@ -223,6 +225,32 @@ def test_committed_stages_are_fixed_and_predicted(circle, solver):
     # Different committed inputs give a different prediction of the first stages.
     other = PayloadNmpc(circle, solver=solver, horizon=10).solve(0.0, x0, converge=True)
     assert np.abs(other.states[d, 7:9] - plan.states[d, 7:9]).max() > 1e-3
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_under_a_modelled_comm_delay_the_stages_before_the_plan_arrives_are_fixed_in_every_channel(circle, solver):
+    """Robust, [comm] delay 0.2 s: the plan reaches the team 2 stages late, so every channel of
+    U_0, U_1 is what the team applies then; the delayed channels are fixed over floor((L + 0.2) /
+    dt) = 4 stages, F_z, M_x, M_y of U_2, U_3 stay free. The states follow from x0 under them."""
+    scen = circle.replace(comm=CommParams(delay=0.2), nmpc=dataclasses.replace(circle.nmpc, robust=True))
+    nmpc = PayloadNmpc(scen, solver=solver, horizon=10)
+    assert (nmpc.arrival_stages, nmpc.committed_stages) == (2, 4)
+    assert PayloadNmpc(circle.replace(comm=CommParams(delay=0.2)), solver=solver, horizon=10).arrival_stages == 0
+    x0 = _offset_state(scen)
+    mg = scen.system.payload_mass * scen.system.gravity
+    committed = np.zeros((4, nmpc.n_inputs))
+    committed[:, 0] = 0.05 * (1 + np.arange(4))
+    committed[:, 2] = [1.02 * mg, 0.98 * mg, 123.0, 123.0]  # F_z: fixed at stages 0 and 1 only
+    committed[:, 3] = [2e-3, -1e-3, 5.0, 5.0]
+    committed[:, 6:] = 0.02
+    plan = nmpc.solve(0.0, x0, converge=True, u_committed=committed)
+    assert plan.success, plan.status
+    np.testing.assert_allclose(plan.inputs[:2], committed[:2], atol=1e-5)
+    mask = nmpc.delayed_channels
+    np.testing.assert_allclose(plan.inputs[2:4][:, mask], committed[2:4][:, mask], atol=1e-5)
+    assert np.all(np.abs(plan.inputs[2:4, 2] - mg) < 0.5 * mg) and np.all(np.abs(plan.inputs[2:4, 3]) < 1.0)
+    v = plan_violations(scen, plan, x0)
+    assert v["initial_state"] < 1e-9 and v["dynamics"] < 1e-6 and v["tension"] < 1e-4, v
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
