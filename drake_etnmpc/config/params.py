@@ -219,10 +219,12 @@ class NmpcParams:
 
 
 #: The trigger condition sets (α, β, σ), loose to tight (paper §IV; tuning: docs/tuning.md).
+#: The trigger presets: the paper's (α, β, σ), and the robust variant's σ waiver (docs/robust.md,
+#: "The σ waiver"; unused by the paper's scheme).
 TRIGGER_PRESETS = {
-    "loose": {"alpha": 0.005, "beta": 0.005, "sigma": 4},
-    "medium": {"alpha": 0.002, "beta": 0.002, "sigma": 2},
-    "tight": {"alpha": 0.0, "beta": 0.0012, "sigma": 1},
+    "loose": {"alpha": 0.005, "beta": 0.005, "sigma": 4, "sigma_waiver": 5.5},
+    "medium": {"alpha": 0.002, "beta": 0.002, "sigma": 2, "sigma_waiver": 20.0},
+    "tight": {"alpha": 0.0, "beta": 0.0012, "sigma": 1, "sigma_waiver": 20.0},
 }
 
 
@@ -235,7 +237,7 @@ class TriggerParams:
     """
 
     preset: str = param("medium", choices=tuple(TRIGGER_PRESETS),
-                        doc="the (alpha, beta, sigma) set; keys given here override it")
+                        doc="the (alpha, beta, sigma, sigma_waiver) set; keys given here override it")
     alpha: float = param(TRIGGER_PRESETS["medium"]["alpha"], ">=0", doc="relative threshold α (paper eq. 16)",
                          default_doc="the preset's")
     beta: float = param(TRIGGER_PRESETS["medium"]["beta"], ">=0", doc="absolute threshold β (paper eq. 16)",
@@ -252,8 +254,9 @@ class TriggerParams:
         3, ">0", doc="QPs of an osqp solve whose look-ahead is not admissible (active clearance constraints)")
     kappa: float = param(3.0, ">=0", doc="robust variant: the threshold grows by kappa x the estimate's weighted "
                                          "standard deviation")
-    sigma_waiver: float = param(20.0, ">=0", doc="robust variant: a deviation beyond sigma_waiver x the threshold "
-                                                 "fires before sigma steps (0: never)")
+    sigma_waiver: float = param(TRIGGER_PRESETS["medium"]["sigma_waiver"], ">=0",
+                                doc="robust variant: a deviation beyond sigma_waiver x the threshold fires before "
+                                    "sigma steps (0: never)", default_doc="the preset's")
     keep_lookahead: bool = param(True, doc="robust variant: every solve with the full horizon, and a forced solve "
                                  "when fewer than [nmpc] horizon_min stages of the plan are left ahead")
     resend_substeps: int = param(10, ">0", doc="robust variant under [comm]: the NMPC looks for a lost message this "

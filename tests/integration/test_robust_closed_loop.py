@@ -90,12 +90,14 @@ def _rmse_after_2s(runs, scenario, controller, robust, **kw):
 
 
 @PAPER_CIRCLE_15S
-def test_robust_does_not_hurt_without_a_disturbance(closed_loop_runs):
-    """Issue #15: on the nominal paper-circle (nothing to be robust against) ET medium --robust
-    tracks within 1.1x the paper's periodic NMPC after 2 s (the start transient's cable shortfall
-    must not stay in the compensated disturbance)."""
+@pytest.mark.parametrize("preset", ["medium", "loose"])
+def test_robust_does_not_hurt_without_a_disturbance(closed_loop_runs, preset):
+    """Issue #15: on the nominal paper-circle (nothing to be robust against) ET medium and loose
+    --robust track within 1.1x the paper's periodic NMPC after 2 s (the start transient's cable
+    shortfall must not stay in the compensated disturbance; loose: its σ = 4 must give way in the
+    start transient, the preset's sigma_waiver 5.5; with 20, 0.56 mm against 0.31)."""
     periodic = _rmse_after_2s(closed_loop_runs, "paper-circle", "periodic-nmpc", False)
-    robust = _rmse_after_2s(closed_loop_runs, "paper-circle", "etnmpc", True, trigger="medium")
+    robust = _rmse_after_2s(closed_loop_runs, "paper-circle", "etnmpc", True, trigger=preset)
     assert robust <= 1.1 * periodic
 
 
