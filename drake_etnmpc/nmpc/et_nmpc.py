@@ -300,9 +300,9 @@ class EventTriggeredNmpc(LeafSystem):
             if self._lead and not (lead_mask[0] and lead_mask[1] and not lead_mask[2]):
                 raise ValueError("[trigger] ancillary = true: the NMPC's delayed channels must be F_x and "
                                  "F_y, not F_z")
-            self._ancillary = AncillaryFeedback(params.payload_mass, params.nmpc, self._period,
-                                                params.trigger.ancillary_q_scale, lag=self._lag,
-                                                delay=self._lead)
+            q_scale = params.trigger.robust_q_scale if params.robust else params.trigger.ancillary_q_scale
+            self._ancillary = AncillaryFeedback(params.payload_mass, params.nmpc, self._period, q_scale,
+                                                lag=self._lag, delay=self._lead)
             self._alloc = allocation_matrices(params.attachments)
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
@@ -393,6 +393,11 @@ class EventTriggeredNmpc(LeafSystem):
     @property
     def min_horizon(self) -> int:
         return self._min_horizon
+
+    @property
+    def feedback(self) -> AncillaryFeedback | None:
+        """The feedback between solves (``[trigger] ancillary``, or the robust variant's), or None."""
+        return self._ancillary
 
     # ------------------------------------------------------------------ outputs
 

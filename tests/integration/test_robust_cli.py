@@ -16,6 +16,7 @@ BAD_KEYS = [
     ('[nmpc]\nrobust = "yes"\n', ["[nmpc] robust", "yes"]),
     ("[trigger]\nkappa = -1.0\n", ["[trigger] kappa", "-1"]),
     ("[trigger]\nsigma_waiver = -1.0\n", ["[trigger] sigma_waiver", "-1"]),
+    ("[trigger]\nrobust_q_scale = 0.0\n", ["[trigger] robust_q_scale", "0"]),
     ('[noise]\nmeasurement = "lidar"\n', ["[noise] measurement", "lidar", "full, pose"]),
     ("[noise]\nvelocity_cutoff_hz = 0.0\n", ["[noise] velocity_cutoff_hz"]),
     ('[noise]\nmeasurement = "pose"\nvelocity_std = 0.01\n', ["[noise] velocity_std", "pose"]),

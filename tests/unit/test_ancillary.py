@@ -163,6 +163,20 @@ def test_stiffer_with_the_state_weight_scale(scen):
     assert kp[0] < kp[1] < kp[2], kp
 
 
+@pytest.mark.parametrize("robust", [False, True])
+def test_the_feedback_weights_are_the_variants_own(robust):
+    """--ancillary takes [trigger] ancillary_q_scale (3: the paper-circle tables of results.md), the
+    robust variant robust_q_scale (2: docs/robust.md, "Feedback between solves")."""
+    tree = {"trigger": {"ancillary": not robust, "ancillary_q_scale": 3.0, "robust_q_scale": 2.0},
+            "nmpc": {"robust": robust}}
+    s = scenario_from_dict(tree)
+    fb = EventTriggeredNmpc.from_scenario(s, nmpc=PayloadNmpc(s, solver="osqp")).feedback
+    want = AncillaryFeedback(s.system.payload_mass, s.nmpc, 0.1, 2.0 if robust else 3.0, delay=s.nmpc.input_delay)
+    other = AncillaryFeedback(s.system.payload_mass, s.nmpc, 0.1, 3.0 if robust else 2.0, delay=s.nmpc.input_delay)
+    np.testing.assert_array_equal(fb.K_horizontal, want.K_horizontal)
+    assert np.abs(fb.K_horizontal - other.K_horizontal).max() > 1e-3
+
+
 def test_correction_is_a_linear_restoring_force(scen):
     lag = CableLag(9.8, 0.785, scen.system.payload_mass, 0.067)
     fb = AncillaryFeedback(scen.system.payload_mass, scen.nmpc, 0.1, 3.0, lag=lag)
