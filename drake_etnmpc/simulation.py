@@ -39,7 +39,7 @@ from drake_etnmpc.analysis.live_view import LiveView
 from drake_etnmpc.analysis.results import SimulationResult, compute_summary, robust_metrics
 from drake_etnmpc.config.params import NMPC_CONTROLLERS, SOLVERS, ScenarioError
 from drake_etnmpc.config.scenario import Scenario
-from drake_etnmpc.config.loading import check_ancillary_allowed, load_scenario
+from drake_etnmpc.config.loading import check_ancillary_allowed, check_delay_modelled, load_scenario
 from drake_etnmpc.core.text import first_line
 
 __all__ = ["simulate", "prepare_scenario", "make_simulator", "log_final_sample", "collect_trajectory"]
@@ -65,6 +65,7 @@ def prepare_scenario(scenario: Scenario | str, *, solver: str | None = None, tri
         scenario = scenario.replace(trigger=dataclasses.replace(scenario.trigger, ancillary=bool(ancillary)))
     if robust is not None:
         scenario = scenario.replace(nmpc=dataclasses.replace(scenario.nmpc, robust=bool(robust)))
+        check_delay_modelled(scenario.nmpc, scenario.comm, "--robust")
     return scenario
 
 
@@ -278,7 +279,8 @@ def simulate(
                      "weights": list(scenario.trigger.weights), "ancillary": scenario.trigger.ancillary,
                      "constrained_sqp_iterations": scenario.trigger.constrained_sqp_iterations,
                      "ancillary_q_scale": scenario.trigger.ancillary_q_scale,
-                     "robust_q_scale": scenario.trigger.robust_q_scale},
+                     "robust_q_scale": scenario.trigger.robust_q_scale,
+                     "kappa": scenario.trigger.kappa, "sigma_waiver": scenario.trigger.sigma_waiver},
             trigger_checks=int(stats.get("trigger_checks", 0)),
             ancillary_corrections=int(stats.get("ancillary_corrections", 0)),
             ancillary_max_correction_n=float(stats.get("ancillary_max_correction_n", 0.0)),

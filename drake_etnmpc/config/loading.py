@@ -96,6 +96,7 @@ def scenario_from_dict(tree: dict, origin: str = "<dict>") -> Scenario:
                        **{k: v for k, v in TRIGGER_PRESETS[preset].items() if k not in given})
     if trigger.ancillary:
         check_ancillary_allowed(faults["comm"], "[trigger] ancillary = true")
+    check_delay_modelled(nmpc, faults["comm"], "[nmpc] robust = true")
     top = TopLevelKeys(**{f.name: clean[f.name] for f in dataclasses.fields(TopLevelKeys) if f.name in clean})
     return Scenario(
         name=top.name,
@@ -217,6 +218,21 @@ def _check_start_clear(obstacles, reference: ReferenceParams) -> None:
             raise ScenarioError(f"[[obstacles]] {k + 1} ({o.kind} at {list(o.center)}, radius {o.radius}, margin "
                                 f"{o.margin}): the payload starts {clearance + o.radius:.3f} m from its centre, "
                                 "inside the keep-out")
+
+
+def check_delay_modelled(nmpc: NmpcParams, comm: CommParams, where: str) -> None:
+    """Refuse what the robust variant cannot model under a ``[comm] delay`` (its plans then reach
+    the team that late, docs/robust.md): a cable-lag model (propagated from the plan as sent), and
+    ``input_delay + delay`` not shorter than the shortest plan; ``where`` names the setting."""
+    if not (nmpc.robust and comm.delay > 0.0):
+        return
+    if nmpc.cable_lag_wn > 0.0:
+        raise ScenarioError(f"{where}: [nmpc] cable_lag_wn = {nmpc.cable_lag_wn} is not modelled with [comm] delay "
+                            f"= {comm.delay} in the robust variant (use input_delay)")
+    if nmpc.input_delay + comm.delay >= nmpc.horizon_min * nmpc.dt:
+        raise ScenarioError(f"{where}: [comm] delay = {comm.delay} with [nmpc] input_delay = {nmpc.input_delay}: "
+                            f"must be shorter than the shortest plan, horizon_min x dt = "
+                            f"{nmpc.horizon_min * nmpc.dt:g} s (no input of a plan would reach the payload)")
 
 
 def check_ancillary_allowed(comm: CommParams, where: str) -> None:

@@ -263,8 +263,9 @@ class TriggerParams:
                                  "many times per period h and sends it again at once (1: at the next check)")
     feedback_shrink: bool = param(True, doc="robust variant: the feedback between solves acts on each position and "
                                   "velocity deviation shrunk by e²/(e² + σ²), σ the estimate's std")
-    robust_q_scale: float = param(2.0, ">0", doc="robust variant: the feedback between solves' LQR weights, this × "
-                                  "q_position, q_velocity (ancillary_q_scale is --ancillary's)")
+    robust_q_scale: float = param(2.0, ">0", doc="robust variant (with or without --ancillary): the feedback "
+                                  "between solves' LQR weights, this × q_position, q_velocity (ancillary_q_scale: "
+                                  "the paper's scheme with --ancillary)")
 
     def with_preset(self, preset: str) -> "TriggerParams":
         if preset not in TRIGGER_PRESETS:

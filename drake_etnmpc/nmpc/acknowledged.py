@@ -2,9 +2,10 @@
 ``[comm]``").
 
 At each check the NMPC reads the team's newest message (``faults.PlanChannel`` output
-``received_plan``). A message due by then (sent ``delay`` earlier) that is not the team's is lost:
-it leaves the NMPC's record of what was sent, and the plan goes again if it was the plan that
-was lost. A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
+``received_plan``). Every message due by then (sent ``delay`` earlier) and sent after the team's
+newest is lost: it leaves the NMPC's record of what was sent, and the plan goes again if the
+lost one was the newest message of the current plan. (With a delay longer than the period a
+message is often followed by the next one before it is due, so not only the newest is looked at.) A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
 the ancillary correction set at that check, with the plan again when the team does not hold it.
 Between checks (on a lossy link), :meth:`AcknowledgedLink.retry` sends a lost message again at once.
 """
@@ -40,18 +41,24 @@ class AcknowledgedLink:
 
     def acknowledge(self, s, team, t: float) -> tuple:
         """``(s, resend)`` at the check at ``t`` given the team's newest message ``team`` (None:
-        none yet): a due message that is not the team's leaves the history and, with a correction,
-        the corrections in flight; ``resend``: the team's plan is not the current one."""
-        if s.message is None or sent_time(s.message) + self.delay > t + _TIME_TOL:
+        none yet): each due message sent after it leaves the history and, with a correction, the
+        corrections in flight; ``resend``: the newest message was lost and the team's plan is not
+        the current one."""
+        t_team = sent_time(team) if team is not None else -float("inf")
+        lost = [m for m in s.history
+                if sent_time(m) + self.delay <= t + _TIME_TOL and sent_time(m) > t_team + _TIME_TOL]
+        if not lost:
             return s, False
-        if team is not None and abs(sent_time(team) - sent_time(s.message)) < _TIME_TOL:
-            return s, False
-        resend = team is None or abs(float(team.t0) - float(s.plan.t0)) >= _TIME_TOL
-        t_lost = sent_time(s.message)
-        changes = dict(history=tuple(p for p in s.history if p is not s.message), losses_seen=s.losses_seen + 1)
-        if getattr(s.message, "correction", None) is not None:  # the payload does not receive it
-            changes.update(feedback=None, correction_log=tuple(e for e in s.correction_log if e[0] != t_lost),
-                           offset_log=tuple(e for e in s.offset_log if e[0] != t_lost))
+        newest_lost = any(m is s.message for m in lost)
+        resend = newest_lost and (team is None or abs(float(team.t0) - float(s.plan.t0)) >= _TIME_TOL)
+        t_lost = {sent_time(m) for m in lost if getattr(m, "correction", None) is not None}
+        changes = dict(history=tuple(m for m in s.history if not any(m is x for x in lost)),
+                       losses_seen=s.losses_seen + len(lost))
+        if t_lost:  # the payload does not receive those corrections
+            changes.update(correction_log=tuple(e for e in s.correction_log if e[0] not in t_lost),
+                           offset_log=tuple(e for e in s.offset_log if e[0] not in t_lost))
+            if newest_lost and getattr(s.message, "correction", None) is not None:
+                changes.update(feedback=None)
         return dataclasses.replace(s, **changes), resend
 
     def retry(self, s, team, t: float):
@@ -62,6 +69,8 @@ class AcknowledgedLink:
         after, resend = self.acknowledge(s, team, t)
         if after.losses_seen == s.losses_seen:
             return s
+        if any(m is msg for m in after.history):  # an older message was lost, not the last one
+            return after
         fb = getattr(msg, "correction", None)
         if fb is not None:
             t_lost = sent_time(msg)

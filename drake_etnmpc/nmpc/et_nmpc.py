@@ -287,11 +287,14 @@ class EventTriggeredNmpc(LeafSystem):
                              f"channel's delay the NMPC models is {params.ack_delay or 0.0} s "
                              "(build it from the same scenario)")
         self._n_committed = int(nmpc.committed_stages) if self._lead > 0 or self._arrival > 0 else 0
+        if self._arrival > 0 and nmpc.cable_lag is not None:
+            raise ValueError("nmpc: a cable-lag model is not propagated with a plan arrival delay (use "
+                             "input_delay; config.loading.check_delay_modelled)")
         mask = nmpc.delayed_channels
         lead_mask = (np.ones(WRENCH_SIZE + self._n_lambda, dtype=bool) if mask is None
                      else np.asarray(mask, dtype=bool).copy())
         self._lag = nmpc.cable_lag
-        # Plans kept to reconstruct what was sent over the last L + dt seconds.
+        # Plans kept to reconstruct what was sent over the last L + D + dt seconds.
         self._history_len = 2 + int(math.ceil((self._lead + self._arrival + self._dt) / self._period + 1e-9))
         self._broadcast = Broadcast(np.concatenate([params.hover_wrench, np.zeros(self._n_lambda)]),
                                     self._period, self._lead, lead_mask, self._arrival)
@@ -419,9 +422,9 @@ class EventTriggeredNmpc(LeafSystem):
 
     def CalcExpectedWrench(self, context, output):
         """Robust variant: the wrench ``[F, M]`` the NMPC's model expects the payload to receive at
-        the context time, the sent wrench (plan and feedback) with its delayed channels as sent
-        ``input_delay`` earlier (with a cable-lag model: as sent; the estimator's disturbance
-        then holds the lag's error too)."""
+        the context time: what the team applies (plan and feedback, each message from its arrival)
+        with its delayed channels as applied ``input_delay`` earlier (with a cable-lag model: as
+        applied; the estimator's disturbance then holds the lag's error too)."""
         s = self._run_state(context)
         t = context.get_time()
         output.SetFromVector(self._broadcast.received(s.history, s.correction_log, t, t, samples=1)[:WRENCH_SIZE])

@@ -31,8 +31,9 @@ class SolveRequest:
         horizon: stages of the plan, ``1 ≤ horizon ≤ max_horizon``.
         u_prev: the input ``[F, M, λ]`` (6 + n_lambda,) the payload received over the last
             step, the reference of the input-rate term of ``U_0``.
-        u_committed: with an input delay, the inputs (committed_stages, 6 + n_lambda) the
-            payload receives over the first stages, already sent; None otherwise.
+        u_committed: with an input or plan arrival delay, the inputs (committed_stages, 6 +
+            n_lambda) the payload receives over the first stages, already on their way; None
+            otherwise.
         lag_state: with a cable lag, the lag state (``cable_lag.size``,) of the horizontal
             force the payload receives at ``t``; None otherwise.
         sqp_iterations: real-time QPs of this solve where the reference ahead is not

@@ -276,9 +276,9 @@ class ProgramBase:
         self._cost_key = None
         self._pushed_key = None
         self.counter = [0]
-        # Committed inputs: the delayed channels of the first d stages may be fixed to the inputs already sent to the
-        # lower layer (input delay, docs/nmpc.md); free (only the wrench bounds)
-        # when the caller gives none.
+        # Committed inputs: the delayed channels of the first d stages (every channel of the first
+        # arrival_stages) may be fixed to the inputs already on their way (input delay, plan arrival
+        # delay; docs/nmpc.md); free (only the wrench bounds) when the caller gives none.
         self.d = d = max(0, min(int(options.committed_stages), H - 1))
         lo_u, hi_u = np.full(nu, -np.inf), np.full(nu, np.inf)
         if options.wrench_bounds is not None:

@@ -17,6 +17,9 @@ BAD_KEYS = [
     ("[trigger]\nkappa = -1.0\n", ["[trigger] kappa", "-1"]),
     ("[trigger]\nsigma_waiver = -1.0\n", ["[trigger] sigma_waiver", "-1"]),
     ("[trigger]\nrobust_q_scale = 0.0\n", ["[trigger] robust_q_scale", "0"]),
+    ("[nmpc]\nrobust = true\n[comm]\ndelay = 0.7\n", ["[comm] delay = 0.7", "input_delay = 0.23", "0.9 s"]),
+    ("[nmpc]\nrobust = true\ncable_lag_wn = 9.8\ninput_delay = 0.0\n[comm]\ndelay = 0.2\n",
+     ["[nmpc] cable_lag_wn = 9.8", "[comm] delay = 0.2"]),
     ('[noise]\nmeasurement = "lidar"\n', ["[noise] measurement", "lidar", "full, pose"]),
     ("[noise]\nvelocity_cutoff_hz = 0.0\n", ["[noise] velocity_cutoff_hz"]),
     ('[noise]\nmeasurement = "pose"\nvelocity_std = 0.01\n', ["[noise] velocity_std", "pose"]),
@@ -43,6 +46,14 @@ def test_bad_key_on_the_command_line_exits_2(tmp_path):
     bad.write_text('name = "bad"\n[noise]\nmeasurement = "lidar"\n')
     rc, out, err = run("simulate", "--scenario", str(bad), "--duration", "0.1", "--out", str(tmp_path / "o"))
     assert_one_line_error(rc, err, "[noise] measurement", "lidar")
+
+
+def test_robust_flag_on_a_delay_it_cannot_model_exits_2(tmp_path):
+    """The check of the [comm] delay runs where --robust turns the variant on, not only on load."""
+    slow = tmp_path / "slow.toml"
+    slow.write_text('name = "slow"\n[comm]\ndelay = 0.7\n')
+    rc, out, err = run("simulate", "--scenario", str(slow), "--robust", "--duration", "0.1", "--out", str(tmp_path / "o"))
+    assert_one_line_error(rc, err, "--robust", "[comm] delay = 0.7")
 
 
 @pytest.mark.parametrize("args, words", [

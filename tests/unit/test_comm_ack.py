@@ -204,27 +204,33 @@ class _ArrivalFake(FakeNmpc):
     committed_stages = 2
 
 
-def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_plan_arrives():
-    """Robust periodic NMPC, [comm] delay 0.2 s, no loss: the team applies each plan 0.2 s after its
-    solve. The NMPC's record of what the team applies (``expected_wrench``) is the channel's output
-    at every 5 ms over 2 s, and each solve's ``u_committed`` (its first two stages, every channel)
-    is what the team then applies: the plans sent before, not the one being solved."""
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_plan_arrives(loss):
+    """Robust periodic NMPC, [comm] delay 0.2 s: the team applies each plan 0.2 s after its solve.
+    The NMPC's record of what the team applies (``expected_wrench``) is the channel's output at
+    every 5 ms over 2 s, and each solve's ``u_committed`` (its first two stages, every channel) is
+    what the team then applies: the plans sent before, not the one being solved. With loss 0.3 a
+    lost plan is followed by the next solve's before it is due; the acknowledgement must still
+    find it (it did not: the record kept plans the team never had, up to 0.83 N off)."""
     s = load_scenario("hover")
-    s = s.replace(comm=CommParams(delay=0.2), nmpc=dataclasses.replace(s.nmpc, robust=True))
+    s = s.replace(comm=CommParams(delay=0.2, loss_probability=loss), seed=SEED,
+                  nmpc=dataclasses.replace(s.nmpc, robust=True))
     assert s.plan_arrival_delay == 0.2
     fake = _ArrivalFake(s)
     b = DiagramBuilder()
     nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, mode="periodic", nmpc=fake))
     mg = s.system.payload_mass * s.system.gravity
     ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
-                                                      n_lambda=nmpc.n_lambda, payload_weight=mg))
+                                                      n_lambda=nmpc.n_lambda, payload_weight=mg,
+                                                      message_period=nmpc.message_period))
     b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
     b.Connect(b.AddSystem(_Drifting(ref_state(s), 0.0)).get_output_port(), nmpc.GetInputPort("payload_state"))
     b.Connect(ch.GetOutputPort("received_plan"), nmpc.GetInputPort("team_plan"))
     for name, n in (("estimate_std", 18), ("disturbance_estimate", 6)):
         b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(n))).get_output_port(), nmpc.GetInputPort(name))
     sim = Simulator(b.Build())
-    team = {}
+    lost = [k for k in range(19) if message_lost(s.comm, SEED, k * H, H)]  # sent at k h, due by 2 s
+    team, bad = {}, []
     for i in range(1, 401):
         t = i * 0.005
         sim.AdvanceTo(t)
@@ -232,17 +238,27 @@ def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_pl
         c = ch.GetMyContextFromRoot(ctx)
         team[i] = np.concatenate([ch.GetOutputPort("wrench").Eval(c), ch.GetOutputPort("lambda").Eval(c)])
         expected = nmpc.GetOutputPort("expected_wrench").Eval(nmpc.GetMyContextFromRoot(ctx))
-        np.testing.assert_array_equal(expected, team[i][:6], err_msg=f"t = {t:.3f}")
+        if not np.array_equal(expected, team[i][:6]):
+            bad.append(i)
+    # Only at the instant a lost plan is due (its update there, which finds it lost, not yet run).
+    assert bad == [round((k * H + 0.2) / 0.005) for k in lost], [0.005 * i for i in bad]
     assert len(fake.requests) == 20
+    stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
+    assert stats["losses_seen"] == len(lost) and (len(lost) >= 3 if loss else not lost)
+    checked = 0
     for req in fake.requests:
         assert req.u_committed.shape == (2, 6 + fake.n_lambda)
+        if any(req.t - 0.2 < j * H < req.t for j in lost):
+            continue  # a plan sent before this solve and lost is not due yet: the NMPC cannot know
         for k in range(2):  # the middle of stage k: t + (k + 0.5) dt
             i = round((req.t + (k + 0.5) * 0.1) / 0.005)
             if i in team:
+                checked += 1
                 np.testing.assert_allclose(req.u_committed[k], team[i], rtol=0, atol=1e-12,
                                            err_msg=f"solve at {req.t:.1f}, stage {k}")  # a mean of samples
-    # Each plan reaches the team 0.2 s after its solve: call c's stage 2 at t_c + 0.2.
-    np.testing.assert_array_equal(team[round(0.25 / 0.005)][3:5], [0.0, 2.0])
+    assert checked >= 20
+    if not loss:  # each plan reaches the team 0.2 s after its solve: call c's stage 2 at t_c + 0.2
+        np.testing.assert_array_equal(team[round(0.25 / 0.005)][3:5], [0.0, 2.0])
 
 
 def test_an_nmpc_built_for_another_arrival_delay_is_refused():
