@@ -18,7 +18,6 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_etnmpc.config.params import NmpcParams, ReferenceParams, TriggerParams
 from drake_etnmpc.config.scenario import Scenario
 from drake_etnmpc.control.allocation import allocation_matrices
 from drake_etnmpc.control.reference import make_reference
@@ -29,6 +28,7 @@ from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
 from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
+from drake_etnmpc.nmpc.et_params import EtNmpcParams
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRecord, SolveRequest
 from drake_etnmpc.nmpc.payload_nmpc import PayloadNmpc
 from drake_etnmpc.nmpc.trigger import GROW_BACK_FACTOR, next_horizon, predicted_errors, should_trigger, trigger_error
@@ -40,64 +40,6 @@ STATE_SIZE = RIGID_BODY_STATE_SIZE  # the payload state [p, q, v, Ω] (DESIGN.md
 # Tolerance (in steps) for converting times to step counts: sample times such
 # as 0.30000000000000004 must count as step 3.
 _STEP_TOL = 1e-6
-
-
-@dataclass(frozen=True, eq=False)
-class EtNmpcParams:
-    """What :class:`EventTriggeredNmpc` takes of a scenario.
-
-    Attributes:
-        trigger: the trigger (α, β, σ, weights, ε, period, the ancillary feedback's settings).
-        nmpc: the NMPC's parameters: ``horizon_min`` (horizon rule), and the weights and
-            tension bounds the ancillary feedback uses.
-        reference: the reference of the predicted tracking errors (and of the predicted
-            state before the first plan).
-        payload_mass: kg; the hover wrench sent before the first plan, the feedback's model.
-        gravity: m/s².
-        attachments: (N, 3) attachment points (payload frame, m), for the feedback's
-            tension check.
-        ack_delay: robust variant under ``[comm]``: the channel's delay (s); the NMPC reads the
-            team's acknowledged message (input ``team_plan``), resends a plan lost on the way and
-            sends the ancillary correction as a message. None: no acknowledgement (the paper's
-            scheme, and no ``[comm]``).
-        ack_substeps: on a lossy acknowledged channel, the steps per period at which a lost
-            message goes again (``[trigger] resend_substeps``); 1: at the next check only.
-    """
-
-    trigger: TriggerParams
-    nmpc: NmpcParams
-    reference: ReferenceParams
-    payload_mass: float
-    gravity: float
-    attachments: np.ndarray
-    ack_delay: float | None = None
-    ack_substeps: int = 1
-
-    @classmethod
-    def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
-        """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on
-        (under ``[comm]`` it travels in the messages, so only without a delay; docs/robust.md)."""
-        sysp = scenario.system
-        trigger = scenario.trigger
-        if scenario.feedback_between_solves and not trigger.ancillary:
-            trigger = dataclasses.replace(trigger, ancillary=True)
-        ack_delay = float(scenario.comm.delay) if scenario.nmpc.robust and scenario.comm.active else None
-        lossy = ack_delay is not None and scenario.comm.loss_probability > 0.0
-        return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
-                   payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
-                   ack_delay=ack_delay, ack_substeps=int(trigger.resend_substeps) if lossy else 1)
-
-    @property
-    def robust(self) -> bool:
-        """The robust variant (``[nmpc] robust``): estimate, disturbance and covariance inputs."""
-        return bool(self.nmpc.robust)
-
-    @property
-    def hover_wrench(self) -> np.ndarray:
-        """``[0, 0, m_L g, 0, 0, 0]``: the wrench that holds the payload."""
-        w = np.zeros(WRENCH_SIZE)
-        w[2] = self.payload_mass * self.gravity
-        return w
 
 
 @dataclass(frozen=True)
