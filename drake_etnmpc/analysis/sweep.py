@@ -506,7 +506,9 @@ def _start_local_cluster(LocalCluster, workers: int):
     import signal
     import threading
 
-    kw = dict(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    # ":0": the scheduler's HTTP server (started even with None) on a free port, not on 8787,
+    # where a second sweep or a user's dashboard made it warn "Port 8787 is already in use".
+    kw = dict(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
               silence_logs=logging.CRITICAL)
     if threading.current_thread() is not threading.main_thread():
         return LocalCluster(**kw)

@@ -1,8 +1,11 @@
 """Sweeps that run: a crash as a row, Dask == sequential, the small robustness suite through the
 CLI, an existing scheduler. Parsing and the seeded perturbations are in tests/unit/test_sweep.py."""
+import contextlib
 import csv
 import json
 import math
+import socket
+import warnings
 
 import numpy as np
 import pytest
@@ -44,8 +47,16 @@ def test_local_cluster_rows_equal_sequential_runs(tmp_path):
               ("noise.position_std", [0.005])]
     specs = make_run_specs("paper-circle", params, controller="geometric", duration=1.5)
     assert len(specs) == 4
-    dask_rows, finished = run_sweep(specs, workers=2)
+    with contextlib.ExitStack() as stack:  # dask's default HTTP port taken, as by a second sweep
+        busy = stack.enter_context(socket.socket())
+        with contextlib.suppress(OSError):  # already taken: the same case
+            busy.bind(("127.0.0.1", 8787))
+            busy.listen()
+        seen = stack.enter_context(warnings.catch_warnings(record=True))
+        warnings.simplefilter("always")
+        dask_rows, finished = run_sweep(specs, workers=2)
     assert finished
+    assert not [str(w.message) for w in seen if "8787" in str(w.message)]
     seq_rows = [run_one(s) for s in specs]
     assert [r["index"] for r in dask_rows] == [0, 1, 2, 3]
     assert not any(r["crashed"] for r in dask_rows), [r["error"] for r in dask_rows]
@@ -137,7 +148,7 @@ def test_existing_scheduler_address():
     from dask.distributed import LocalCluster
 
     specs = make_run_specs("paper-circle", [("seed", [0, 1]), ("force_jitter", [0.3])], duration=1.0)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.CRITICAL) as cluster:
         rows, finished = run_sweep(specs, scheduler=cluster.scheduler_address)
     assert finished and [r["index"] for r in rows] == [0, 1]
