@@ -78,7 +78,14 @@ def test_meshcat_serves_the_running_simulation_on_localhost(tmp_path):
         run.wait_for(r"[1-9][0-9.]*/600\.0 s")  # simulating (and drawing) for a second at least
         wall0, sim0 = time.monotonic(), run.simulated()
         png = tmp_path / "live.png"
-        log = screenshot(url, png, tmp_path, wait_s=90.0, live_ms=3000)
+        # 3 s of real time draw the team on an idle machine; with the other core busy (the
+        # suite's second worker) the page had drawn only Meshcat's triad by then (122 orange
+        # pixels): look again, longer, before judging the picture.
+        for live_ms in (3000, 8000, 20000):
+            png.unlink(missing_ok=True)
+            log = screenshot(url, png, tmp_path, wait_s=90.0, live_ms=live_ms)
+            if png.is_file() and orange_pixels(png) > 1000:
+                break
         wall, sim = time.monotonic() - wall0, run.simulated() - sim0
         assert run.proc.poll() is None, run.text()[-2000:]  # still running while the page was loaded
     finally:
