@@ -218,9 +218,9 @@ class NmpcParams:
                                    "fully (the cable layer's transients; 0: always fully)")
 
 
-#: The trigger condition sets (α, β, σ), loose to tight (paper §IV; tuning: docs/tuning.md).
-#: The trigger presets: the paper's (α, β, σ), and the robust variant's σ waiver (docs/robust.md,
-#: "The σ waiver"; unused by the paper's scheme).
+#: The trigger condition sets, loose to tight: the paper's (α, β, σ) (paper §IV; tuning:
+#: docs/tuning.md) and the robust variant's σ waiver (docs/robust.md, "The σ waiver"; unused by
+#: the paper's scheme).
 TRIGGER_PRESETS = {
     "loose": {"alpha": 0.005, "beta": 0.005, "sigma": 4, "sigma_waiver": 5.5},
     "medium": {"alpha": 0.002, "beta": 0.002, "sigma": 2, "sigma_waiver": 20.0},

@@ -5,7 +5,8 @@ At each check the NMPC reads the team's newest message (``faults.PlanChannel`` o
 ``received_plan``). Every message due by then (sent ``delay`` earlier) and sent after the team's
 newest is lost: it leaves the NMPC's record of what was sent, and the plan goes again if the
 lost one was the newest message of the current plan. (With a delay longer than the period a
-message is often followed by the next one before it is due, so not only the newest is looked at.) A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
+message is often followed by the next one before it is due, so not only the newest is looked
+at.) A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
 the ancillary correction set at that check, with the plan again when the team does not hold it.
 Between checks (on a lossy link), :meth:`AcknowledgedLink.retry` sends a lost message again at once.
 """
@@ -49,10 +50,11 @@ class AcknowledgedLink:
                 if sent_time(m) + self.delay <= t + _TIME_TOL and sent_time(m) > t_team + _TIME_TOL]
         if not lost:
             return s, False
-        newest_lost = any(m is s.message for m in lost)
+        lost_ids = {id(m) for m in lost}
+        newest_lost = id(s.message) in lost_ids
         resend = newest_lost and (team is None or abs(float(team.t0) - float(s.plan.t0)) >= _TIME_TOL)
         t_lost = {sent_time(m) for m in lost if getattr(m, "correction", None) is not None}
-        changes = dict(history=tuple(m for m in s.history if not any(m is x for x in lost)),
+        changes = dict(history=tuple(m for m in s.history if id(m) not in lost_ids),
                        losses_seen=s.losses_seen + len(lost))
         if t_lost:  # the payload does not receive those corrections
             changes.update(correction_log=tuple(e for e in s.correction_log if e[0] not in t_lost),

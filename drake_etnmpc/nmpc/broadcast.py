@@ -137,24 +137,20 @@ class Broadcast:
                 return fb if t < tk + self.period - 1e-9 else None
         return None
 
-    def sent_total(self, history, log, t: float) -> np.ndarray:
-        """What was sent at ``t``: the plan's input plus the ancillary correction held then."""
-        u = self.sent_input(self.plan_active(history, t), t)
-        fb = self.correction_at(log, t)
+    def sent_total(self, history, log, t: float, messages_by: float | None = None) -> np.ndarray:
+        """What was sent at ``t``: the plan's input plus the ancillary correction held then, of
+        the messages sent by ``messages_by`` (default ``t``)."""
+        by = t if messages_by is None else messages_by
+        u = self.sent_input(self.plan_active(history, by), t)
+        fb = self.correction_at(log, by)
         if fb is not None:
             u[:WRENCH_SIZE] += fb
         return u
 
     def applied_total(self, history, log, t: float) -> np.ndarray:
         """What the team applies at ``t``: :meth:`sent_total` of the messages it has by then
-        (sent by ``t - arrival``), the plan's input at ``t``."""
-        if not self.arrival:
-            return self.sent_total(history, log, t)
-        u = self.sent_input(self.plan_active(history, t - self.arrival), t)
-        fb = self.correction_at(log, t - self.arrival)
-        if fb is not None:
-            u[:WRENCH_SIZE] += fb
-        return u
+        (sent by ``t - arrival``)."""
+        return self.sent_total(history, log, t, t - self.arrival)
 
     def received(self, history, log, t0: float, t1: float, samples: int = 20) -> np.ndarray:
         """Mean over ``[t0, t1)`` of the input the payload receives: what the team applies (plan

@@ -224,10 +224,10 @@ class EventTriggeredNmpc(LeafSystem):
         # Robust under a [comm] delay: a plan reaches the team that late, so the stages before
         # it arrives run on the plans sent before (committed, every channel).
         self._arrival = float(nmpc.arrival_delay)
-        if abs(self._arrival - (params.ack_delay or 0.0)) > 1e-12:
+        modelled = params.ack_delay or 0.0
+        if abs(self._arrival - modelled) > 1e-12:
             raise ValueError(f"nmpc: built for plans that reach the team {self._arrival} s late, the "
-                             f"channel's delay the NMPC models is {params.ack_delay or 0.0} s "
-                             "(build it from the same scenario)")
+                             f"channel's delay the NMPC models is {modelled} s (build it from the same scenario)")
         self._n_committed = int(nmpc.committed_stages) if self._lead > 0 or self._arrival > 0 else 0
         if self._arrival > 0 and nmpc.cable_lag is not None:
             raise ValueError("nmpc: a cable-lag model is not propagated with a plan arrival delay (use "

@@ -88,20 +88,25 @@ def _robust_loop(robust: bool, speed: float = 0.0, substeps: int = 1, tag: bool 
     s = s.replace(comm=COMM, seed=SEED, nmpc=dataclasses.replace(s.nmpc, robust=robust),
                   trigger=dataclasses.replace(s.trigger, resend_substeps=substeps))
     fake = FakeNmpc(s, tag=tag)
+    return (*_loop(s, fake, speed=speed), fake)
+
+
+def _loop(s, fake, *, mode: str = "event", speed: float = 0.0, payload_weight: float = 1.0):
+    """``(simulator, nmpc, channel)`` of ``s`` with the NMPC ``fake``: the NMPC -> channel, the
+    channel's acknowledgement back to the NMPC (robust), the payload state at the reference
+    (moving along x at ``speed``), zero estimate std and disturbance."""
     b = DiagramBuilder()
-    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, nmpc=fake))
+    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, mode=mode, nmpc=fake))
     ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
-                                                      n_lambda=nmpc.n_lambda, payload_weight=1.0,
+                                                      n_lambda=nmpc.n_lambda, payload_weight=payload_weight,
                                                       message_period=nmpc.message_period))
     b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
     b.Connect(b.AddSystem(_Drifting(ref_state(s), speed)).get_output_port(), nmpc.GetInputPort("payload_state"))
-    if robust:
+    if s.nmpc.robust:
         b.Connect(ch.GetOutputPort("received_plan"), nmpc.GetInputPort("team_plan"))
         for name, n in (("estimate_std", 18), ("disturbance_estimate", 6)):
             b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(n))).get_output_port(), nmpc.GetInputPort(name))
-    d = b.Build()
-    sim = Simulator(d)
-    return sim, nmpc, ch, fake
+    return Simulator(b.Build()), nmpc, ch
 
 
 @pytest.mark.parametrize("robust", [False, True])
@@ -217,18 +222,7 @@ def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_pl
                   nmpc=dataclasses.replace(s.nmpc, robust=True))
     assert s.plan_arrival_delay == 0.2
     fake = _ArrivalFake(s)
-    b = DiagramBuilder()
-    nmpc = b.AddNamedSystem("nmpc", EventTriggeredNmpc.from_scenario(s, mode="periodic", nmpc=fake))
-    mg = s.system.payload_mass * s.system.gravity
-    ch = b.AddNamedSystem("plan_channel", PlanChannel(s.comm, seed=s.seed, period=nmpc.period,
-                                                      n_lambda=nmpc.n_lambda, payload_weight=mg,
-                                                      message_period=nmpc.message_period))
-    b.Connect(nmpc.GetOutputPort("plan"), ch.GetInputPort("plan"))
-    b.Connect(b.AddSystem(_Drifting(ref_state(s), 0.0)).get_output_port(), nmpc.GetInputPort("payload_state"))
-    b.Connect(ch.GetOutputPort("received_plan"), nmpc.GetInputPort("team_plan"))
-    for name, n in (("estimate_std", 18), ("disturbance_estimate", 6)):
-        b.Connect(b.AddSystem(ConstantVectorSource(np.zeros(n))).get_output_port(), nmpc.GetInputPort(name))
-    sim = Simulator(b.Build())
+    sim, nmpc, ch = _loop(s, fake, mode="periodic", payload_weight=s.system.payload_mass * s.system.gravity)
     lost = [k for k in range(19) if message_lost(s.comm, SEED, k * H, H)]  # sent at k h, due by 2 s
     team, bad = {}, []
     for i in range(1, 401):
