@@ -32,7 +32,8 @@ plant's ``payload_state`` and the payload controller only), ``plan_channel``
 (between ``nmpc`` and ``allocator``), ``quad_{i}_thrust_limiter`` (between
 ``quad_{i}_controller`` and the plant); the plant simulates
 ``scenario.plant_system()`` and its ``[mass_change]``. The robust variant (``[nmpc] robust``, NMPC
-controllers) adds ``estimator`` between the measurement and ``nmpc`` (docs/robust.md).
+controllers) adds ``estimator`` between the measurement and ``nmpc``, and ``cable_wrench_sensor``
+and ``external_estimator``, whose external-wrench estimate is logged (docs/robust.md).
 """
 from __future__ import annotations
 
@@ -62,6 +63,12 @@ __all__ = [
 #: Sample rate (Hz) of the cable commands under the geometric payload controller
 #: (``build_diagram(..., allocation_rate_hz="auto")``); see the module docstring.
 GEOMETRIC_ALLOCATION_RATE_HZ = 64.0
+
+#: The robust variant's ``external_estimator`` updates at every this many measurements (64 Hz at
+#: the default 256 Hz): it is logged at 64 Hz and fed back to nothing. Measured on constant-push
+#: ET medium --robust (OSQP, 15 s): 0.454 N at 3 s with 1 and with 4; the run 1.25x (1) and
+#: 1.11x (4) the time without it (medians of 6, same call).
+EXTERNAL_ESTIMATOR_DIVIDER = 4
 
 
 class DisturbanceSource(LeafSystem):
@@ -212,6 +219,7 @@ def build_diagram(
     if robust:  # under [comm] the team's received wrench (the NMPC does not know what was lost)
         expected = wrench_port if scenario.comm.active else payload_ctrl.GetOutputPort("expected_wrench")
         estimator = _add_estimator(builder, scenario, measured_state, payload_ctrl, expected)
+        external = _add_external_estimator(builder, scenario, measured_state, plant)
         if scenario.comm.active:  # the team's acknowledgement of what it received
             builder.Connect(wrench_port.get_system().GetOutputPort("received_plan"),
                             payload_ctrl.GetInputPort("team_plan"))
@@ -259,6 +267,7 @@ def build_diagram(
     if estimator is not None:
         for name in ("payload_estimate", "estimate_std", "disturbance_estimate"):
             log(estimator.GetOutputPort(name), name)
+        log(external.GetOutputPort("disturbance_estimate"), "external_wrench_estimate")
     for i in range(n):
         log(plant.GetOutputPort(f"quad_{i}_state"), f"quad_{i}_state")
         log(quad_ctrls[i].GetOutputPort("command"), f"quad_{i}_command")
@@ -295,6 +304,27 @@ def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, wrench_por
     builder.Connect(est.GetOutputPort("payload_estimate"), nmpc.GetInputPort("payload_state"))
     builder.Connect(est.GetOutputPort("estimate_std"), nmpc.GetInputPort("estimate_std"))
     builder.Connect(est.GetOutputPort("disturbance_estimate"), nmpc.GetInputPort("disturbance_estimate"))
+    return est
+
+
+def _add_external_estimator(builder, scenario: Scenario, measured_state, plant):
+    """The robust variant's ``external_estimator``: the same filter as ``estimator`` fed the wrench
+    the cables deliver (``cable_wrench_sensor``, from the plant's tensions and the cable
+    directions), so that its disturbance is the external wrench on the payload (a push, the
+    wind, a heavier payload's extra weight) rather than what the NMPC's model misses; logged, not
+    fed back (docs/robust.md). It updates at every ``EXTERNAL_ESTIMATOR_DIVIDER``-th measurement."""
+    from drake_etnmpc.nmpc.estimator import PayloadEstimator
+    from drake_etnmpc.plant.cable_wrench import CableWrenchSensor
+
+    sensor = builder.AddNamedSystem("cable_wrench_sensor", CableWrenchSensor(scenario.system))
+    builder.Connect(plant.GetOutputPort("cable_tensions"), sensor.GetInputPort("cable_tensions"))
+    builder.Connect(plant.GetOutputPort("payload_state"), sensor.GetInputPort("payload_state"))
+    for i in range(scenario.n_quads):
+        builder.Connect(plant.GetOutputPort(f"quad_{i}_state"), sensor.GetInputPort(f"quad_{i}_state"))
+    est = builder.AddNamedSystem("external_estimator", PayloadEstimator(
+        scenario.system, scenario.estimator, scenario.noise, period=EXTERNAL_ESTIMATOR_DIVIDER * estimator_period(scenario)))
+    builder.Connect(sensor.GetOutputPort("cable_wrench"), est.GetInputPort("wrench"))
+    builder.Connect(measured_state, est.GetInputPort("measurement"))
     return est
 
 

@@ -340,7 +340,7 @@ def collect_trajectory(diagram, context, scenario: Scenario) -> dict:
     }
     if "payload_state_measured" in logs:
         traj["payload_state_measured"] = aligned("payload_state_measured")
-    for name in ("payload_estimate", "estimate_std", "disturbance_estimate"):
+    for name in ("payload_estimate", "estimate_std", "disturbance_estimate", "external_wrench_estimate"):
         if name in logs:
             traj[name] = aligned(name)
     return traj

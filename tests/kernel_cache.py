@@ -35,7 +35,8 @@ def warm(group: str) -> None:
 
     ``team``: the plant, the allocator, the cable controllers, the NMPC model (what nearly every
     test needs); ``estimator``: the robust variant's EKF, its compiled steps and the helpers that
-    its Python reference (``compiled=False``, which the tests run) calls from Python."""
+    its Python reference (``compiled=False``, which the tests run) calls from Python, and the
+    cable-wrench sensor's kernel."""
     from drake_etnmpc.config.loading import load_scenario
 
     sc = load_scenario("paper-circle")
@@ -56,8 +57,10 @@ def warm(group: str) -> None:
         from drake_etnmpc.diagram import estimator_period
         from drake_etnmpc.nmpc.ekf import ERROR_SIZE, ESTIMATE_SIZE, PayloadEkf
         from drake_etnmpc.nmpc.estimator import PayloadEstimator
+        from drake_etnmpc.plant.cable_wrench import CableWrenchSensor
 
         PayloadEstimator(sc.system, sc.estimator, sc.noise, period=estimator_period(sc))
+        CableWrenchSensor(sc.system)  # the external estimator's input
         x = np.zeros(ESTIMATE_SIZE)
         x[3] = 1.0  # the estimate between updates (the estimator's outputs): called from Python
         PayloadEkf(sc.system.payload_mass, sc.system.payload_inertia, sc.system.gravity, np.ones(12)).propagate(

@@ -10,7 +10,10 @@ out_dir)`` writes them all:
 * ``cable_tensions.png``: tension per cable with the NMPC's tension bounds;
 * ``thrusts.png``: applied thrust per quadrotor with the thrust limits;
 * ``inter_robot_distance.png``: distance per pair of quadrotors with the separation bounds;
-* ``horizon.png`` (NMPC runs): horizon length per solve.
+* ``horizon.png`` (NMPC runs): horizon length per solve;
+* ``disturbance.png`` (robust runs): the external force on the payload (the ``[disturbance]`` and
+  wind applied), the external estimator's estimate of it and the disturbance the NMPC predicts
+  with, per axis.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ from drake_etnmpc.analysis.style import (
 import matplotlib.pyplot as plt  # noqa: E402 - after style, which selects the Agg backend
 
 __all__ = ["save_run_figures", "FIGURE_NAMES", "RUN_FIGURES", "path_3d_figure", "position_error_figure",
-           "tension_figure", "thrust_figure", "distance_figure", "horizon_figure"]
+           "tension_figure", "thrust_figure", "distance_figure", "horizon_figure",
+           "disturbance_figure"]
 
 
 def _title(result) -> str:
@@ -134,6 +138,30 @@ def horizon_figure(result):
     return fig
 
 
+def disturbance_figure(result):
+    """Force on the payload per world axis (N): applied (``payload_disturbance``), the external
+    estimate (``external_wrench_estimate``) and the NMPC's (``disturbance_estimate``: what its
+    model misses, the cable layer's shortfall included); ``None`` for a run without an estimate."""
+    tr = result.trajectory
+    model, external = tr.get("disturbance_estimate"), tr.get("external_wrench_estimate")
+    if model is None or not len(model):
+        return None
+    t = tr["t"]
+    fig, axes = plt.subplots(3, 1, figsize=(7, 5.4), sharex=True)
+    applied = tr.get("payload_disturbance")
+    for k, (ax, axis) in enumerate(zip(axes, "xyz")):
+        if applied is not None:
+            ax.plot(t, applied[:, k], color="0.3", lw=2.2, alpha=0.5, label="applied")
+        if external is not None:
+            ax.plot(t, external[:, k], color="C0", lw=1.2, label="external estimate")
+        ax.plot(t, model[:, k], color="C3", lw=1.0, ls="--", label="NMPC's disturbance")
+        ax.set_ylabel(f"F_{axis} [N]"), ax.grid(alpha=0.3)
+    axes[0].set_title(_title(result))
+    axes[0].legend(fontsize=8, ncol=3, loc="best")
+    axes[-1].set_xlabel("t [s]")
+    return fig
+
+
 #: File name -> figure function, in the order they are written.
 RUN_FIGURES = {
     "path_3d.png": path_3d_figure,
@@ -142,6 +170,7 @@ RUN_FIGURES = {
     "thrusts.png": thrust_figure,
     "inter_robot_distance.png": distance_figure,
     "horizon.png": horizon_figure,
+    "disturbance.png": disturbance_figure,
 }
 FIGURE_NAMES = tuple(RUN_FIGURES)
 

@@ -282,8 +282,9 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     logged truth, RMS over the run of ``|p̂ − p|``, ``|v̂ − v|``, the geodesic attitude and
     ``|Ω̂ − Ω|`` (``estimate_*_error_rms_*``); ``estimate_within_3sigma``: the share of (sample,
     axis) pairs of position and of velocity with ``|error| ≤ 3σ``; ``disturbance_estimate_final``
-    (6, ``[F_d world (N), M_d body (N m)]``, the last sample) and, with ``[disturbance]``
-    active, ``disturbance_true`` (the constant wrench of that section).
+    (6, ``[F_d world (N), M_d body (N m)]``, the last sample), ``external_wrench_estimate_final``
+    (6, the external estimator's, the same frames) and, with ``[disturbance]`` active,
+    ``disturbance_true`` (the constant wrench of that section).
     """
     est, std, dist = traj.get("payload_estimate"), traj.get("estimate_std"), traj.get("disturbance_estimate")
     out = {"feedback": scenario.feedback_between_solves,
@@ -304,6 +305,9 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
                estimate_within_3sigma={"position": float(np.mean(np.abs(ep) <= 3.0 * std[:, 0:3])),
                                        "velocity": float(np.mean(np.abs(ev) <= 3.0 * std[:, 6:9]))},
                disturbance_estimate_final=[float(v) for v in dist[-1]])
+    ext = traj.get("external_wrench_estimate")
+    if ext is not None and len(ext):
+        out["external_wrench_estimate_final"] = [float(v) for v in ext[-1]]
     if scenario.disturbance.active:
         out["disturbance_true"] = [float(v) for v in (*scenario.disturbance.force, *scenario.disturbance.moment)]
     return out

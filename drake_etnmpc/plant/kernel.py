@@ -27,7 +27,9 @@ velocity, ``r_i`` its attachment point, ``l_i`` the cable length)::
 and the state derivative as in ``_dynamics``. :func:`length_errors` is the witness
 function's cable length errors, :func:`mode_margin` the witness value from them,
 :func:`state_mode_margin` both in one call (what the plant's witness runs);
-:func:`normalise_quaternions` the bodies' unit quaternions of the plant's state outputs.
+:func:`normalise_quaternions` the bodies' unit quaternions of the plant's state outputs;
+:func:`cable_wrench_on_payload` the cables' wrench of given tensions (the robust variant's
+``CableWrenchSensor``).
 """
 from __future__ import annotations
 
@@ -36,7 +38,8 @@ import numpy as np
 from drake_etnmpc.core.compiled import compile_inline, compile_kernel
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 
-__all__ = ["taut_dynamics", "length_errors", "mode_margin", "state_mode_margin", "normalise_quaternions"]
+__all__ = ["taut_dynamics", "length_errors", "mode_margin", "state_mode_margin", "normalise_quaternions",
+           "cable_wrench_on_payload"]
 
 
 @compile_inline
@@ -229,6 +232,34 @@ def length_errors(x, r, l, out):
         dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
         dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
         out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) - l[i]
+
+
+@compile_kernel
+def cable_wrench_on_payload(x, t, r, out):
+    """Fill ``out`` (6) with the wrench of tensions ``t`` (N) on the payload of team state ``x``:
+    ``[Σ t_i n_i (world), Σ r_i × (R_Lᵀ t_i n_i) (body)]`` (numpy form:
+    :func:`drake_etnmpc.plant.cable_wrench.cable_wrench`)."""
+    qn = np.empty(4)
+    R = np.empty((3, 3))
+    _unit_rotation(x[3:7], qn, R)
+    for k in range(6):
+        out[k] = 0.0
+    for i in range(r.shape[0]):
+        o = RIGID_BODY_STATE_SIZE * (1 + i)
+        dx = x[o] - x[0] - (R[0, 0] * r[i, 0] + R[0, 1] * r[i, 1] + R[0, 2] * r[i, 2])
+        dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
+        dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
+        s = t[i] / np.sqrt(dx * dx + dy * dy + dz * dz)
+        fx, fy, fz = s * dx, s * dy, s * dz
+        out[0] += fx
+        out[1] += fy
+        out[2] += fz
+        bx = R[0, 0] * fx + R[1, 0] * fy + R[2, 0] * fz  # R_Lᵀ f
+        by = R[0, 1] * fx + R[1, 1] * fy + R[2, 1] * fz
+        bz = R[0, 2] * fx + R[1, 2] * fy + R[2, 2] * fz
+        out[3] += r[i, 1] * bz - r[i, 2] * by
+        out[4] += r[i, 2] * bx - r[i, 0] * bz
+        out[5] += r[i, 0] * by - r[i, 1] * bx
 
 
 @compile_kernel

@@ -40,7 +40,8 @@ def test_estimate_is_logged_and_inside_its_3_sigma(noisy_hover_runs):
     tr = res.trajectory
     n = tr["t"].size
     assert tr["payload_estimate"].shape == (n, 13) and tr["estimate_std"].shape == (n, 18)
-    assert tr["disturbance_estimate"].shape == (n, 6)
+    assert tr["disturbance_estimate"].shape == (n, 6) and tr["external_wrench_estimate"].shape == (n, 6)
+    assert res.summary["robust"]["external_wrench_estimate_final"] == list(tr["external_wrench_estimate"][-1])
     within = res.summary["robust"]["estimate_within_3sigma"]
     assert within["position"] >= 0.97
     # Better than the measurement it filters.
@@ -52,7 +53,9 @@ def test_estimate_is_logged_and_inside_its_3_sigma(noisy_hover_runs):
 def test_constant_push_is_corrected():
     """0.47 N along +x from t = 0 (constant-push): the paper's scheme keeps an offset of tens of
     centimetres; offset-free, the mean error over the last 2 s of 8 is below 2 cm, and from 4 s on
-    ET medium solves at most at a third of the checks."""
+    ET medium solves at most at a third of the checks. Issue #15's force target: the external
+    estimate (fed the cables' measured wrench) within 10 % of the push by 3 s and after it; the
+    NMPC's own disturbance is the push as its model sees it (0.77 of it, docs/robust.md)."""
     res = simulate("constant-push", "etnmpc", 8.0, solver="osqp", trigger="medium", robust=True)
     tr = res.trajectory
     t = tr["t"]
@@ -60,6 +63,9 @@ def test_constant_push_is_corrected():
     assert err[t >= 6.0].mean() < 0.02
     d = tr["disturbance_estimate"][t >= 6.0, :3].mean(axis=0)
     assert 0.25 < d[0] < 0.55 and abs(d[1]) < 0.05  # the push along +x, as the NMPC's model sees it
+    push = np.asarray(res.scenario.disturbance.force)
+    ext = tr["external_wrench_estimate"][t >= 3.0, :3]
+    assert np.linalg.norm(ext - push, axis=1).max() <= 0.1 * np.linalg.norm(push)
     # Issue #15's solve target (50 of 150 checks) once the start transient is over: the pitch
     # moment the cable layer's force shortfall leaves must be in the estimate, or every plan
     # predicts a rotation that does not come and the threshold fires at every σ.

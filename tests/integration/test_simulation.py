@@ -39,8 +39,8 @@ def test_result_has_every_field(controller, tmp_path):
     with np.load(out / "trajectory.npz") as z:
         assert z["payload_state"].shape == (T, 13)
     for name in FIGURE_NAMES:
-        if name == "horizon.png" and controller == "geometric":
-            continue
+        if (name == "horizon.png" and controller == "geometric") or name == "disturbance.png":
+            continue  # no solves; not a robust run
         img = Image.open(out / name)
         assert img.size[0] > 400 and img.size[1] > 200
         assert np.asarray(img.convert("L")).std() > 5, name

@@ -33,7 +33,7 @@ from drake_etnmpc.plant.simulator import configure_simulator
 from drake_etnmpc.analysis.plant_bench import plant_benchmark, team_system
 from drake_etnmpc.core.rotations import cross, hat, quat_derivative, quat_from_axis_angle, quat_normalize, quat_to_rot
 from drake_etnmpc.config.loading import load_scenario
-from tests.plant_rigs import driven_plant, fixed_plant
+from tests.plant_rigs import driven_plant, fixed_plant, random_state_and_commands
 
 BAUMGARTE_OMEGA = 20.0  # the plant's default, passed explicitly where a test depends on it
 
@@ -364,31 +364,9 @@ def _reference_dynamics(system, x, U, wrench, kp, kd):
     return t, a_pay, al_pay, a_quads, al_quads
 
 
-def _random_state_and_commands(system, seed):
-    """A seeded swinging state near the cable lengths and perturbed hover commands.
-
-    Returns the state, the commands and the generator (for further draws), so every test
-    that uses a seed sees the same state and commands.
-    """
-    rng = np.random.default_rng(seed)
-    n = system.n_quads
-    x = hover_state(system, (0.1, -0.2, 0.5))
-    S = x.reshape(-1, 13)
-    S[:, 3:7] = quat_from_axis_angle(rng.normal(size=(1 + n, 3)) * 0.3)
-    S[:, 7:10] = rng.normal(size=(1 + n, 3)) * 0.4
-    S[:, 10:13] = rng.normal(size=(1 + n, 3)) * 0.6
-    RL = quat_to_rot(S[0, 3:7])
-    dirs = np.array([0, 0, 1.0]) + 0.3 * rng.normal(size=(n, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    lengths = system.cable_lengths + rng.uniform(-5e-4, 5e-4, n)  # small errors: Baumgarte terms matter
-    S[1:, 0:3] = S[0, 0:3] + system.attachments @ RL.T + dirs * lengths[:, None]
-    U = hover_commands(system) + rng.normal(size=(n, 4)) * [0.6, 1e-3, 1e-3, 1e-3]
-    return x, U, rng
-
-
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_derivatives_match_independent_implementation(system, seed):
-    x, U, rng = _random_state_and_commands(system, seed)
+    x, U, rng = random_state_and_commands(system, seed)
     S = x.reshape(-1, 13)
     wrench = rng.normal(size=6) * [0.3, 0.3, 0.3, 0.01, 0.01, 0.01]
     plant, ctx = fixed_plant(system, U, baumgarte_omega=BAUMGARTE_OMEGA)
@@ -411,7 +389,7 @@ def test_seeded_states_exercise_both_lcp_branches(system):
     # The derivative test above is only meaningful if some seeds have a zero tension.
     zero = []
     for seed in range(4):
-        x, U, _ = _random_state_and_commands(system, seed)
+        x, U, _ = random_state_and_commands(system, seed)
         plant, ctx = fixed_plant(system, U)
         ctx.SetContinuousState(x)
         zero.append(bool((plant.GetOutputPort("cable_tensions").Eval(ctx) == 0.0).any()))
@@ -449,7 +427,7 @@ def test_compiled_derivative_agrees_with_numpy(name):
         return x.ravel(), U, rng.normal(size=6) * [0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4]
 
     def swinging(seed):
-        x, U, rng = _random_state_and_commands(system, seed)
+        x, U, rng = random_state_and_commands(system, seed)
         return x, U, rng.normal(size=6) * [0.3, 0.3, 0.3, 0.01, 0.01, 0.01]
 
     used = 0

@@ -147,11 +147,37 @@ def test_a_moving_payload_has_no_still_marker():
     assert not lines_labelled(ax, "payload (still)")
 
 
+def _robust(result, push=(0.47, 0.0, 0.0)):
+    """``result`` with the robust variant's logs: a constant push, the external estimate rising to
+    it, the NMPC's disturbance to 0.77 of it."""
+    t = result.trajectory["t"]
+    rise = (1.0 - np.exp(-t))[:, None]
+    f = np.r_[push, np.zeros(3)][None, :]
+    result.trajectory.update(payload_disturbance=f * np.ones((t.size, 1)), external_wrench_estimate=f * rise,
+                             disturbance_estimate=0.77 * f * rise)
+    return result
+
+
 def test_save_run_figures_writes_every_figure(tmp_path):
-    written = plots.save_run_figures(synthetic(), tmp_path)
+    written = plots.save_run_figures(_robust(synthetic()), tmp_path)
     assert [p.name for p in written] == list(plots.FIGURE_NAMES)
     no_solves = plots.save_run_figures(synthetic(solves=0, controller="geometric"), tmp_path / "g")
-    assert "horizon.png" not in [p.name for p in no_solves]
+    assert {"horizon.png", "disturbance.png"}.isdisjoint(p.name for p in no_solves)
+
+
+def test_disturbance_figure_draws_applied_external_and_nmpc_per_axis():
+    res = _robust(synthetic())
+    fig = plots.disturbance_figure(res)
+    assert len(fig.axes) == 3
+    for k, ax in enumerate(fig.axes):
+        lines = {line.get_label(): line for line in ax.get_lines()}
+        assert set(lines) == {"applied", "external estimate", "NMPC's disturbance"}
+        np.testing.assert_array_equal(lines["external estimate"].get_ydata(),
+                                      res.trajectory["external_wrench_estimate"][:, k])
+        np.testing.assert_array_equal(lines["NMPC's disturbance"].get_ydata(),
+                                      res.trajectory["disturbance_estimate"][:, k])
+        np.testing.assert_array_equal(lines["applied"].get_ydata(), res.trajectory["payload_disturbance"][:, k])
+    assert plots.disturbance_figure(synthetic()) is None  # not a robust run
 
 
 # --------------------------------------------------------------------------- coincident lines
