@@ -457,7 +457,8 @@ class EventTriggeredNmpc(LeafSystem):
         if has_plan:
             N_steps = max(1, _steps(s.plan.horizon * s.plan.dt - self._lead - self._arrival, self._period)
                           - (_steps(self._min_horizon * s.plan.dt, self._period) if keep else 0))
-        fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std)
+        fire, cause = should_trigger(c.k, s.plan_step, N_steps, c.x_meas, c.x_pred, self._trigger, c.std,
+                                     errors=(c.error, c.bound) if c.x_pred is not None else None)
         if not fire and plan_lost and c.error > c.bound:
             fire, cause = True, "threshold"
         if not fire:

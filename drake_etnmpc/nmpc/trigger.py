@@ -188,7 +188,7 @@ def trigger_error(x_meas: np.ndarray, x_pred: np.ndarray, params, std=None) -> t
 
 
 def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pred: np.ndarray | None,
-                   params, std=None) -> tuple[bool, str | None]:
+                   params, std=None, errors: tuple[float, float] | None = None) -> tuple[bool, str | None]:
     """The event-trigger rule (module docstring, rules 1–3; ``std``: :func:`trigger_error`).
 
     Args:
@@ -199,6 +199,7 @@ def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pre
         x_pred: the plan's prediction for step ``k`` (13,); unused without a plan.
         params: ``alpha``, ``beta``, ``sigma`` (steps), ``weights``
             (:class:`~drake_etnmpc.config.params.TriggerParams`).
+        errors: ``trigger_error(x_meas, x_pred, params, std)`` when the caller has it already.
 
     Returns:
         ``(fire, cause)``, cause one of ``"first"``, ``"forced"``,
@@ -211,7 +212,7 @@ def should_trigger(k: int, k_j: int | None, N_kj: int, x_meas: np.ndarray, x_pre
         return True, "forced"
     waiver = params.sigma_waiver if std is not None else 0.0  # robust variant only
     if m >= params.sigma or waiver > 0.0:
-        error, bound = trigger_error(x_meas, x_pred, params, std)
+        error, bound = errors if errors is not None else trigger_error(x_meas, x_pred, params, std)
         if error > bound and (m >= params.sigma or error > waiver * bound):
             return True, "threshold"
     return False, None

@@ -95,6 +95,14 @@ def test_threshold_is_strict_and_uses_alpha_beta():
     assert should_trigger(1, 0, 20, x_meas, just_outside, params) == (True, "threshold")
 
 
+def test_the_callers_errors_are_the_ones_compared():
+    """``errors``: the (error, bound) the caller computed (the NMPC's check) decide, not a recomputation."""
+    params = TriggerParams(alpha=0.1, beta=0.05, sigma=1, weights=(1.0, 0.0, 0.0, 0.0))
+    x, far = state(), state(p=(3.0, 0, 0))
+    assert should_trigger(1, 0, 20, x, x, params, errors=trigger_error(x, far, params)) == (True, "threshold")
+    assert should_trigger(1, 0, 20, x, far, params, errors=trigger_error(x, x, params)) == (False, None)
+
+
 def test_attitude_drift_triggers_but_sign_flip_does_not():
     params = TriggerParams(alpha=0.0, beta=0.1, sigma=1, weights=(1.0, 1.0, 1.0, 1.0))
     pred = state(rotvec=(0.0, 0.0, 0.5))
