@@ -65,7 +65,7 @@ __all__ = [
 GEOMETRIC_ALLOCATION_RATE_HZ = 64.0
 
 #: The robust variant's ``external_estimator`` updates at every this many measurements (64 Hz at
-#: the default 256 Hz): it is logged at 64 Hz and fed back to nothing. Measured on constant-push
+#: the default 256 Hz, the default log rate): it is logged and fed back to nothing. Measured on constant-push
 #: ET medium --robust (OSQP, 15 s): 0.454 N at 3 s with 1 and with 4; the run 1.25x (1) and
 #: 1.11x (4) the time without it (medians of 6, same call).
 EXTERNAL_ESTIMATOR_DIVIDER = 4
@@ -310,7 +310,7 @@ def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, wrench_por
 def _add_external_estimator(builder, scenario: Scenario, measured_state, plant):
     """The robust variant's ``external_estimator``: the same filter as ``estimator`` fed the wrench
     the cables deliver (``cable_wrench_sensor``, from the plant's tensions and the cable
-    directions), so that its disturbance is the external wrench on the payload (a push, the
+    directions) and the plant's ``cable_impulse`` (the jerks), so that its disturbance is the external wrench on the payload (a push, the
     wind, a heavier payload's extra weight) rather than what the NMPC's model misses; logged, not
     fed back (docs/robust.md). It updates at every ``EXTERNAL_ESTIMATOR_DIVIDER``-th measurement."""
     from drake_etnmpc.nmpc.estimator import PayloadEstimator
@@ -322,8 +322,10 @@ def _add_external_estimator(builder, scenario: Scenario, measured_state, plant):
     for i in range(scenario.n_quads):
         builder.Connect(plant.GetOutputPort(f"quad_{i}_state"), sensor.GetInputPort(f"quad_{i}_state"))
     est = builder.AddNamedSystem("external_estimator", PayloadEstimator(
-        scenario.system, scenario.estimator, scenario.noise, period=EXTERNAL_ESTIMATOR_DIVIDER * estimator_period(scenario)))
+        scenario.system, scenario.estimator, scenario.noise, period=EXTERNAL_ESTIMATOR_DIVIDER * estimator_period(scenario),
+        impulse_input=True))
     builder.Connect(sensor.GetOutputPort("cable_wrench"), est.GetInputPort("wrench"))
+    builder.Connect(plant.GetOutputPort("cable_impulse"), est.GetInputPort("impulse"))
     builder.Connect(measured_state, est.GetInputPort("measurement"))
     return est
 

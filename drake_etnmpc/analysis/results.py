@@ -35,7 +35,7 @@ Metric definitions (all on the logged samples, period ``log_period``):
   finite (no NaN/inf).
 * ``robust``: ``null`` unless the robust variant ran (``[nmpc] robust``); then
   :func:`robust_metrics` (the estimator's errors against the truth, its final disturbance
-  estimate, the trigger's threshold count).
+  estimate and the external estimator's, the trigger's threshold count).
 """
 from __future__ import annotations
 

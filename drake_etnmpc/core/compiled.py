@@ -7,7 +7,8 @@ systems that use a kernel call it once when they are built (compiled or loaded t
 the first simulation step) and take ``compiled=False`` to run the Python source instead, the
 reference the compiled form is tested against.
 
-Kernels: the cable plant's derivative and cable length errors (:mod:`drake_etnmpc.plant.kernel`),
+Kernels: the cable plant's derivative, cable length errors and the cables' wrench on the payload
+(:mod:`drake_etnmpc.plant.kernel`),
 the allocator's outputs (:mod:`drake_etnmpc.control.allocation`), the cable controllers'
 law (:mod:`drake_etnmpc.control.cable_controller`) and the NMPC model's rotational step and
 stage rows (:mod:`drake_etnmpc.nmpc.kernels`, whose reference is the model's numpy form).

@@ -1,9 +1,11 @@
 """PayloadEstimator: the robust variant's payload state and disturbance estimator (docs/robust.md).
 
 An extended Kalman filter (:mod:`~drake_etnmpc.nmpc.ekf`) on the payload rigid body with a force
-and moment disturbance, run at the measurement rate, fed the wrench the NMPC's model expects the
-payload to receive (``EventTriggeredNmpc``'s ``expected_wrench``), so that its disturbance is
-what that model misses: the offset the NMPC then predicts with.
+and moment disturbance, updated periodically, whose disturbance is what its input wrench misses.
+The diagram runs two: ``estimator`` at the measurement rate, fed the wrench the NMPC's model
+expects the payload to receive (``EventTriggeredNmpc``'s ``expected_wrench``), so that its
+disturbance is the offset the NMPC then predicts with; and ``external_estimator``, fed the
+cables' measured wrench and impulse, whose disturbance is the external wrench on the payload.
 """
 from __future__ import annotations
 
@@ -19,7 +21,8 @@ from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE, ESTIMATE_SIZE, P
 __all__ = ["PayloadEstimator"]
 
 # The discrete state: [estimate (19), P (18 x 18), held wrench (6), time of the estimate, initialised,
-# commanded wrench of the last update (6), the cable-lag state (CableLag.size, none without a lag)].
+# commanded wrench of the last update (6), the cable-lag state (CableLag.size, none without a lag),
+# the impulse input at the last update (6, none without it)].
 _X = slice(0, ESTIMATE_SIZE)
 _P = slice(_X.stop, _X.stop + ERROR_SIZE * ERROR_SIZE)
 _U = slice(_P.stop, _P.stop + WRENCH_SIZE)
@@ -38,6 +41,7 @@ class PayloadEstimator(LeafSystem):
         input_ports:
         - measurement
         - wrench
+        - impulse (with impulse_input)
         output_ports:
         - payload_estimate
         - estimate_std
@@ -50,6 +54,10 @@ class PayloadEstimator(LeafSystem):
             (the NMPC's ``expected_wrench``; with ``input_lag``, the command whose horizontal force
             the lag model turns into that), sampled at each update. The prediction to an update
             takes the mean of the samples at its ends; the outputs between updates hold the last.
+        impulse (6, with ``impulse_input``): an impulse accumulated since the start, in the
+            wrench's frames (N s, N m s; the plant's ``cable_impulse``, its cable jerks, which a
+            sampled force misses): the prediction to an update adds its increase over the
+            interval divided by the interval to the mean wrench.
         payload_estimate (13): the estimate ``[p, q, v, Ω]`` at the context time.
         estimate_std (18): standard deviations of ``[δp, δθ, δv, δΩ, δF_d, δM_d]`` (m, rad, m/s,
             rad/s, N, N m; ``δθ`` body frame) of the last update (the prediction to the context
@@ -68,17 +76,18 @@ class PayloadEstimator(LeafSystem):
         system: the controllers' model of the team (payload mass and inertia, gravity).
         estimator: the ``[estimator]`` section (noise densities, initial disturbance std, floors).
         noise: the ``[noise]`` section (measurement standard deviations and kind).
-        period: the update period (s), the measurement's.
+        period: the update period (s): the measurement's, or a multiple of it.
         initial_estimate: (19,) ``[p, q, v, Ω, F_d, M_d]`` to start from instead of the first
             measurement (its covariance the initial one).
         input_lag: a cable-lag model (:class:`~drake_etnmpc.nmpc.cable_lag.CableLag`) when the
             ``wrench`` input is the command to the cable layer (under ``[comm]``): the filter's
             horizontal force is that lag of the command held since the last update, from rest
             (zero) at the first update. None: the input is the wrench the payload receives.
+        impulse_input: declare the ``impulse`` input.
     """
 
     def __init__(self, system: SystemParams, estimator: EstimatorParams, noise: NoiseParams, *, period: float,
-                 initial_estimate=None, input_lag: CableLag | None = None):
+                 initial_estimate=None, input_lag: CableLag | None = None, impulse_input: bool = False):
         super().__init__()
         if not period > 0.0:
             raise ValueError(f"period = {period}: must be > 0")
@@ -87,6 +96,7 @@ class PayloadEstimator(LeafSystem):
         e = estimator
         self._lag = input_lag
         self._Y = slice(_Y0, _Y0 + (self._lag.size if self._lag is not None else 0))
+        self._I = slice(self._Y.stop, self._Y.stop + (WRENCH_SIZE if impulse_input else 0))
         self._ekf = PayloadEkf(system.payload_mass, system.payload_inertia, system.gravity, np.concatenate([
             np.full(3, e.acceleration_noise), np.full(3, e.angular_acceleration_noise),
             np.asarray(e.force_rate_noise, dtype=float), np.full(3, e.moment_rate_noise)]))
@@ -95,7 +105,7 @@ class PayloadEstimator(LeafSystem):
         if self._pose_only:
             p0[6:12] = np.repeat(np.asarray(e.initial_rate_std, dtype=float), 3)
         self._P0 = np.diag(p0**2)
-        x0 = np.zeros(self._Y.stop)
+        x0 = np.zeros(self._I.stop)
         if initial_estimate is not None:
             xe = np.asarray(initial_estimate, dtype=float).ravel()
             if xe.shape != (ESTIMATE_SIZE,) or not np.all(np.isfinite(xe)):
@@ -107,6 +117,7 @@ class PayloadEstimator(LeafSystem):
         self._state_index = self.DeclareDiscreteState(x0)
         self._measurement_port = self.DeclareVectorInputPort("measurement", RIGID_BODY_STATE_SIZE)
         self._wrench_port = self.DeclareVectorInputPort("wrench", WRENCH_SIZE)
+        self._impulse_port = self.DeclareVectorInputPort("impulse", WRENCH_SIZE) if impulse_input else None
         prereqs = {self.time_ticket(), self.discrete_state_ticket(self._state_index),
                    self._measurement_port.ticket()}
         self._now = self.DeclareCacheEntry(
@@ -180,12 +191,18 @@ class PayloadEstimator(LeafSystem):
             else:  # the team starts at rest: no horizontal cable force yet
                 s[self._Y] = self._lag.steady(np.zeros(2))
             u[:2] = s[self._Y][:2]
+        jump = np.zeros(WRENCH_SIZE)  # the impulse since the last update, as a mean wrench over it
+        if self._impulse_port is not None:
+            impulse = np.asarray(self._impulse_port.Eval(context), dtype=float)
+            if s[_INIT] == 1.0 and t > s[_T]:
+                jump = (impulse - s[self._I]) / (t - s[_T])
+            s[self._I] = impulse
         if s[_INIT] == 0.0:
             x, P = self._from_measurement(z), self._P0
         else:
             x, P = s[_X], s[_P].reshape(ERROR_SIZE, ERROR_SIZE)
             if s[_INIT] != _GIVEN:  # a given initial estimate is of now: no prediction
-                x, P = self._ekf.predict(x, P, 0.5 * (s[_U] + u), t - s[_T])
+                x, P = self._ekf.predict(x, P, 0.5 * (s[_U] + u) + jump, t - s[_T])
             x, P, _ = self._ekf.correct(x, P, z, self._R_std, self._pose_only)
         s[_X], s[_P], s[_U], s[_C] = x, P.ravel(), u, c
         s[_T], s[_INIT] = t, 1.0

@@ -112,6 +112,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
         - quad_{N-1}_state
         - cable_tensions
         - applied_commands
+        - cable_impulse
 
     Ports:
         quad_i_command (4): ``[f (N), Mx, My, Mz (N m, body)]``; the thrust
@@ -123,12 +124,16 @@ class CableSuspendedPayloadPlant(LeafSystem):
         cable_tensions (N): tensions (N) at the current state and inputs.
         applied_commands (4N): the commands after thrust saturation,
             ``[quad_0 (4), quad_1 (4), ...]``.
+        cable_impulse (6): the cables' impulse on the payload of the jerks so far,
+            ``[Σ Λ_i n_i (world, N s), Σ r_i × R_Lᵀ Λ_i n_i (body, N m s)]``: what a tension
+            sensor integrates over a jerk, which ``cable_tensions`` (the force between jerks)
+            does not carry.
 
     State: continuous ``[payload (13), quad_0 (13), ..., quad_{N-1} (13)]``
     (default ``initial_state``, else :func:`~drake_etnmpc.plant.geometry.hover_state`
     at the origin); discrete ``[taut flags (N),
-    slack-to-taut event count, taut-to-slack event count]`` (read with
-    :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`).
+    slack-to-taut event count, taut-to-slack event count, cable impulse (6)]`` (read with
+    :meth:`cable_taut_flags`, :meth:`impulse_count`, :meth:`slack_count`, the ``cable_impulse`` port).
 
     Fault hook: ``mass_change`` (a
     :class:`~drake_etnmpc.config.params.MassChangeParams`) scales the payload's mass
@@ -207,7 +212,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
         if x0.shape != (plant_state_size(n),):
             raise ValueError(f"initial_state has shape {x0.shape}: the team's state has {plant_state_size(n)} entries")
         self.DeclareContinuousState(BasicVector(x0))
-        self.DeclareDiscreteState(np.concatenate((np.ones(n), np.zeros(2))))
+        self.DeclareDiscreteState(np.concatenate((np.ones(n), np.zeros(2 + WRENCH_SIZE))))
+        self._impulse = slice(n + 2, n + 2 + WRENCH_SIZE)
 
         self.command_ports = [self.DeclareVectorInputPort(f"quad_{i}_command", QUAD_COMMAND_SIZE) for i in range(n)]
         self.disturbance_port = self.DeclareVectorInputPort("payload_disturbance", WRENCH_SIZE)
@@ -234,6 +240,10 @@ class CableSuspendedPayloadPlant(LeafSystem):
         self.applied_commands_port = self.DeclareVectorOutputPort(
             "applied_commands", QUAD_COMMAND_SIZE * n, self.CalcAppliedCommands,
             prerequisites_of_calc={self.all_input_ports_ticket()})
+        self.cable_impulse_port = self.DeclareVectorOutputPort(
+            "cable_impulse", WRENCH_SIZE,
+            lambda context, output: output.SetFromVector(context.get_discrete_state_vector().value()[self._impulse]),
+            prerequisites_of_calc={self.xd_ticket()})
 
         # Cached per context (inputs and the plant's discrete state): the commands (N, 4), the
         # disturbance (6) and the taut flags (N), read once per step for the RK2 step's two
@@ -448,8 +458,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
         disc = context.get_discrete_state_vector().CopyToVector()
         flags = self._length_errors(x) >= -self.slack_tolerance
         disc[: self._n] = flags
-        state.get_mutable_continuous_state().SetFromVector(
-            self.apply_cable_impulse(x, flags, phase=self.payload_phase(context)))
+        x, disc[self._impulse] = self._jerk(x, flags, self.payload_phase(context))
+        state.get_mutable_continuous_state().SetFromVector(x)
         state.get_mutable_discrete_state().get_mutable_vector(0).SetFromVector(disc)
 
     def _on_cable_event(self, context, event, state):
@@ -461,7 +471,8 @@ class CableSuspendedPayloadPlant(LeafSystem):
         err = self._length_errors(x)
         new = np.where(old, err > -self.slack_tolerance, err >= -self.JOIN_BAND)
         if (new & ~old).any():
-            x = self.apply_cable_impulse(x, new, phase=self.payload_phase(context))
+            x, impulse = self._jerk(x, new, self.payload_phase(context))
+            disc[self._impulse] += impulse
             disc[self._n] += 1.0
         if (old & ~new).any():
             disc[self._n + 1] += 1.0
@@ -487,6 +498,11 @@ class CableSuspendedPayloadPlant(LeafSystem):
         Returns:
             The new team state.
         """
+        return self._jerk(x, taut, phase)[0]
+
+    def _jerk(self, x: np.ndarray, taut: np.ndarray | None, phase: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`apply_cable_impulse`'s state and the cables' impulse on the payload (6, the
+        ``cable_impulse`` port's frames)."""
         x = np.array(x, dtype=float)
         S = x.reshape(-1, RIGID_BODY_STATE_SIZE)
         S[:, 3:7] /= np.sqrt(np.einsum("ij,ij->i", S[:, 3:7], S[:, 3:7]))[:, None]
@@ -495,7 +511,7 @@ class CableSuspendedPayloadPlant(LeafSystem):
             taut = geo.length_error >= -self.JOIN_BAND
         taut = np.asarray(taut, dtype=bool)
         if not taut.any():
-            return x
+            return x, np.zeros(WRENCH_SIZE)
         n = geo.n[taut]
         Jc = np.concatenate((n, np.einsum("nij,nj->ni", self._hat_r[taut], n @ geo.R_L)), axis=1)
         JM = Jc @ self._payload_sets[phase][3]
@@ -504,4 +520,4 @@ class CableSuspendedPayloadPlant(LeafSystem):
         S[0, 7:10] += gen[:3]
         S[0, 10:13] += gen[3:]
         S[1:, 7:10][taut] -= (lam / self._mq)[:, None] * n
-        return x
+        return x, lam @ Jc

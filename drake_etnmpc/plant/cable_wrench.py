@@ -3,8 +3,10 @@
 What a team with a tension sensor on each cable (a load cell at the attachment, or each
 quadrotor's own tension estimate) and its cable directions knows of the wrench its cables deliver
 (DESIGN.md section 2): ``F = Σ t_i n_i`` (world) and ``M = Σ r_i × (R_Lᵀ n_i) t_i`` (body). The
-robust variant's external-wrench estimator is fed it (docs/robust.md), so that its disturbance is
-what pushes the payload besides the cables, not what the NMPC's model misses.
+robust variant's external-wrench estimator is fed it, and the plant's ``cable_impulse`` for the
+cable jerks between the sampled forces (docs/robust.md), so that its disturbance is what pushes
+the payload besides the cables, not what the NMPC's model misses. The directions and lever arms
+are the team's model's (its attachment points): an error there shows as an external wrench.
 """
 from __future__ import annotations
 
@@ -12,25 +14,22 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_etnmpc.config.params import SystemParams
-from drake_etnmpc.core.rotations import cross, quat_to_rot
-from drake_etnmpc.core.state import P_SLICE, Q_SLICE, RIGID_BODY_STATE_SIZE, WRENCH_SIZE
+from drake_etnmpc.core.rotations import cross
+from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE, WRENCH_SIZE
 from drake_etnmpc.plant import kernel
-from drake_etnmpc.plant.geometry import hover_state
+from drake_etnmpc.plant.geometry import cable_geometry, hover_state
 
 __all__ = ["CableWrenchSensor", "cable_wrench"]
 
 
 def cable_wrench(system: SystemParams, x: np.ndarray, tensions: np.ndarray) -> np.ndarray:
     """The cables' wrench on the payload ``[F world (N), M body (N m)]`` (6,) in team state ``x``
-    (13 (1 + N), unit quaternions) under the cable ``tensions`` (N,) (N, ≥ 0); the directions
-    ``n_i`` as in :func:`~drake_etnmpc.plant.geometry.cable_geometry`."""
-    x = np.asarray(x, dtype=float)
-    R_L = quat_to_rot(x[Q_SLICE])
-    r = system.attachments
-    d = x[RIGID_BODY_STATE_SIZE:].reshape(-1, RIGID_BODY_STATE_SIZE)[:, P_SLICE] - (x[P_SLICE] + r @ R_L.T)
-    force = d * (np.asarray(tensions, dtype=float) / np.sqrt(np.einsum("ij,ij->i", d, d)))[:, None]
-    body = force @ R_L  # each row R_Lᵀ (t_i n_i)
-    return np.concatenate([force.sum(axis=0), cross(r, body).sum(axis=0)])
+    (13 (1 + n), unit quaternions) under the n cable ``tensions`` (newtons, ≥ 0), with the
+    directions of :func:`~drake_etnmpc.plant.geometry.cable_geometry`."""
+    geo = cable_geometry(system, x)
+    force = geo.n * np.asarray(tensions, dtype=float)[:, None]
+    body = force @ geo.R_L  # each row R_Lᵀ (t_i n_i)
+    return np.concatenate([force.sum(axis=0), cross(system.attachments, body).sum(axis=0)])
 
 
 class CableWrenchSensor(LeafSystem):
@@ -70,7 +69,7 @@ class CableWrenchSensor(LeafSystem):
         self._tensions = self.DeclareVectorInputPort("cable_tensions", n)
         self._bodies = [self.DeclareVectorInputPort("payload_state", RIGID_BODY_STATE_SIZE)]
         self._bodies += [self.DeclareVectorInputPort(f"quad_{i}_state", RIGID_BODY_STATE_SIZE) for i in range(n)]
-        self.DeclareVectorOutputPort("cable_wrench", WRENCH_SIZE, self.CalcCableWrench)
+        self._wrench = self.DeclareVectorOutputPort("cable_wrench", WRENCH_SIZE, self.CalcCableWrench)
 
     def CalcCableWrench(self, context, output: BasicVector):
         x = np.concatenate([port.Eval(context) for port in self._bodies])

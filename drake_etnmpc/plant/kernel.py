@@ -219,6 +219,16 @@ def taut_dynamics(x, U, wrench, mL, J_all, Jinv_all, Minv6, r, l, g, mq, fmin, f
     return True
 
 
+@compile_inline
+def _cable_vector(x, R, r, i):
+    """``d_i = x_i − x_L − R_L r_i`` (m) of team state ``x`` with ``R = R_L``, as three floats."""
+    o = RIGID_BODY_STATE_SIZE * (1 + i)
+    dx = x[o] - x[0] - (R[0, 0] * r[i, 0] + R[0, 1] * r[i, 1] + R[0, 2] * r[i, 2])
+    dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
+    dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
+    return dx, dy, dz
+
+
 @compile_kernel
 def length_errors(x, r, l, out):
     """Fill ``out`` (N) with the cables' length errors ``|x_i − x_L − R_L r_i| − l_i`` (m): the
@@ -227,10 +237,7 @@ def length_errors(x, r, l, out):
     R = np.empty((3, 3))
     _unit_rotation(x[3:7], qn, R)
     for i in range(out.shape[0]):
-        o = RIGID_BODY_STATE_SIZE * (1 + i)
-        dx = x[o] - x[0] - (R[0, 0] * r[i, 0] + R[0, 1] * r[i, 1] + R[0, 2] * r[i, 2])
-        dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
-        dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
+        dx, dy, dz = _cable_vector(x, R, r, i)
         out[i] = np.sqrt(dx * dx + dy * dy + dz * dz) - l[i]
 
 
@@ -245,10 +252,7 @@ def cable_wrench_on_payload(x, t, r, out):
     for k in range(6):
         out[k] = 0.0
     for i in range(r.shape[0]):
-        o = RIGID_BODY_STATE_SIZE * (1 + i)
-        dx = x[o] - x[0] - (R[0, 0] * r[i, 0] + R[0, 1] * r[i, 1] + R[0, 2] * r[i, 2])
-        dy = x[o + 1] - x[1] - (R[1, 0] * r[i, 0] + R[1, 1] * r[i, 1] + R[1, 2] * r[i, 2])
-        dz = x[o + 2] - x[2] - (R[2, 0] * r[i, 0] + R[2, 1] * r[i, 1] + R[2, 2] * r[i, 2])
+        dx, dy, dz = _cable_vector(x, R, r, i)
         s = t[i] / np.sqrt(dx * dx + dy * dy + dz * dz)
         fx, fy, fz = s * dx, s * dy, s * dz
         out[0] += fx

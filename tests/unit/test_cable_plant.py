@@ -249,8 +249,10 @@ def test_ports_and_state_layout(name):
         [f"quad_{i}_command" for i in range(n)] + ["payload_disturbance"])
     assert [plant.get_input_port(i).size() for i in range(plant.num_input_ports())] == [4] * n + [6]
     assert [plant.get_output_port(i).get_name() for i in range(plant.num_output_ports())] == (
-        ["payload_state"] + [f"quad_{i}_state" for i in range(n)] + ["cable_tensions", "applied_commands"])
-    assert [plant.get_output_port(i).size() for i in range(plant.num_output_ports())] == [13] * (1 + n) + [n, 4 * n]
+        ["payload_state"] + [f"quad_{i}_state" for i in range(n)] + ["cable_tensions", "applied_commands",
+                                                                     "cable_impulse"])
+    assert [plant.get_output_port(i).size() for i in range(plant.num_output_ports())] == (
+        [13] * (1 + n) + [n, 4 * n, 6])
     ctx = plant.CreateDefaultContext()
     assert ctx.num_continuous_states() == 13 * (1 + n) == plant_state_size(n)
     np.testing.assert_array_equal(ctx.get_continuous_state_vector().CopyToVector(), hover_state(system))
@@ -705,6 +707,14 @@ def test_slack_payload_falls_as_a_parabola_then_jerks(system, settings):
     v_now = v_jerk - system.payload_mass * g * (tt - t_hit) / M
     assert x[9] == pytest.approx(v_now, abs=8e-7)
     np.testing.assert_allclose(x[13:].reshape(-1, 13)[:, 9], x[9], rtol=0.0, atol=8e-7)  # every quadrotor
+    # The jerk's impulse on the payload (cable_impulse): its momentum change mL (v+ − v0), upward,
+    # nothing sideways and no moment. Tolerance: the jerk is located within 1e-5 s, where the
+    # payload's speed changes by g 1e-5, of which the jerk takes back N mq/M: mL g 1e-5 N mq/M.
+    impulse = plant.GetOutputPort("cable_impulse").Eval(ctx)
+    v0 = -np.sqrt(2 * g * height)
+    assert impulse[2] == pytest.approx(system.payload_mass * (v_jerk - v0),
+                                       abs=system.payload_mass * g * 1e-5 * n * system.quad_mass / M)
+    np.testing.assert_allclose(impulse[[0, 1, 3, 4, 5]], 0.0, atol=1e-12)
 
 
 def test_slack_to_taut_jerk_conserves_momentum_without_gravity(system):

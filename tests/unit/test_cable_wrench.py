@@ -36,9 +36,8 @@ def test_the_payload_accelerates_by_the_cables_wrench(system, seed):
 
 
 def test_at_hover_the_cables_hold_the_weight(system):
+    """Vertical cables at hover, each with a share of the weight: the weight up, no moment."""
     x = hover_state(system)
-    plant, ctx = fixed_plant(system, np.zeros((system.n_quads, 4)))
-    ctx.SetContinuousState(x)
     t = np.full(system.n_quads, system.payload_mass * system.gravity / system.n_quads)
     w = cable_wrench(system, x, t)
     np.testing.assert_allclose(w, [0, 0, system.payload_mass * system.gravity, 0, 0, 0], atol=1e-12)
@@ -84,8 +83,10 @@ def test_sensor_in_a_diagram_reads_the_plant(system, compiled):
     for i in range(system.n_quads):
         d.GetInputPort(f"u{i}").FixValue(ctx, U[i])
     d.GetInputPort("ext").FixValue(ctx, np.zeros(6))
-    pctx = plant.GetMyContextFromRoot(ctx)
-    tensions = plant.GetOutputPort("cable_tensions").Eval(pctx)
+    xdot = plant.EvalTimeDerivatives(plant.GetMyContextFromRoot(ctx)).CopyToVector()
     got = sensor.GetOutputPort("cable_wrench").Eval(sensor.GetMyContextFromRoot(ctx))
-    np.testing.assert_allclose(got, cable_wrench(system, x, tensions), atol=1e-12)
+    # The wrench that accelerates the plant's payload (no external wrench here).
+    m, J, Om = system.payload_mass, system.payload_inertia, x[10:13]
+    np.testing.assert_allclose(got[:3], m * xdot[7:10] + [0, 0, m * system.gravity], atol=1e-9)
+    np.testing.assert_allclose(got[3:], J @ xdot[10:13] + np.cross(Om, J @ Om), atol=1e-9)
     assert np.linalg.norm(got[:3]) > 0.5 and np.linalg.norm(got[3:]) > 1e-4  # the cables carry the payload

@@ -116,9 +116,10 @@ def test_robust_nmpc_and_trigger_read_the_estimate_not_the_measurement(scenario,
                                         "disturbance_estimate": "estimator.disturbance_estimate"}
     assert _sources(robust, "estimator") == {"measurement": "payload_measurement.measured_payload_state",
                                              "wrench": "nmpc.expected_wrench"}
-    # The external estimator: the same measurement, the cables' wrench as the plant delivers it.
+    # The external estimator: the same measurement, the cables' wrench and jerks as the plant delivers them.
     assert _sources(robust, "external_estimator") == {
-        "measurement": "payload_measurement.measured_payload_state", "wrench": "cable_wrench_sensor.cable_wrench"}
+        "measurement": "payload_measurement.measured_payload_state", "wrench": "cable_wrench_sensor.cable_wrench",
+        "impulse": "plant.cable_impulse"}
     assert _sources(robust, "cable_wrench_sensor") == {
         "cable_tensions": "plant.cable_tensions", "payload_state": "plant.payload_state",
         **{f"quad_{i}_state": f"plant.quad_{i}_state" for i in range(sc.n_quads)}}

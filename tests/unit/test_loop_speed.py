@@ -52,7 +52,7 @@ def test_plant_witness_value_compiled_and_numpy_agree():
     plant, ctx = fixed_plant(system, hover_commands(system))
     ref_plant, ref_ctx = fixed_plant(system, hover_commands(system), compiled=False)
     for x, rng in _swinging_states(system, 10, seed=8):
-        flags = np.concatenate([rng.integers(0, 2, size=system.n_quads).astype(float), [0.0, 0.0]])
+        flags = np.concatenate([rng.integers(0, 2, size=system.n_quads).astype(float), np.zeros(8)])
         for p, c in ((plant, ctx), (ref_plant, ref_ctx)):
             c.SetContinuousState(x)
             c.SetDiscreteState(flags)
@@ -124,6 +124,6 @@ def test_plant_inputs_read_once_and_follow_their_changes():
     w = np.array([0.3, -0.2, 0.1, 0.01, 0.0, -0.01])
     plant.disturbance_port.FixValue(ctx, w)
     assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), plant._dynamics(x, U2, w, taut)[0])
-    flags = np.r_[np.zeros(1), np.ones(n - 1), [0.0, 0.0]]
+    flags = np.r_[np.zeros(1), np.ones(n - 1), np.zeros(8)]  # flags, the two event counts, the impulse
     ctx.SetDiscreteState(flags)
     assert np.array_equal(plant.EvalTimeDerivatives(ctx).CopyToVector(), plant._dynamics(x, U2, w, flags[:n] > 0.5)[0])

@@ -95,15 +95,16 @@ def _pushed_hover(t):
     return x, np.array([0.0, 0.0, M * G, 0.0, 0.0, 0.0])
 
 
-def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed=0, input_lag=None):
+def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed=0, input_lag=None, impulse=None):
     """Drive a PayloadEstimator at RATE with ``truth(t)`` (measurement, noisy if ``noise``
-    (12,) std) and the truth's wrench; returns (t, true states, estimates, stds, disturbances)."""
+    (12,) std) and the truth's wrench (and ``impulse(t)`` on its impulse input); returns
+    (t, true states, estimates, stds, disturbances)."""
     nz = dataclasses.replace(SC.noise, measurement="pose" if pose else "full")
     if noise is not None:
         nz = dataclasses.replace(nz, position_std=noise[0], attitude_std=noise[1],
                                  velocity_std=0.0 if pose else noise[2], angular_velocity_std=0.0 if pose else noise[3])
     est = PayloadEstimator(SYS, SC.estimator, nz, period=1 / RATE, initial_estimate=initial_estimate,
-                           input_lag=input_lag)
+                           input_lag=input_lag, impulse_input=impulse is not None)
     sim = Simulator(est)
     ctx = sim.get_mutable_context()
     rng = np.random.default_rng(seed)
@@ -124,6 +125,8 @@ def _run(truth, duration, *, noise=None, pose=False, initial_estimate=None, seed
             z[7:13] = np.nan
         est.GetInputPort("measurement").FixValue(ctx, z)
         est.GetInputPort("wrench").FixValue(ctx, u)
+        if impulse is not None:
+            est.GetInputPort("impulse").FixValue(ctx, impulse(t))
         sim.AdvanceTo(t + 1e-9)  # the update at t with this measurement
         out["t"].append(t), out["x"].append(x)
         out["e"].append(est.GetOutputPort("payload_estimate").Eval(ctx).copy())
@@ -162,6 +165,35 @@ def test_disturbance_estimate_converges_to_a_constant_push():
     np.testing.assert_allclose(d[at3, 0:3], PUSH, atol=0.1 * np.linalg.norm(PUSH))  # within 10 % by 3 s
     np.testing.assert_allclose(d[-1, 0:3], PUSH, atol=0.02 * np.linalg.norm(PUSH))
     assert np.abs(d[-1, 3:6]).max() < 1e-3
+
+
+JERK_T, JERK = 1.0 + 0.3 / RATE, np.array([0.01, -0.02, 0.05, 0.0, 0.0, -2e-4])  # N s, N m s
+
+
+def _jerked_hover(t):
+    """A hover that takes the impulse JERK at JERK_T (a cable jerk), between two updates; its
+    angular part about the body z axis, a principal one (diagonal inertia): Ω stays constant."""
+    after = float(t >= JERK_T)
+    dv = JERK[:3] / M * after
+    wz = JERK[5] / SYS.payload_inertia[2, 2] * after
+    h = 0.5 * wz * (t - JERK_T)
+    x = np.concatenate([[0, 0, 1.0] + dv * (t - JERK_T), [np.cos(h), 0, 0, np.sin(h)], dv, [0, 0, wz]])
+    return x, np.array([0.0, 0.0, M * G, 0.0, 0.0, 0.0])
+
+
+def test_an_impulse_on_the_impulse_input_is_not_taken_for_a_disturbance():
+    """The plant's cable jerks reach the external estimator as an impulse (cable_impulse), not in
+    the sampled wrench: spread over its update interval it leaves the disturbance estimate near
+    zero (the only error, the jerk's place inside the interval: |J|/m dt/2 = 0.11 mm of position);
+    without it the filter books the velocity step as a force."""
+    jerk = lambda t: JERK * (t >= JERK_T)
+    t, x, e, s, d = _run(_jerked_hover, 1.5, impulse=jerk)
+    *_, d0 = _run(_jerked_hover, 1.5)
+    # Without the impulse the force estimate takes up about the impulse per second (0.052 N along
+    # z, 1.4e-4 N m); with it, a fiftieth of that at most (measured 2.5e-6 N, 1.4e-9 N m).
+    assert np.abs(d0[:, 2]).max() > 0.5 * JERK[2] and np.abs(d0[:, 5]).max() > 0.5 * abs(JERK[5])
+    assert np.abs(d[:, :3]).max() < 0.02 * JERK[2] and np.abs(d[:, 3:]).max() < 0.02 * abs(JERK[5])
+    np.testing.assert_allclose(e[-1, 7:10], JERK[:3] / M, atol=2e-3)
 
 
 def test_noisy_hover_error_is_inside_its_3_sigma():
