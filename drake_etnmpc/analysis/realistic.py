@@ -9,7 +9,9 @@ Writes, in the output directory,
   run, so that an interrupted suite keeps what finished;
 * ``realistic.md``: one row per run (solves, RMSE after 2 s, max error, failures) and, for the
   robust event-triggered rows, whether they meet the issue's target (at most 50 solves per 15 s,
-  scaled with the duration, and an RMSE after 2 s at most 1.1x the better periodic run's);
+  scaled with the duration, and an RMSE after 2 s at most 1.1x the better periodic run's); then,
+  for the robust runs under a push that stays on (constant-push), the external force estimate
+  3 s after its start and its largest error from then on, against 10 % of the push;
 * ``realistic.png``: solves against RMSE after 2 s, one panel per scenario.
 """
 from __future__ import annotations
@@ -23,7 +25,7 @@ from drake_etnmpc.core.plain import jsonable
 from drake_etnmpc.core.text import notifier
 
 __all__ = ["SCENARIOS", "RUNS", "SuiteInterrupted", "run_realistic_suite", "suite_table", "suite_figure",
-           "meets_target", "TARGET_SOLVES_PER_S", "TARGET_RMSE_RATIO"]
+           "meets_target", "TARGET_SOLVES_PER_S", "TARGET_RMSE_RATIO", "TARGET_FORCE_ERROR_RATIO"]
 
 #: The suite's scenarios (built-in names).
 SCENARIOS = ("sensor-noise", "mocap-noise", "wind-gust", "mass-change", "constant-push", "comm-loss")
@@ -40,6 +42,8 @@ RUNS = (
 #: The issue's targets for the robust event-triggered runs: 50 solves per 15 s, 1.1x periodic.
 TARGET_SOLVES_PER_S = 50.0 / 15.0
 TARGET_RMSE_RATIO = 1.1
+#: ... and for the force estimate of a constant push: within 10 % of it from 3 s after its start.
+TARGET_FORCE_ERROR_RATIO = 0.1
 
 
 class SuiteInterrupted(KeyboardInterrupt):
@@ -75,7 +79,22 @@ def suite_table(rows: list[dict]) -> str:
         lines.append(f"| {r['scenario']} | {r['run']}{stopped} | {r.get('nmpc_solves', 0)} | {1e3 * _rmse(r):.2f} | "
                      f"{1e3 * mx if isinstance(mx, (int, float)) else math.nan:.1f} | {r.get('nmpc_failures', 0)} | "
                      f"{mark} |")
+    pushed = [r for r in rows if isinstance((r.get("robust") or {}).get("external_force_error_max_from_3s_n"), float)]
+    if pushed:
+        lines += ["", "The force estimate of a constant push (the external estimator, docs/robust.md):", "",
+                  "| scenario | run | push [N] | estimate 3 s after its start [N] | largest error from then [N] "
+                  "| target |", "|---|---|---|---|---|---|"]
+        for r in pushed:
+            rb = r["robust"]
+            push = rb["disturbance_true"][:3]
+            ok = rb["external_force_error_max_from_3s_n"] <= TARGET_FORCE_ERROR_RATIO * math.hypot(*push)
+            lines.append(f"| {r['scenario']} | {r['run']} | {_vec(push)} | {_vec(rb['external_force_at_3s'])} | "
+                         f"{rb['external_force_error_max_from_3s_n']:.3f} | {'met' if ok else '**not met**'} |")
     return "\n".join(lines) + "\n"
+
+
+def _vec(v) -> str:
+    return "(" + ", ".join(f"{x:.3f}" for x in v) + ")"
 
 
 def suite_figure(rows: list[dict], path) -> Path:

@@ -284,7 +284,10 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     axis) pairs of position and of velocity with ``|error| ≤ 3σ``; ``disturbance_estimate_final``
     (6, ``[F_d world (N), M_d body (N m)]``, the last sample), ``external_wrench_estimate_final``
     (6, the external estimator's, the same frames) and, with ``[disturbance]`` active,
-    ``disturbance_true`` (the constant wrench of that section).
+    ``disturbance_true`` (the constant wrench of that section); with a push that stays on (its
+    ``t_end`` infinite, no ``[wind]``) and a run that reaches 3 s after its start,
+    ``external_force_at_3s`` (3, N: the external force estimate then) and
+    ``external_force_error_max_from_3s_n`` (the largest ``|F̂ − F|`` from then on).
     """
     est, std, dist = traj.get("payload_estimate"), traj.get("estimate_std"), traj.get("disturbance_estimate")
     out = {"feedback": scenario.feedback_between_solves,
@@ -308,8 +311,16 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     ext = traj.get("external_wrench_estimate")
     if ext is not None and len(ext):
         out["external_wrench_estimate_final"] = [float(v) for v in ext[-1]]
-    if scenario.disturbance.active:
-        out["disturbance_true"] = [float(v) for v in (*scenario.disturbance.force, *scenario.disturbance.moment)]
+    dist_params = scenario.disturbance
+    if dist_params.active:
+        out["disturbance_true"] = [float(v) for v in (*dist_params.force, *dist_params.moment)]
+        t, t3 = traj["t"], dist_params.t_start + 3.0
+        if ext is not None and len(ext) and math.isinf(dist_params.t_end) and not scenario.wind.active \
+                and t[-1] >= t3 - 1e-9:
+            late = t >= t3 - 1e-9
+            out["external_force_at_3s"] = [float(v) for v in ext[np.argmax(late), :3]]
+            out["external_force_error_max_from_3s_n"] = float(
+                np.linalg.norm(ext[late, :3] - np.asarray(dist_params.force, dtype=float), axis=1).max())
     return out
 
 

@@ -66,6 +66,9 @@ def test_constant_push_is_corrected():
     push = np.asarray(res.scenario.disturbance.force)
     ext = tr["external_wrench_estimate"][t >= 3.0, :3]
     assert np.linalg.norm(ext - push, axis=1).max() <= 0.1 * np.linalg.norm(push)
+    rb = res.summary["robust"]  # what the realistic suite's push table reads
+    assert rb["external_force_error_max_from_3s_n"] == pytest.approx(np.linalg.norm(ext - push, axis=1).max())
+    assert rb["external_force_at_3s"] == list(ext[0])
     # Issue #15's solve target (50 of 150 checks) once the start transient is over: the pitch
     # moment the cable layer's force shortfall leaves must be in the estimate, or every plan
     # predicts a rotation that does not come and the threshold fires at every σ.

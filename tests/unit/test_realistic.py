@@ -67,6 +67,28 @@ def test_table_has_a_row_per_run_with_millimetres_and_the_target_mark():
     assert [c[6] for c in cells] == ["", "", "", "", "", "met", "**not met**"]
 
 
+def test_table_of_the_push_estimate_marks_10_percent_of_the_push():
+    """The second table: robust runs with the external estimate of a push that stays on; the
+    target is the largest error from 3 s on at most 10 % of |push| (0.047 N for 0.47 N)."""
+    push = [0.47, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    def robust(err):
+        return {"disturbance_true": push, "external_force_at_3s": [0.454, 0.001, -0.002],
+                "external_force_error_max_from_3s_n": err}
+
+    rows = scenario_rows("constant-push")
+    rows[1]["robust"] = robust(0.047 * (1 - 1e-9))
+    rows[5]["robust"] = robust(0.047 * (1 + 1e-6))
+    rows[6]["robust"] = {"disturbance_true": push}  # a run that did not reach 3 s: no row
+    text = realistic.suite_table(rows)
+    assert len(text.strip().splitlines()) == 2 + len(rows) + 5 + 2  # a blank, the caption, a blank, its header
+    cells = [[c.strip() for c in line.strip("|").split("|")] for line in text.strip().splitlines()[-2:]]
+    assert [c[1] for c in cells] == ["periodic --robust", "ET loose --robust"]
+    assert cells[0][2] == "(0.470, 0.000, 0.000)" and cells[0][3] == "(0.454, 0.001, -0.002)"
+    assert [c[5] for c in cells] == ["met", "**not met**"]
+    assert "force estimate" not in realistic.suite_table(scenario_rows())  # no push, no second table
+
+
 @pytest.fixture
 def drawn(monkeypatch, tmp_path):
     """suite_figure's figure, kept open: (figure, path written)."""
