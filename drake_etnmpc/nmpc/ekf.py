@@ -270,7 +270,9 @@ class PayloadEkf:
         noise_density: (12,) √PSD per axis of the acceleration (world, m/s²/√Hz), angular
             acceleration (body, rad/s²/√Hz), force rate (world, N/s/√Hz) and moment rate (body,
             N m/s/√Hz) white noises.
-        compiled: run the steps compiled (numba) or as the Python source.
+        compiled: run the steps compiled (numba) or as the Python source (whose helpers stay
+            compiled; with ``NUMBA_DISABLE_JIT=1`` in the environment everything is Python, which
+            ``tests/unit/test_robust_estimator.py`` compares the compiled steps against).
     """
 
     def __init__(self, mass: float, inertia, gravity: float, noise_density, *, compiled: bool = True):

@@ -71,6 +71,62 @@ def test_compiled_steps_equal_the_python_reference():
         np.testing.assert_allclose(ca[1], cb[1], rtol=0, atol=1e-13)
 
 
+_PURE_PYTHON_STEPS = """
+import json, sys
+import numpy as np
+from drake_etnmpc.nmpc import ekf as kernels
+from drake_etnmpc.nmpc.ekf import ERROR_SIZE, ESTIMATE_SIZE, PayloadEkf
+assert not hasattr(kernels.propagate, "py_func") and not hasattr(kernels.box_plus, "py_func")  # plain Python
+a = json.loads(sys.stdin.read())
+ekf = PayloadEkf(a["m"], np.array(a["J"]), a["g"], np.array(a["q"]), compiled=False)
+x, P = ekf.predict(np.array(a["x"]), np.array(a["P"]), np.array(a["u"]), a["dt"])
+out = {"x": x.tolist(), "P": P.tolist()}
+for pose in (False, True):
+    xc, Pc, r = ekf.correct(x, P, np.array(a["z"]), np.array(a["R"]), pose)
+    out[str(pose)] = [xc.tolist(), Pc.tolist()]
+print(json.dumps(out))
+"""
+
+
+def test_compiled_steps_equal_their_python_source_without_numba():
+    """The steps and every helper they call as plain Python (numba's NUMBA_DISABLE_JIT, in a child
+    process) against the compiled kernels: ``compiled=False`` alone still runs the compiled
+    helpers, so the comparison above does not see a helper that compiles differently."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(5)
+    x = np.zeros(ESTIMATE_SIZE)
+    x[0:3], x[7:13], x[13:19] = rng.normal(size=3), 0.5 * rng.normal(size=6), 0.1 * rng.normal(size=6)
+    q = rng.normal(size=4)
+    x[3:7] = q / np.linalg.norm(q)
+    A = rng.normal(size=(ERROR_SIZE, ERROR_SIZE))
+    P = 1e-3 * (A @ A.T + np.eye(ERROR_SIZE))
+    u = np.array([0.1, -0.2, M * G, 0.01, 0.02, -0.01])
+    z = x[:13] + 0.01 * rng.normal(size=13)
+    z[3:7] /= np.linalg.norm(z[3:7])
+    R = np.full(12, 0.01)
+    e = SC.estimator
+    qd = np.concatenate([np.full(3, e.acceleration_noise), np.full(3, e.angular_acceleration_noise),
+                         np.asarray(e.force_rate_noise, dtype=float), np.full(3, e.moment_rate_noise)])
+    args = dict(m=M, J=SYS.payload_inertia.tolist(), g=G, q=qd.tolist(), x=x.tolist(), P=P.tolist(),
+                u=u.tolist(), dt=1 / RATE, z=z.tolist(), R=R.tolist())
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    done = subprocess.run([sys.executable, "-c", _PURE_PYTHON_STEPS], input=json.dumps(args), env=env,
+                          capture_output=True, text=True, timeout=120, check=True)
+    ref = json.loads(done.stdout)
+    ekf = PayloadEkf(M, SYS.payload_inertia, G, qd, compiled=True)
+    xp, Pp = ekf.predict(x, P, u, 1 / RATE)
+    np.testing.assert_allclose(xp, ref["x"], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(Pp, ref["P"], rtol=0, atol=1e-13)
+    for pose in (False, True):
+        xc, Pc, _ = ekf.correct(xp, Pp, z, R, pose)
+        np.testing.assert_allclose(xc, ref[str(pose)][0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(Pc, ref[str(pose)][1], rtol=0, atol=1e-12)
+
+
 # --------------------------------------------------------------------------- analytic truths
 
 OMEGA_Z = 0.6  # rad/s about the body z axis (a principal axis: torque-free)
