@@ -8,13 +8,15 @@ lost one was the newest message of the current plan. (With a delay longer than t
 message is often followed by the next one before it is due, so not only the newest is looked
 at.) A check without a new plan sends at most one :class:`~drake_etnmpc.nmpc.broadcast.PlanMessage`:
 the ancillary correction set at that check, with the plan again when the team does not hold it.
-Between checks (on a lossy link), :meth:`AcknowledgedLink.retry` sends a lost message again at once.
+Between checks (on a lossy link), :meth:`AcknowledgedLink.retry` sends a lost message again at once,
+and under a delay (``repeat``) every new plan a second time at the first step after its send: its
+loss is known only ``delay`` later, when a resend would arrive ``2 delay`` late.
 """
 from __future__ import annotations
 
 import dataclasses
 
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, PlanMessage, sent_time
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, PlanMessage, sent_time, trimmed_history
 
 __all__ = ["AcknowledgedLink"]
 
@@ -32,13 +34,17 @@ class AcknowledgedLink:
     Args:
         delay: the channel's delay (s): when a message is due.
         n_lambda: 3N − 6 (the size of a plan's stage, for the floats sent).
-        history_len: the plans kept in the history.
+        history_span: the messages kept in the history: those of the last ``history_span``
+            seconds and the one in use before them (:func:`~drake_etnmpc.nmpc.broadcast.trimmed_history`).
+        repeat: each new plan goes again at the first step between checks (:meth:`retry`), before
+            its loss can be known (under a delay, ``delay`` after its send).
     """
 
-    def __init__(self, delay: float, n_lambda: int, history_len: int):
+    def __init__(self, delay: float, n_lambda: int, history_span: float, *, repeat: bool = False):
         self.delay = float(delay)
+        self.repeat = bool(repeat)
         self.stage_floats = WRENCH_SIZE + int(n_lambda)
-        self.history_len = int(history_len)
+        self.history_span = float(history_span)
 
     def acknowledge(self, s, team, t: float) -> tuple:
         """``(s, resend)`` at the check at ``t`` given the team's newest message ``team`` (None:
@@ -66,9 +72,12 @@ class AcknowledgedLink:
     def retry(self, s, team, t: float):
         """``s`` at ``t`` between checks: the last message, if found lost, goes again at once with
         what it carried (the plan when the team does not hold it, the correction, re-logged at
-        ``t``); unchanged when it was not lost or not yet due."""
+        ``t``); unchanged when it was not lost or not yet due. With ``repeat`` a new plan (the last
+        message, sent at its solve) goes again at the first such step whatever is known."""
         msg = s.message
         after, resend = self.acknowledge(s, team, t)
+        if self.repeat and msg is s.plan and t > sent_time(msg) + _TIME_TOL:
+            return self.send(after, t, True)  # a new plan again at once: its loss is known only D later
         if after.losses_seen == s.losses_seen:
             return s
         if any(m is msg for m in after.history):  # an older message was lost, not the last one
@@ -92,6 +101,6 @@ class AcknowledgedLink:
         floats = (int(s.plan.horizon) * self.stage_floats if resend else 0) + (
             WRENCH_SIZE if s.feedback is not None else 0)
         return dataclasses.replace(
-            s, message=msg, history=(s.history + (msg,))[-self.history_len:], messages_sent=s.messages_sent + 1,
+            s, message=msg, history=trimmed_history(s.history + (msg,), t, self.history_span), messages_sent=s.messages_sent + 1,
             floats_sent=s.floats_sent + floats, message_times=s.message_times + (float(t),),
             resent_times=s.resent_times + ((float(t),) if resend else ()))

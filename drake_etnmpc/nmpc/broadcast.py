@@ -14,7 +14,7 @@ import numpy as np
 
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 
-__all__ = ["LeadPlan", "PlanMessage", "Broadcast", "frozen_plan", "sent_time", "WRENCH_SIZE"]
+__all__ = ["LeadPlan", "PlanMessage", "Broadcast", "frozen_plan", "sent_time", "trimmed_history", "WRENCH_SIZE"]
 
 #: Size of the wrench part ``[F world, M body]`` of an input ``[F, M, λ]``.
 WRENCH_SIZE = 6
@@ -90,6 +90,20 @@ def sent_time(message) -> float:
     """When ``message`` (a broadcast plan, or a :class:`PlanMessage`) was sent: its ``sent_at``,
     else its solve time ``t0``."""
     return float(message.sent_at) if isinstance(message, PlanMessage) else float(message.t0)
+
+
+def trimmed_history(history: tuple, t: float, span: float) -> tuple:
+    """``history`` (messages in send order) without what no reconstruction needs at ``t`` or later:
+    the messages sent before ``t − span`` but the newest of them (the one in use at ``t − span``).
+    By time, not by count: resends and corrections add messages to a window of the same length."""
+    cut = t - span - 1e-9
+    old = 0
+    for k, m in enumerate(history):
+        if sent_time(m) < cut:
+            old = k
+        else:
+            break
+    return history[old:]
 
 
 class Broadcast:

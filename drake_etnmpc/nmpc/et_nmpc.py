@@ -26,7 +26,7 @@ from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time, trimmed_history
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.et_params import EtNmpcParams
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRecord, SolveRequest
@@ -236,8 +236,9 @@ class EventTriggeredNmpc(LeafSystem):
         lead_mask = (np.ones(WRENCH_SIZE + self._n_lambda, dtype=bool) if mask is None
                      else np.asarray(mask, dtype=bool).copy())
         self._lag = nmpc.cable_lag
-        # Plans kept to reconstruct what was sent over the last L + D + dt seconds.
-        self._history_len = 2 + int(math.ceil((self._lead + self._arrival + self._dt) / self._period + 1e-9))
+        # Messages kept to reconstruct what was sent over the last L + D + dt seconds (and a period
+        # before: the estimator's input is the mean over the last one).
+        self._history_span = self._lead + self._arrival + self._dt + self._period
         self._broadcast = Broadcast(np.concatenate([params.hover_wrench, np.zeros(self._n_lambda)]),
                                     self._period, self._lead, lead_mask, self._arrival)
         self._ancillary = None
@@ -254,7 +255,8 @@ class EventTriggeredNmpc(LeafSystem):
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
         self._link = None
         if params.ack_delay is not None:  # the team's acknowledgement (faults.PlanChannel received_plan)
-            self._link = AcknowledgedLink(params.ack_delay, self._n_lambda, self._history_len)
+            self._link = AcknowledgedLink(params.ack_delay, self._n_lambda, self._history_span,
+                                          repeat=params.ack_repeat)
             self._team_plan_port = self.DeclareAbstractInputPort("team_plan", AbstractValue.Make(None))
         self._robust = params.robust
         if self._robust:
@@ -522,7 +524,7 @@ class EventTriggeredNmpc(LeafSystem):
         errors = predicted_errors(plan.states[: H + 1], ref, self._trigger.weights)
         errors.flags.writeable = False
         changes = dict(plan=plan, message=plan, plan_step=k, plan_errors=errors,
-                       history=(s.history + (plan,))[-self._history_len:],
+                       history=trimmed_history(s.history + (plan,), float(plan.t0), self._history_span),
                        messages_sent=s.messages_sent + 1,
                        floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
                        plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)

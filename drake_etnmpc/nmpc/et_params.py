@@ -33,6 +33,8 @@ class EtNmpcParams:
             scheme, and no ``[comm]``).
         ack_substeps: on a lossy acknowledged channel, the steps per period at which a lost
             message goes again (``[trigger] resend_substeps``); 1: at the next check only.
+        ack_repeat: on a lossy acknowledged channel with a delay, each new plan goes again at the
+            first of those steps (``[trigger] repeat_plans``).
     """
 
     trigger: TriggerParams
@@ -43,6 +45,7 @@ class EtNmpcParams:
     attachments: np.ndarray
     ack_delay: float | None = None
     ack_substeps: int = 1
+    ack_repeat: bool = False
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
@@ -56,7 +59,8 @@ class EtNmpcParams:
         lossy = ack_delay is not None and scenario.comm.loss_probability > 0.0
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
                    payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
-                   ack_delay=ack_delay, ack_substeps=int(trigger.resend_substeps) if lossy else 1)
+                   ack_delay=ack_delay, ack_substeps=int(trigger.resend_substeps) if lossy else 1,
+                   ack_repeat=bool(lossy and ack_delay > 0.0 and trigger.repeat_plans and trigger.resend_substeps > 1))
 
     @property
     def robust(self) -> bool:

@@ -17,6 +17,7 @@ BAD_KEYS = [
     ("[trigger]\nkappa = -1.0\n", ["[trigger] kappa", "-1"]),
     ("[trigger]\nsigma_waiver = -1.0\n", ["[trigger] sigma_waiver", "-1"]),
     ("[trigger]\nrobust_q_scale = 0.0\n", ["[trigger] robust_q_scale", "0"]),
+    ("[trigger]\nrepeat_plans = 2\n", ["[trigger] repeat_plans", "2"]),
     ("[nmpc]\nrobust = true\n[comm]\ndelay = 0.7\n", ["[comm] delay = 0.7", "input_delay = 0.23", "0.9 s"]),
     ("[nmpc]\nrobust = true\ncable_lag_wn = 9.8\ninput_delay = 0.0\n[comm]\ndelay = 0.2\n",
      ["[nmpc] cable_lag_wn = 9.8", "[comm] delay = 0.2"]),

@@ -216,43 +216,84 @@ def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_pl
     every 5 ms over 2 s, and each solve's ``u_committed`` (its first two stages, every channel) is
     what the team then applies: the plans sent before, not the one being solved. With loss 0.3 a
     lost plan is followed by the next solve's before it is due; the acknowledgement must still
-    find it (it did not: the record kept plans the team never had, up to 0.83 N off)."""
+    find it (it did not: the record kept plans the team never had, up to 0.83 N off). Each plan
+    goes twice (``[trigger] repeat_plans``: again 0.01 s after its solve): the team misses a plan
+    only when both copies are lost."""
     s = load_scenario("hover")
     s = s.replace(comm=CommParams(delay=0.2, loss_probability=loss), seed=SEED,
                   nmpc=dataclasses.replace(s.nmpc, robust=True))
     assert s.plan_arrival_delay == 0.2
     fake = _ArrivalFake(s)
     sim, nmpc, ch = _loop(s, fake, mode="periodic", payload_weight=s.system.payload_mass * s.system.gravity)
-    lost = [k for k in range(19) if message_lost(s.comm, SEED, k * H, H)]  # sent at k h, due by 2 s
-    team, bad = {}, []
+    step = H / s.trigger.resend_substeps
+    # (sent, lost) of each copy: the solve's at k h, the repeat's one step later (none without loss)
+    copies = [[(k * H, message_lost(s.comm, SEED, k * H, H))] +
+              ([(k * H + step, message_lost_between(s.comm, SEED, k * H + step, step))] if loss else [])
+              for k in range(20)]
+    team, bad, held = {}, [], {}
     for i in range(1, 401):
         t = i * 0.005
         sim.AdvanceTo(t)
         ctx = sim.get_context()
         c = ch.GetMyContextFromRoot(ctx)
         team[i] = np.concatenate([ch.GetOutputPort("wrench").Eval(c), ch.GetOutputPort("lambda").Eval(c)])
+        got = ch.GetOutputPort("received_plan").Eval(c)
+        held[i] = None if got is None else round(float(got.t0) / H)
         expected = nmpc.GetOutputPort("expected_wrench").Eval(nmpc.GetMyContextFromRoot(ctx))
         if not np.array_equal(expected, team[i][:6]):
             bad.append(i)
-    # Only at the instant a lost plan is due (its update there, which finds it lost, not yet run).
-    assert bad == [round((k * H + 0.2) / 0.005) for k in lost], [0.005 * i for i in bad]
+    # Only at the instant a lost copy is due while no earlier copy of its plan got through (the
+    # update there, which finds it lost, not yet run).
+    due_lost = sorted(round((t_s + 0.2) / 0.005) for cs in copies for j, (t_s, lost) in enumerate(cs)
+                      if all(lo for _, lo in cs[:j + 1]) and t_s + 0.2 <= 2.0 + 1e-9)
+    assert bad == due_lost, [0.005 * i for i in bad]
+    # The team holds plan k from its first copy that got through, unless both were lost.
+    for k, cs in enumerate(copies[:17]):
+        first = next((t_s for t_s, lost in cs if not lost), None)
+        i = round((first + 0.2) / 0.005) if first is not None else None
+        if i is not None and (k == 16 or held.get(i + 20) != k + 1):  # not already superseded
+            assert held[i] == k, f"plan {k}: the team holds {held[i]} at {0.005 * i:.3f} s"
     assert len(fake.requests) == 20
     stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
-    assert stats["losses_seen"] == len(lost) and (len(lost) >= 3 if loss else not lost)
+    n_lost = sum(lo for cs in copies for t_s, lo in cs if t_s + 0.2 <= 2.0 + 1e-9)
+    assert stats["losses_seen"] == n_lost and (n_lost >= 3 if loss else not n_lost)
+    assert (sum(all(lo for _, lo in cs) for cs in copies) < sum(cs[0][1] for cs in copies)) if loss else True
     checked = 0
     for req in fake.requests:
         assert req.u_committed.shape == (2, 6 + fake.n_lambda)
-        if any(req.t - 0.2 < j * H < req.t for j in lost):
-            continue  # a plan sent before this solve and lost is not due yet: the NMPC cannot know
-        for k in range(2):  # the middle of stage k: t + (k + 0.5) dt
-            i = round((req.t + (k + 0.5) * 0.1) / 0.005)
-            if i in team:
+        if any(lo and req.t - 0.2 < t_s < req.t for cs in copies for t_s, lo in cs):
+            continue  # a copy sent before this solve and lost is not due yet: the NMPC cannot know
+        for k in range(2):  # stage k, [t + k dt, t + (k + 1) dt): the team's input at each 5 ms
+            i0 = round((req.t + k * 0.1) / 0.005)
+            if i0 >= 1 and i0 + 19 in team:
                 checked += 1
-                np.testing.assert_allclose(req.u_committed[k], team[i], rtol=0, atol=1e-12,
-                                           err_msg=f"solve at {req.t:.1f}, stage {k}")  # a mean of samples
-    assert checked >= 20
+                mean = np.mean([team[i] for i in range(i0, i0 + 20)], axis=0)
+                np.testing.assert_allclose(req.u_committed[k], mean, rtol=0, atol=1e-12,
+                                           err_msg=f"solve at {req.t:.1f}, stage {k}")
+    assert checked >= (20 if not loss else 8)
     if not loss:  # each plan reaches the team 0.2 s after its solve: call c's stage 2 at t_c + 0.2
         np.testing.assert_array_equal(team[round(0.25 / 0.005)][3:5], [0.0, 2.0])
+
+
+def test_history_is_trimmed_by_time_not_by_count():
+    """What the NMPC keeps to reconstruct the team's input: every message of the last ``span``
+    seconds and the one in use at its start, however many resends the window holds (a count of
+    five dropped that one after four resends)."""
+    from drake_etnmpc.nmpc.broadcast import PlanMessage, trimmed_history
+
+    class P:
+        def __init__(self, t0):
+            self.t0 = t0
+
+    plans = [P(0.0), P(0.1), P(0.3)]
+    resends = [PlanMessage(plans[1], 0.1 + 0.01 * j) for j in range(1, 5)]
+    history = (plans[0], plans[1], *resends, plans[2])
+    kept = trimmed_history(history, 0.3, 0.25)  # the window [0.05, 0.3]: plan 0.0 was in use at 0.05
+    assert kept == history
+    kept = trimmed_history(history, 0.4, 0.25)  # [0.15, 0.4]: the last resend (0.14) in use at 0.15
+    assert kept == (resends[-1], plans[2])
+    assert trimmed_history(history, 10.0, 0.25) == (plans[2],)  # the one in use, however old
+    assert trimmed_history((), 1.0, 0.25) == ()
 
 
 def test_an_nmpc_built_for_another_arrival_delay_is_refused():
