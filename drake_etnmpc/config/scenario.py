@@ -52,9 +52,9 @@ class Scenario:
     @property
     def feedback_between_solves(self) -> bool:
         """Whether the NMPC's ancillary feedback runs between solves: ``[trigger] ancillary``, or
-        the robust variant without a ``[comm]`` delay (under ``[comm]`` the corrections travel in
-        the messages; docs/robust.md)."""
-        return bool(self.trigger.ancillary or (self.nmpc.robust and self.comm.delay == 0.0))
+        the robust variant (under ``[comm]`` the corrections travel in the messages, under a delay
+        as late as the plans; docs/robust.md, "Under ``[comm]``")."""
+        return bool(self.trigger.ancillary or self.nmpc.robust)
 
     @property
     def plan_arrival_delay(self) -> float:

@@ -50,7 +50,7 @@ class EtNmpcParams:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> "EtNmpcParams":
         """The parameters of ``scenario``; ``[nmpc] robust`` turns the feedback between solves on
-        (under ``[comm]`` it travels in the messages, so only without a delay; docs/robust.md)."""
+        (under ``[comm]`` it travels in the messages; docs/robust.md)."""
         sysp = scenario.system
         trigger = scenario.trigger
         if scenario.feedback_between_solves and not trigger.ancillary:

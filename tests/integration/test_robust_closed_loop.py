@@ -130,14 +130,16 @@ def test_a_modelled_comm_delay_keeps_the_loop_and_the_saving(closed_loop_runs):
     receives. Without that the same runs diverge (the paper's periodic NMPC: 18 m RMSE); with the
     horizontal force committed over L only, 69 mm at 5-6 s. The periodic NMPC then tracks over
     5-7 s within 2x the delay-free run (its remaining error: feedback 0.2 s older), without a
-    failure or a slack cable; ET medium with at most the suite's budget (50 of 150 checks) and
-    within the issue's 1.1x of the periodic run after 2 s."""
+    failure or a slack cable; ET medium and loose with at most the suite's budget (50 of 150
+    checks) and within the issue's 1.1x of the periodic run after 2 s: the feedback between
+    solves runs with the delay in its model (without it, loose 10.2 mm against 6.1)."""
     periodic = closed_loop_runs("comm-delay", "periodic-nmpc", 7.0, solver="osqp", robust=True)
     nominal = closed_loop_runs("paper-circle", "periodic-nmpc", 7.0, solver="osqp", robust=True)
     s = periodic.summary
     assert s["nmpc_failures"] == 0 and s["slack_events"] == 0
     assert _late_rmse(periodic, 5.0) <= 2.0 * _late_rmse(nominal, 5.0)
-    et = closed_loop_runs("comm-delay", "etnmpc", 7.0, solver="osqp", trigger="medium", robust=True).summary
-    assert et["nmpc_failures"] == 0 and et["nmpc_solves"] <= 50 * 7.0 / 15.0
     key = "payload_position_rmse_after_settle_m"
-    assert et[key] <= 1.1 * s[key]
+    for preset in ("medium", "loose"):
+        et = closed_loop_runs("comm-delay", "etnmpc", 7.0, solver="osqp", trigger=preset, robust=True).summary
+        assert et["robust"]["feedback"] and et["nmpc_failures"] == 0 and et["nmpc_solves"] <= 50 * 7.0 / 15.0
+        assert et[key] <= 1.1 * s[key], preset
