@@ -310,9 +310,10 @@ def _add_estimator(builder, scenario: Scenario, measured_state, nmpc, wrench_por
 def _add_external_estimator(builder, scenario: Scenario, measured_state, plant):
     """The robust variant's ``external_estimator``: the same filter as ``estimator`` fed the wrench
     the cables deliver (``cable_wrench_sensor``, from the plant's tensions and the cable
-    directions) and the plant's ``cable_impulse`` (the jerks), so that its disturbance is the external wrench on the payload (a push, the
-    wind, a heavier payload's extra weight) rather than what the NMPC's model misses; logged, not
-    fed back (docs/robust.md). It updates at every ``EXTERNAL_ESTIMATOR_DIVIDER``-th measurement."""
+    directions) and the plant's ``cable_impulse`` (the jerks), so that its disturbance is the
+    external wrench on the payload (a push, the wind, a heavier payload's extra weight) rather
+    than what the NMPC's model misses; logged, not fed back (docs/robust.md). It updates at every
+    ``EXTERNAL_ESTIMATOR_DIVIDER``-th measurement."""
     from drake_etnmpc.nmpc.estimator import PayloadEstimator
     from drake_etnmpc.plant.cable_wrench import CableWrenchSensor
 
@@ -322,8 +323,8 @@ def _add_external_estimator(builder, scenario: Scenario, measured_state, plant):
     for i in range(scenario.n_quads):
         builder.Connect(plant.GetOutputPort(f"quad_{i}_state"), sensor.GetInputPort(f"quad_{i}_state"))
     est = builder.AddNamedSystem("external_estimator", PayloadEstimator(
-        scenario.system, scenario.estimator, scenario.noise, period=EXTERNAL_ESTIMATOR_DIVIDER * estimator_period(scenario),
-        impulse_input=True))
+        scenario.system, scenario.estimator, scenario.noise,
+        period=EXTERNAL_ESTIMATOR_DIVIDER * estimator_period(scenario), impulse_input=True))
     builder.Connect(sensor.GetOutputPort("cable_wrench"), est.GetInputPort("wrench"))
     builder.Connect(plant.GetOutputPort("cable_impulse"), est.GetInputPort("impulse"))
     builder.Connect(measured_state, est.GetInputPort("measurement"))

@@ -261,9 +261,9 @@ class TriggerParams:
                                  "when fewer than [nmpc] horizon_min stages of the plan are left ahead")
     resend_substeps: int = param(10, ">0", doc="robust variant under [comm]: the NMPC looks for a lost message this "
                                  "many times per period h and sends it again at once (1: at the next check)")
-    repeat_plans: bool = param(True, doc="robust variant under a lossy [comm] with a delay: each new plan goes "
-                               "again one resend step (h / resend_substeps) after its solve, before its loss "
-                               "can be known")
+    repeat_plans: bool = param(True, doc="robust variant under a lossy [comm] with a delay longer than one resend "
+                               "step (h / resend_substeps, resend_substeps > 1): each new plan goes again one "
+                               "step after its solve, before its loss can be known")
     feedback_shrink: bool = param(True, doc="robust variant: the feedback between solves acts on each position and "
                                   "velocity deviation shrunk by e²/(e² + σ²), σ the estimate's std")
     robust_q_scale: float = param(2.0, ">0", doc="robust variant (with or without --ancillary): the feedback "

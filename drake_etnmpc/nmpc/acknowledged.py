@@ -76,8 +76,8 @@ class AcknowledgedLink:
         message, sent at its solve) goes again at the first such step whatever is known."""
         msg = s.message
         after, resend = self.acknowledge(s, team, t)
-        if self.repeat and msg is s.plan and t > sent_time(msg) + _TIME_TOL:
-            return self.send(after, t, True)  # a new plan again at once: its loss is known only D later
+        if self.repeat and msg is s.plan:  # a new plan (sent at its check) again: its loss is known D later
+            return self.send(after, t, True)
         if after.losses_seen == s.losses_seen:
             return s
         if any(m is msg for m in after.history):  # an older message was lost, not the last one
@@ -101,6 +101,7 @@ class AcknowledgedLink:
         floats = (int(s.plan.horizon) * self.stage_floats if resend else 0) + (
             WRENCH_SIZE if s.feedback is not None else 0)
         return dataclasses.replace(
-            s, message=msg, history=trimmed_history(s.history + (msg,), t, self.history_span), messages_sent=s.messages_sent + 1,
+            s, message=msg, history=trimmed_history(s.history + (msg,), t, self.history_span),
+            messages_sent=s.messages_sent + 1,
             floats_sent=s.floats_sent + floats, message_times=s.message_times + (float(t),),
             resent_times=s.resent_times + ((float(t),) if resend else ()))

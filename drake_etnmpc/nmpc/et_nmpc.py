@@ -236,8 +236,8 @@ class EventTriggeredNmpc(LeafSystem):
         lead_mask = (np.ones(WRENCH_SIZE + self._n_lambda, dtype=bool) if mask is None
                      else np.asarray(mask, dtype=bool).copy())
         self._lag = nmpc.cable_lag
-        # Messages kept to reconstruct what was sent over the last L + D + dt seconds (and a period
-        # before: the estimator's input is the mean over the last one).
+        # Messages kept to reconstruct what was sent over the last L + D + dt seconds (u_prev, the
+        # earliest need, reaches that far back), and a period more as a margin.
         self._history_span = self._lead + self._arrival + self._dt + self._period
         self._broadcast = Broadcast(np.concatenate([params.hover_wrench, np.zeros(self._n_lambda)]),
                                     self._period, self._lead, lead_mask, self._arrival)

@@ -33,8 +33,9 @@ class EtNmpcParams:
             scheme, and no ``[comm]``).
         ack_substeps: on a lossy acknowledged channel, the steps per period at which a lost
             message goes again (``[trigger] resend_substeps``); 1: at the next check only.
-        ack_repeat: on a lossy acknowledged channel with a delay, each new plan goes again at the
-            first of those steps (``[trigger] repeat_plans``).
+        ack_repeat: on a lossy acknowledged channel with a delay longer than one of those steps,
+            each new plan goes again at the first of them (``[trigger] repeat_plans``; a shorter
+            delay has its loss known there already).
     """
 
     trigger: TriggerParams
@@ -60,7 +61,8 @@ class EtNmpcParams:
         return cls(trigger=trigger, nmpc=scenario.nmpc, reference=scenario.reference,
                    payload_mass=sysp.payload_mass, gravity=sysp.gravity, attachments=sysp.attachments,
                    ack_delay=ack_delay, ack_substeps=int(trigger.resend_substeps) if lossy else 1,
-                   ack_repeat=bool(lossy and ack_delay > 0.0 and trigger.repeat_plans and trigger.resend_substeps > 1))
+                   ack_repeat=bool(lossy and trigger.repeat_plans and trigger.resend_substeps > 1
+                                   and ack_delay > (trigger.period or scenario.nmpc.dt) / trigger.resend_substeps + 1e-12))
 
     @property
     def robust(self) -> bool:

@@ -143,3 +143,65 @@ def test_a_modelled_comm_delay_keeps_the_loop_and_the_saving(closed_loop_runs):
         et = closed_loop_runs("comm-delay", "etnmpc", 7.0, solver="osqp", trigger=preset, robust=True).summary
         assert et["robust"]["feedback"] and et["nmpc_failures"] == 0 and et["nmpc_solves"] <= 50 * 7.0 / 15.0
         assert et[key] <= 1.1 * s[key], preset
+
+
+def test_under_delay_and_loss_the_nmpc_records_what_the_team_applies():
+    """comm-delay with loss 0.3 (each plan sent twice, corrections in the messages), the real
+    NMPC, ET medium --robust, 3 s. At every 5 ms the NMPC's ``expected_wrench`` is the team's
+    input with its delayed channels as applied L = 0.23 s earlier, except at the instant a lost
+    message is due (the update that finds it lost runs there); each solve's ``u_prev`` and
+    committed stages are what the team applies over them, whenever no message sent before the
+    solve is lost and not yet due. Needs the NMPC's history to reach L + D + dt back: with
+    D only, 0.43 N off in u_prev and most samples off (found by review)."""
+    from drake_etnmpc.config.loading import load_scenario
+    from drake_etnmpc.diagram import build_diagram
+    from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
+    from drake_etnmpc.simulation import make_simulator, prepare_scenario
+
+    sc = load_scenario("comm-delay")
+    sc = prepare_scenario(sc.replace(comm=dataclasses.replace(sc.comm, loss_probability=0.3)), solver="osqp",
+                          trigger="medium", robust=True)
+    d = build_diagram(sc, "etnmpc")
+    nmpc = next(s for s in d.GetSystems() if isinstance(s, EventTriggeredNmpc))
+    ch = d.GetSubsystemByName("plan_channel")
+    requests = []
+    solve = nmpc.nmpc.solve_request
+    nmpc.nmpc.solve_request = lambda r: requests.append(r) or solve(r)
+    sim = make_simulator(d, sc)
+    sim.Initialize()
+    lead, mask = nmpc.nmpc.input_delay, np.asarray(nmpc.nmpc.delayed_channels, dtype=bool)
+    n_lead, D = round(lead / 0.005), sc.comm.delay
+    team, off = {}, []
+    for i in range(1, 601):
+        sim.AdvanceTo(i * 0.005)
+        ctx = sim.get_context()
+        c = ch.GetMyContextFromRoot(ctx)
+        team[i] = np.concatenate([ch.GetOutputPort("wrench").Eval(c), ch.GetOutputPort("lambda").Eval(c)])
+        expected = nmpc.GetOutputPort("expected_wrench").Eval(nmpc.GetMyContextFromRoot(ctx))
+        if i > n_lead and not np.allclose(expected, received(team, i, n_lead, mask)[:6], rtol=0, atol=1e-9):
+            off.append(i)
+    stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
+    sent = sorted([r["t"] for r in stats["solves"] if r["success"]] + list(stats["message_times"]))
+    due_lost = {round((t + D) / 0.005) for t in sent if ch.lost(t)}
+    assert stats["messages_resent"] >= 10 and stats["ancillary_corrections"] >= 5 and len(due_lost) >= 8
+    assert set(off) <= due_lost, [0.005 * i for i in off if i not in due_lost]
+    checked = 0
+    for r in requests:
+        i0 = round(r.t / 0.005)
+        if any(t < r.t < t + D + 1e-9 and ch.lost(t) for t in sent) or i0 - 20 <= n_lead:
+            continue  # a lost message not yet due at the solve: the NMPC cannot know
+        rows = [(r.u_prev, np.mean([received(team, i, n_lead, mask) for i in range(i0 - 20, i0)], axis=0))]
+        rows += [(r.u_committed[k], np.mean([received(team, i, n_lead, mask) for i in range(i0 + 20 * k, i0 + 20 * k + 20)],
+                                            axis=0)) for k in range(2) if i0 + 20 * k + 19 in team]
+        for got, want in rows:
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=f"solve at {r.t:.2f} s")
+            checked += 1
+    assert checked >= 5
+
+
+def received(team, i, n_lead, mask):
+    """What the payload receives at sample ``i``: the team's input, its delayed channels as
+    applied ``n_lead`` samples earlier."""
+    w = team[i].copy()
+    w[mask] = team[i - n_lead][mask]
+    return w

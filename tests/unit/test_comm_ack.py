@@ -248,11 +248,15 @@ def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_pl
                       if all(lo for _, lo in cs[:j + 1]) and t_s + 0.2 <= 2.0 + 1e-9)
     assert bad == due_lost, [0.005 * i for i in bad]
     # The team holds plan k from its first copy that got through, unless both were lost.
-    for k, cs in enumerate(copies[:17]):
-        first = next((t_s for t_s, lost in cs if not lost), None)
-        i = round((first + 0.2) / 0.005) if first is not None else None
-        if i is not None and (k == 16 or held.get(i + 20) != k + 1):  # not already superseded
+    arrives = [round((next(t_s for t_s, lo in cs if not lo) + 0.2) / 0.005) if any(not lo for _, lo in cs) else None
+               for cs in copies]
+    asserted = 0
+    for k, i in enumerate(arrives[:17]):
+        if i is not None and not any(j is not None and j <= i for j in arrives[k + 1:]):  # not superseded
             assert held[i] == k, f"plan {k}: the team holds {held[i]} at {0.005 * i:.3f} s"
+            assert held[i - 1] != k, f"plan {k} held before its first surviving copy arrived"
+            asserted += 1
+    assert asserted >= 12
     assert len(fake.requests) == 20
     stats = nmpc.get_statistics(nmpc.GetMyContextFromRoot(sim.get_context()))
     n_lost = sum(lo for cs in copies for t_s, lo in cs if t_s + 0.2 <= 2.0 + 1e-9)
@@ -273,6 +277,26 @@ def test_under_a_comm_delay_the_nmpc_commits_what_the_team_applies_before_its_pl
     assert checked >= (20 if not loss else 8)
     if not loss:  # each plan reaches the team 0.2 s after its solve: call c's stage 2 at t_c + 0.2
         np.testing.assert_array_equal(team[round(0.25 / 0.005)][3:5], [0.0, 2.0])
+
+
+@pytest.mark.parametrize("delay, loss, substeps, repeat, robust, on", [
+    (0.2, 0.3, 10, True, True, True),
+    (0.0, 0.3, 10, True, True, False),   # no delay: a loss is known at the next step
+    (0.005, 0.3, 10, True, True, False),  # a delay within one step (0.01 s): known there already
+    (0.2, 0.0, 10, True, True, False),   # nothing is lost
+    (0.2, 0.3, 1, True, True, False),    # no steps between checks
+    (0.2, 0.3, 10, False, True, False),  # [trigger] repeat_plans = false
+    (0.2, 0.3, 10, True, False, False),  # the paper's scheme: no acknowledgement at all
+])
+def test_plans_go_twice_only_on_a_lossy_delayed_link_with_steps_between_checks(delay, loss, substeps, repeat,
+                                                                               robust, on):
+    from drake_etnmpc.nmpc.et_params import EtNmpcParams
+
+    s = load_scenario("hover")
+    s = s.replace(comm=CommParams(delay=delay, loss_probability=loss),
+                  trigger=dataclasses.replace(s.trigger, resend_substeps=substeps, repeat_plans=repeat),
+                  nmpc=dataclasses.replace(s.nmpc, robust=robust))
+    assert EtNmpcParams.from_scenario(s).ack_repeat is on
 
 
 def test_history_is_trimmed_by_time_not_by_count():
