@@ -277,15 +277,15 @@ def fault_metrics(scenario: Scenario, traj: dict, err: np.ndarray, sat_mask: np.
 def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
     """The summary's ``robust`` entry of a robust-variant run (docs/robust.md).
 
-    ``feedback``: the feedback between solves was on (off under a ``[comm]`` delay); ``measurement``;
+    ``feedback``: the feedback between solves was on; ``measurement``;
     ``kappa``; ``threshold_triggers`` and ``trigger_checks``; the estimate's errors against the
     logged truth, RMS over the run of ``|p̂ − p|``, ``|v̂ − v|``, the geodesic attitude and
     ``|Ω̂ − Ω|`` (``estimate_*_error_rms_*``); ``estimate_within_3sigma``: the share of (sample,
     axis) pairs of position and of velocity with ``|error| ≤ 3σ``; ``disturbance_estimate_final``
     (6, ``[F_d world (N), M_d body (N m)]``, the last sample), ``external_wrench_estimate_final``
     (6, the external estimator's, the same frames) and, with ``[disturbance]`` active,
-    ``disturbance_true`` (the constant wrench of that section); with a push that stays on (its
-    ``t_end`` infinite, no ``[wind]``) and a run that reaches 3 s after its start,
+    ``disturbance_true`` (the constant wrench of that section); with a push (a force) that stays
+    on (its ``t_end`` infinite, no ``[wind]``) and a run that reaches 3 s after its start,
     ``external_force_at_3s`` (3, N: the external force estimate then) and
     ``external_force_error_max_from_3s_n`` (the largest ``|F̂ − F|`` from then on).
     """
@@ -316,7 +316,7 @@ def robust_metrics(scenario: Scenario, traj: dict, stats: dict) -> dict:
         out["disturbance_true"] = [float(v) for v in (*dist_params.force, *dist_params.moment)]
         t, t3 = traj["t"], dist_params.t_start + 3.0
         if ext is not None and len(ext) and math.isinf(dist_params.t_end) and not scenario.wind.active \
-                and t[-1] >= t3 - 1e-9:
+                and np.any(np.asarray(dist_params.force)) and t[-1] >= t3 - 1e-9:
             late = t >= t3 - 1e-9
             out["external_force_at_3s"] = [float(v) for v in ext[np.argmax(late), :3]]
             out["external_force_error_max_from_3s_n"] = float(

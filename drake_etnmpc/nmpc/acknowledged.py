@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, PlanMessage, sent_time, trimmed_history
 
 __all__ = ["AcknowledgedLink"]
@@ -38,11 +40,15 @@ class AcknowledgedLink:
             seconds and the one in use before them (:func:`~drake_etnmpc.nmpc.broadcast.trimmed_history`).
         repeat: each new plan goes again at the first step between checks (:meth:`retry`), before
             its loss can be known (under a delay, ``delay`` after its send).
+        period: how long the team holds a correction (the trigger period ``h``): a message
+            without one sent while one is held ends it (the team applies its newest message).
     """
 
-    def __init__(self, delay: float, n_lambda: int, history_span: float, *, repeat: bool = False):
+    def __init__(self, delay: float, n_lambda: int, history_span: float, *, repeat: bool = False,
+                 period: float = 0.0):
         self.delay = float(delay)
         self.repeat = bool(repeat)
+        self.period = float(period)
         self.stage_floats = WRENCH_SIZE + int(n_lambda)
         self.history_span = float(history_span)
 
@@ -59,10 +65,12 @@ class AcknowledgedLink:
         lost_ids = {id(m) for m in lost}
         newest_lost = id(s.message) in lost_ids
         resend = newest_lost and (team is None or abs(float(team.t0) - float(s.plan.t0)) >= _TIME_TOL)
-        t_lost = {sent_time(m) for m in lost if getattr(m, "correction", None) is not None}
+        # The payload receives neither those corrections nor the ends of a held one that a lost
+        # plan (or a copy of it) would have made: the log's entries at their send times go.
+        t_lost = {sent_time(m) for m in lost}
         changes = dict(history=tuple(m for m in s.history if id(m) not in lost_ids),
                        losses_seen=s.losses_seen + len(lost))
-        if t_lost:  # the payload does not receive those corrections
+        if any(e[0] in t_lost for e in s.correction_log + s.offset_log):
             changes.update(correction_log=tuple(e for e in s.correction_log if e[0] not in t_lost),
                            offset_log=tuple(e for e in s.offset_log if e[0] not in t_lost))
             if newest_lost and getattr(s.message, "correction", None) is not None:
@@ -100,6 +108,14 @@ class AcknowledgedLink:
         msg = PlanMessage(s.plan, t, s.feedback)
         floats = (int(s.plan.horizon) * self.stage_floats if resend else 0) + (
             WRENCH_SIZE if s.feedback is not None else 0)
+        if s.feedback is None and s.correction_log:
+            tk, fb = s.correction_log[-1]
+            if tk <= t + _TIME_TOL and t < tk + self.period - _TIME_TOL and np.any(fb):
+                # A held correction ends when this message arrives: the record ends it too.
+                zero = np.zeros(WRENCH_SIZE)
+                zero.flags.writeable = False
+                s = dataclasses.replace(s, correction_log=s.correction_log + ((float(t), zero),),
+                                        offset_log=s.offset_log + ((float(t), zero),))
         return dataclasses.replace(
             s, message=msg, history=trimmed_history(s.history + (msg,), t, self.history_span),
             messages_sent=s.messages_sent + 1,

@@ -92,14 +92,16 @@ def sent_time(message) -> float:
     return float(message.sent_at) if isinstance(message, PlanMessage) else float(message.t0)
 
 
-def trimmed_history(history: tuple, t: float, span: float) -> tuple:
-    """``history`` (messages in send order) without what no reconstruction needs at ``t`` or later:
-    the messages sent before ``t − span`` but the newest of them (the one in use at ``t − span``).
-    By time, not by count: resends and corrections add messages to a window of the same length."""
+def trimmed_history(history: tuple, t: float, span: float, time=sent_time) -> tuple:
+    """``history`` (in send order) without what no reconstruction needs at ``t`` or later: the
+    entries of before ``t − span`` but the newest of them (the one in use at ``t − span``). By
+    time, not by count: resends, copies and corrections add entries to a window of the same length.
+    ``time``: an entry's time (default a message's :func:`sent_time`; ``lambda e: e[0]`` for a log
+    of ``(t_k, ΔF)``)."""
     cut = t - span - 1e-9
     old = 0
     for k, m in enumerate(history):
-        if sent_time(m) < cut:
+        if time(m) < cut:
             old = k
         else:
             break

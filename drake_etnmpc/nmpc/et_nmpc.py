@@ -130,6 +130,11 @@ def compensated_disturbance(disturbance, threshold: float) -> np.ndarray:
     return d
 
 
+def _entry_time(entry) -> float:
+    """The time of a ``(t_k, ΔF)`` entry of the correction and offset logs."""
+    return entry[0]
+
+
 def _steps(duration: float, h: float) -> int:
     """Whole steps of ``h`` in ``duration``, robust to round-off."""
     return int(math.floor(duration / h + _STEP_TOL))
@@ -256,7 +261,7 @@ class EventTriggeredNmpc(LeafSystem):
         self._link = None
         if params.ack_delay is not None:  # the team's acknowledgement (faults.PlanChannel received_plan)
             self._link = AcknowledgedLink(params.ack_delay, self._n_lambda, self._history_span,
-                                          repeat=params.ack_repeat)
+                                          repeat=params.ack_repeat, period=self._period)
             self._team_plan_port = self.DeclareAbstractInputPort("team_plan", AbstractValue.Make(None))
         self._robust = params.robust
         if self._robust:
@@ -573,9 +578,10 @@ class EventTriggeredNmpc(LeafSystem):
                                             self._alloc, self._params.nmpc.tension_min,
                                             self._params.nmpc.tension_max)
         fb.flags.writeable = False
-        keep = self._ancillary.n_past + 3
-        log = (s.correction_log + ((t_now, fb),))[-keep:]
-        offsets = s.offset_log if offset is None else (s.offset_log + ((t_now, scale * offset),))[-keep:]
+        span = max(self._history_span, (self._ancillary.n_past + 2) * self._period)  # the feedback's past too
+        log = trimmed_history(s.correction_log + ((t_now, fb),), t_now, span, time=_entry_time)
+        offsets = s.offset_log if offset is None else trimmed_history(
+            s.offset_log + ((t_now, scale * offset),), t_now, span, time=_entry_time)
         return dataclasses.replace(s, feedback=fb, correction_log=log, offset_log=offsets,
                                    corrections=s.corrections + 1,
                                    corrections_limited=s.corrections_limited + (scale < 1.0),

@@ -145,22 +145,25 @@ def test_a_modelled_comm_delay_keeps_the_loop_and_the_saving(closed_loop_runs):
         assert et[key] <= 1.1 * s[key], preset
 
 
-def test_under_delay_and_loss_the_nmpc_records_what_the_team_applies():
+@pytest.mark.parametrize("delay", [0.2, 0.05])
+def test_under_delay_and_loss_the_nmpc_records_what_the_team_applies(delay):
     """comm-delay with loss 0.3 (each plan sent twice, corrections in the messages), the real
     NMPC, ET medium --robust, 3 s. At every 5 ms the NMPC's ``expected_wrench`` is the team's
     input with its delayed channels as applied L = 0.23 s earlier, except at the instant a lost
     message is due (the update that finds it lost runs there); each solve's ``u_prev`` and
     committed stages are what the team applies over them, whenever no message sent before the
-    solve is lost and not yet due. Needs the NMPC's history to reach L + D + dt back: with
-    D only, 0.43 N off in u_prev and most samples off (found by review)."""
+    solve is lost and not yet due. Needs the NMPC's history to reach L + D + dt back (with D
+    only, 0.43 N off in u_prev and most samples off); with 0.05 s, shorter than a period, a lost
+    correction goes again between checks, and a plan that ends a held correction must leave the
+    record with it when it is lost (it stayed: 17 samples off; both found by review)."""
     from drake_etnmpc.config.loading import load_scenario
     from drake_etnmpc.diagram import build_diagram
     from drake_etnmpc.nmpc.et_nmpc import EventTriggeredNmpc
     from drake_etnmpc.simulation import make_simulator, prepare_scenario
 
     sc = load_scenario("comm-delay")
-    sc = prepare_scenario(sc.replace(comm=dataclasses.replace(sc.comm, loss_probability=0.3)), solver="osqp",
-                          trigger="medium", robust=True)
+    sc = prepare_scenario(sc.replace(comm=dataclasses.replace(sc.comm, loss_probability=0.3, delay=delay)),
+                          solver="osqp", trigger="medium", robust=True)
     d = build_diagram(sc, "etnmpc")
     nmpc = next(s for s in d.GetSystems() if isinstance(s, EventTriggeredNmpc))
     ch = d.GetSubsystemByName("plan_channel")
@@ -190,11 +193,14 @@ def test_under_delay_and_loss_the_nmpc_records_what_the_team_applies():
         i0 = round(r.t / 0.005)
         if any(t < r.t < t + D + 1e-9 and ch.lost(t) for t in sent) or i0 - 20 <= n_lead:
             continue  # a lost message not yet due at the solve: the NMPC cannot know
-        rows = [(r.u_prev, np.mean([received(team, i, n_lead, mask) for i in range(i0 - 20, i0)], axis=0))]
+        every = np.ones_like(mask)
+        rows = [(r.u_prev, np.mean([received(team, i, n_lead, mask) for i in range(i0 - 20, i0)], axis=0), every)]
+        # Committed: every channel of the stages before the plan arrives, the delayed ones after.
         rows += [(r.u_committed[k], np.mean([received(team, i, n_lead, mask) for i in range(i0 + 20 * k, i0 + 20 * k + 20)],
-                                            axis=0)) for k in range(2) if i0 + 20 * k + 19 in team]
-        for got, want in rows:
-            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9, err_msg=f"solve at {r.t:.2f} s")
+                                            axis=0), every if k < nmpc.nmpc.arrival_stages else mask)
+                 for k in range(len(r.u_committed)) if i0 + 20 * k + 19 in team]
+        for got, want, sel in rows:
+            np.testing.assert_allclose(got[sel], want[sel], rtol=0, atol=1e-9, err_msg=f"solve at {r.t:.2f} s")
             checked += 1
     assert checked >= 5
 

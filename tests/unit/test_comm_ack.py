@@ -299,6 +299,34 @@ def test_plans_go_twice_only_on_a_lossy_delayed_link_with_steps_between_checks(d
     assert EtNmpcParams.from_scenario(s).ack_repeat is on
 
 
+def test_a_message_without_a_correction_ends_the_held_one_in_the_record_and_a_lost_plan_does_not():
+    """The team applies its newest message: a plan again (a copy, a resend) ends a correction it
+    holds, so the record ends it at that send time; a lost plan ends nothing, so its end entry
+    leaves the record when the loss is found (it stayed: the record dropped a correction the team
+    still applied, found by review under a 0.05 s delay)."""
+    from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
+    from drake_etnmpc.nmpc.et_nmpc import NmpcRunState
+
+    class P:
+        horizon, t0 = 20, 0.0
+
+    link = AcknowledgedLink(0.05, 6, 1.0, period=0.1)
+    fb = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    s = NmpcRunState(plan=P(), message=P(), correction_log=((0.33, fb),), offset_log=((0.33, fb * 0),))
+    out = link.send(s, 0.36, True)  # the plan again while the correction of 0.33 is held
+    assert [e[0] for e in out.correction_log] == [0.33, 0.36] and not out.correction_log[-1][1].any()
+    assert [e[0] for e in out.offset_log] == [0.33, 0.36]
+    assert link.send(s, 0.45, True).correction_log == s.correction_log  # no longer held at 0.45
+    # A plan at 0.4 that ended the correction (its end entry at 0.4) is found lost at 0.45.
+    plan = P()
+    plan.t0 = 0.4
+    zero = np.zeros(6)
+    lost = NmpcRunState(plan=plan, message=plan, history=(plan,), correction_log=((0.33, fb), (0.4, zero)),
+                        offset_log=((0.33, fb * 0), (0.4, zero)))
+    after, resend = link.acknowledge(lost, None, 0.45)
+    assert resend and after.losses_seen == 1 and [e[0] for e in after.correction_log] == [0.33]
+
+
 def test_history_is_trimmed_by_time_not_by_count():
     """What the NMPC keeps to reconstruct the team's input: every message of the last ``span``
     seconds and the one in use at its start, however many resends the window holds (a count of

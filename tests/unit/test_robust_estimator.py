@@ -80,7 +80,8 @@ assert not hasattr(kernels.propagate, "py_func") and not hasattr(kernels.box_plu
 a = json.loads(sys.stdin.read())
 ekf = PayloadEkf(a["m"], np.array(a["J"]), a["g"], np.array(a["q"]), compiled=False)
 x, P = ekf.predict(np.array(a["x"]), np.array(a["P"]), np.array(a["u"]), a["dt"])
-out = {"x": x.tolist(), "P": P.tolist()}
+import drake_etnmpc
+out = {"x": x.tolist(), "P": P.tolist(), "package": drake_etnmpc.__file__}
 for pose in (False, True):
     xc, Pc, r = ekf.correct(x, P, np.array(a["z"]), np.array(a["R"]), pose)
     out[str(pose)] = [xc.tolist(), Pc.tolist()]
@@ -113,10 +114,15 @@ def test_compiled_steps_equal_their_python_source_without_numba():
                          np.asarray(e.force_rate_noise, dtype=float), np.full(3, e.moment_rate_noise)])
     args = dict(m=M, J=SYS.payload_inertia.tolist(), g=G, q=qd.tolist(), x=x.tolist(), P=P.tolist(),
                 u=u.tolist(), dt=1 / RATE, z=z.tolist(), R=R.tolist())
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
-    done = subprocess.run([sys.executable, "-c", _PURE_PYTHON_STEPS], input=json.dumps(args), env=env,
-                          capture_output=True, text=True, timeout=120, check=True)
+    import drake_etnmpc
+
+    root = os.path.dirname(os.path.dirname(drake_etnmpc.__file__))  # this package, not another copy
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+    done = subprocess.run([sys.executable, "-c", _PURE_PYTHON_STEPS], input=json.dumps(args), env=env, cwd=root,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
     ref = json.loads(done.stdout)
+    assert os.path.samefile(ref["package"], drake_etnmpc.__file__)
     ekf = PayloadEkf(M, SYS.payload_inertia, G, qd, compiled=True)
     xp, Pp = ekf.predict(x, P, u, 1 / RATE)
     np.testing.assert_allclose(xp, ref["x"], rtol=0, atol=1e-13)
