@@ -92,12 +92,13 @@ def sent_time(message) -> float:
     return float(message.sent_at) if isinstance(message, PlanMessage) else float(message.t0)
 
 
-def trimmed_history(history: tuple, t: float, span: float, time=sent_time) -> tuple:
+def trimmed_history(history: tuple, t: float, span: float, time=None) -> tuple:
     """``history`` (in send order) without what no reconstruction needs at ``t`` or later: the
     entries of before ``t − span`` but the newest of them (the one in use at ``t − span``). By
     time, not by count: resends, copies and corrections add entries to a window of the same length.
-    ``time``: an entry's time (default a message's :func:`sent_time`; ``lambda e: e[0]`` for a log
-    of ``(t_k, ΔF)``)."""
+    ``time``: an entry's time (None: a message's :func:`sent_time`; for a log of ``(t_k, ΔF)``, a
+    function returning ``t_k``)."""
+    time = sent_time if time is None else time
     cut = t - span - 1e-9
     old = 0
     for k, m in enumerate(history):
