@@ -33,7 +33,8 @@ plant's ``payload_state`` and the payload controller only), ``plan_channel``
 ``quad_{i}_controller`` and the plant); the plant simulates
 ``scenario.plant_system()`` and its ``[mass_change]``. The robust variant (``[nmpc] robust``, NMPC
 controllers) adds ``estimator`` between the measurement and ``nmpc``, and ``cable_wrench_sensor``
-and ``external_estimator``, whose external-wrench estimate is logged (docs/robust.md).
+and ``external_estimator``, whose external-wrench estimate is logged (docs/robust.md); with
+``[noise] tension_std``, ``tension_measurement`` between the plant's tensions and that sensor.
 """
 from __future__ import annotations
 
@@ -314,11 +315,15 @@ def _add_external_estimator(builder, scenario: Scenario, measured_state, plant):
     external wrench on the payload (a push, the wind, a heavier payload's extra weight) rather
     than what the NMPC's model misses; logged, not fed back (docs/robust.md). It updates at every
     ``EXTERNAL_ESTIMATOR_DIVIDER``-th measurement."""
+    from drake_etnmpc import faults
     from drake_etnmpc.nmpc.estimator import PayloadEstimator
     from drake_etnmpc.plant.cable_wrench import CableWrenchSensor
 
     sensor = builder.AddNamedSystem("cable_wrench_sensor", CableWrenchSensor(scenario.system))
-    builder.Connect(plant.GetOutputPort("cable_tensions"), sensor.GetInputPort("cable_tensions"))
+    tensions = faults.add_tension_noise(builder, scenario.noise, plant.GetOutputPort("cable_tensions"),
+                                        n_cables=scenario.n_quads, seed=scenario.seed,
+                                        rate_hz=scenario.controller.rate_hz)
+    builder.Connect(tensions, sensor.GetInputPort("cable_tensions"))
     builder.Connect(plant.GetOutputPort("payload_state"), sensor.GetInputPort("payload_state"))
     for i in range(scenario.n_quads):
         builder.Connect(plant.GetOutputPort(f"quad_{i}_state"), sensor.GetInputPort(f"quad_{i}_state"))

@@ -68,6 +68,8 @@ __all__ = [
     "add_wind",
     "add_thrust_limiter",
     "add_measurement_noise",
+    "TensionNoise",
+    "add_tension_noise",
     "add_plan_channel",
     "nmpc_for",
 ]
@@ -77,6 +79,8 @@ STREAM_COMM = 2
 STREAM_SOLVER = 3
 #: The loss draws of the messages sent between checks (``PlanChannel`` ``message_period``).
 STREAM_COMM_BETWEEN = 4
+#: The tension sensors' noise (``[noise] tension_std``, :class:`TensionNoise`).
+STREAM_TENSION = 5
 #: Noise samples drawn per random block (one generator call per block).
 NOISE_BLOCK = 1024
 _TIME_TOL = 1e-9
@@ -85,6 +89,19 @@ _TIME_TOL = 1e-9
 def _uniform(seed: int, stream: int, k: int) -> float:
     """A U(0, 1) number that depends only on ``(seed, stream, k)``."""
     return float(np.random.default_rng([int(seed), stream, int(k)]).random())
+
+
+def _normal_sample(blocks: dict, seed: int, stream: int, k: int, width: int) -> np.ndarray:
+    """Standard normal sample ``k`` (width,) of ``(seed, stream)``: row ``k % NOISE_BLOCK`` of
+    block ``default_rng([seed, stream, k // NOISE_BLOCK])``, the blocks cached in ``blocks``."""
+    b, j = divmod(int(k), NOISE_BLOCK)
+    block = blocks.get(b)
+    if block is None:
+        if len(blocks) > 4:
+            blocks.clear()
+        block = np.random.default_rng([int(seed), stream, b]).standard_normal((NOISE_BLOCK, width))
+        blocks[b] = block
+    return block[j]
 
 
 # --------------------------------------------------------------------------- wind
@@ -215,14 +232,7 @@ class PayloadStateNoise(LeafSystem):
 
     def sample(self, k: int) -> np.ndarray:
         """Noise sample ``k`` (12,): ``[n_p, n_θ, n_v, n_Ω]``."""
-        b, j = divmod(int(k), NOISE_BLOCK)
-        block = self._blocks.get(b)
-        if block is None:
-            if len(self._blocks) > 4:
-                self._blocks.clear()
-            block = np.random.default_rng([self._seed, STREAM_NOISE, b]).standard_normal((NOISE_BLOCK, 12))
-            self._blocks[b] = block
-        return block[j] * self._std
+        return _normal_sample(self._blocks, self._seed, STREAM_NOISE, k, 12) * self._std
 
     def measure(self, t: float, x: np.ndarray) -> np.ndarray:
         """The measurement of true state ``x`` (13,) at time ``t``."""
@@ -599,6 +609,48 @@ def add_measurement_noise(builder, noise: NoiseParams, payload_state_port, *, se
     sysm = builder.AddNamedSystem("payload_measurement", cls(noise, seed=seed, rate_hz=rate_hz))
     builder.Connect(payload_state_port, sysm.GetInputPort("payload_state"))
     return sysm.GetOutputPort("measured_payload_state")
+
+
+class TensionNoise(LeafSystem):
+    """The cable tensions as load cells measure them: each plus seeded Gaussian noise of standard
+    deviation ``[noise] tension_std`` (N), sample ``k = floor(t · rate)`` held on
+    ``[k/rate, (k+1)/rate)`` and drawn from ``default_rng([seed, 5, k // 1024])``; not clipped
+    (an unbiased reading may be negative). Stateless with direct feedthrough.
+
+    .. pydrake_system::
+
+        name: TensionNoise
+        input_ports:
+        - cable_tensions
+        output_ports:
+        - measured_cable_tensions
+    """
+
+    def __init__(self, noise: NoiseParams, n_cables: int, *, seed: int, rate_hz: float):
+        super().__init__()
+        self._seed, self._n, self._std = int(seed), int(n_cables), float(noise.tension_std)
+        self._rate = float(noise.rate_hz) if noise.rate_hz > 0 else float(rate_hz)
+        self._blocks: dict[int, np.ndarray] = {}
+        self._in = self.DeclareVectorInputPort("cable_tensions", self._n)
+        self.DeclareVectorOutputPort("measured_cable_tensions", self._n, self.CalcMeasuredCableTensions)
+
+    def sample(self, k: int) -> np.ndarray:
+        """Noise sample ``k`` (n_cables,), N."""
+        return _normal_sample(self._blocks, self._seed, STREAM_TENSION, k, self._n) * self._std
+
+    def CalcMeasuredCableTensions(self, context, output: BasicVector):
+        k = int(math.floor(context.get_time() * self._rate + 1e-6))
+        output.SetFromVector(np.asarray(self._in.Eval(context), dtype=float) + self.sample(k))
+
+
+def add_tension_noise(builder, noise: NoiseParams, tensions_port, *, n_cables: int, seed: int, rate_hz: float):
+    """Insert a :class:`TensionNoise` named ``tension_measurement`` when ``noise.tension_std > 0``;
+    returns the port the cable-wrench sensor reads (``rate_hz``: as in :func:`add_measurement_noise`)."""
+    if not noise.tension_std > 0.0:
+        return tensions_port
+    sysm = builder.AddNamedSystem("tension_measurement", TensionNoise(noise, n_cables, seed=seed, rate_hz=rate_hz))
+    builder.Connect(tensions_port, sysm.GetInputPort("cable_tensions"))
+    return sysm.GetOutputPort("measured_cable_tensions")
 
 
 def nmpc_for(scenario: Scenario, *, solver: str | None, nmpc: NmpcInterface | None = None) -> NmpcInterface:

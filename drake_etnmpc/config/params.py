@@ -414,7 +414,8 @@ class ThrustLossParams:
 
 @dataclass(frozen=True, eq=False)
 class NoiseParams:
-    """``[noise]``: Gaussian noise on the payload state fed to the payload controller (seeded by ``seed``).
+    """``[noise]``: Gaussian noise on the payload state fed to the payload controller (seeded by ``seed``),
+    and on the cable tensions the robust variant's external estimator reads (``tension_std``).
 
     Position, velocity and angular velocity: additive, standard deviations per
     axis; attitude: a random body-frame rotation vector with ``attitude_std``
@@ -433,9 +434,12 @@ class NoiseParams:
                              doc="full: the noisy state; pose: p and q only, v and Ω by a filtered finite difference")
     velocity_cutoff_hz: float = param(10.0, ">0", unit="Hz",
                                       doc="pose measurement: cutoff of the finite-difference velocity filter")
+    tension_std: float = param(0.0, ">=0", unit="N", doc="robust variant: standard deviation of each cable's "
+                               "measured tension (the external estimator's load cells), sampled at rate_hz")
 
     @property
     def active(self) -> bool:
+        """Whether the payload's measurement is noisy (``tension_std`` is the tension sensors')."""
         return self.measurement == "pose" or any(v > 0.0 for v in (
             self.position_std, self.attitude_std, self.velocity_std, self.angular_velocity_std))
 

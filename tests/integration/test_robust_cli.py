@@ -23,6 +23,7 @@ BAD_KEYS = [
      ["[nmpc] cable_lag_wn = 9.8", "[comm] delay = 0.2"]),
     ('[noise]\nmeasurement = "lidar"\n', ["[noise] measurement", "lidar", "full, pose"]),
     ("[noise]\nvelocity_cutoff_hz = 0.0\n", ["[noise] velocity_cutoff_hz"]),
+    ("[noise]\ntension_std = -0.1\n", ["[noise] tension_std", "-0.1"]),
     ('[noise]\nmeasurement = "pose"\nvelocity_std = 0.01\n', ["[noise] velocity_std", "pose"]),
     ("[estimator]\nacceleration_noise = 0.0\n", ["[estimator] acceleration_noise"]),
     ("[estimator]\nforce_rate_noise = [0.1, 0.1]\n", ["[estimator] force_rate_noise"]),

@@ -76,6 +76,20 @@ def test_constant_push_is_corrected():
     assert 3 * len(late) <= res.summary["trigger_checks"] * (8.0 - 4.0) / 8.0
 
 
+def test_the_push_estimate_holds_its_target_with_noisy_load_cells():
+    """[noise] tension_std = 0.1 N per cable at 256 Hz: the external estimate of constant-push
+    stays within 10 % of the push from 3 s on (measured 15 s: largest error 0.036 N against 0.016
+    without the noise; the filter averages it), and the NMPC's run is unchanged."""
+    sc = load_scenario("constant-push")
+    noisy = sc.replace(noise=dataclasses.replace(sc.noise, tension_std=0.1))
+    res = simulate(noisy, "etnmpc", 5.0, solver="osqp", trigger="medium", robust=True)
+    rb = res.summary["robust"]
+    assert rb["external_force_error_max_from_3s_n"] <= 0.1 * np.linalg.norm(sc.disturbance.force)
+    exact = simulate(sc, "etnmpc", 5.0, solver="osqp", trigger="medium", robust=True)
+    np.testing.assert_array_equal(res.trajectory["payload_state"], exact.trajectory["payload_state"])
+    assert not np.array_equal(res.trajectory["external_wrench_estimate"], exact.trajectory["external_wrench_estimate"])
+
+
 @pytest.mark.parametrize("scenario", ["sensor-noise", "mocap-noise"])
 def test_noise_costs_the_robust_et_at_most_the_issue_target(scenario):
     """Issue #15's sensor-noise target, 6 mm RMSE after 2 s with --robust (the paper's periodic

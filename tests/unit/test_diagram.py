@@ -123,6 +123,11 @@ def test_robust_nmpc_and_trigger_read_the_estimate_not_the_measurement(scenario,
     assert _sources(robust, "cable_wrench_sensor") == {
         "cable_tensions": "plant.cable_tensions", "payload_state": "plant.payload_state",
         **{f"quad_{i}_state": f"plant.quad_{i}_state" for i in range(sc.n_quads)}}
+    assert "tension_measurement" not in {s.get_name() for s in robust.GetSystems()}
+    loaded = sc.replace(noise=dataclasses.replace(sc.noise, tension_std=0.05), nmpc=dataclasses.replace(sc.nmpc, robust=True))
+    noisy = build_diagram(loaded, controller, solver="osqp")  # [noise] tension_std: the load cells' noise
+    assert _sources(noisy, "cable_wrench_sensor")["cable_tensions"] == "tension_measurement.measured_cable_tensions"
+    assert _sources(noisy, "tension_measurement") == {"cable_tensions": "plant.cable_tensions"}
     plain = build_diagram(sc, controller, solver="osqp")
     assert _sources(plain, "nmpc") == {"payload_state": "payload_measurement.measured_payload_state"}
     assert {"estimator", "external_estimator", "cable_wrench_sensor"}.isdisjoint(

@@ -196,6 +196,31 @@ def test_measurement_noise_is_seeded_and_has_the_stated_spread():
     assert math.isclose(np.sqrt(np.mean(ang**2)), math.sqrt(3) * 0.02, rel_tol=0.1)
 
 
+def test_tension_noise_is_seeded_unbiased_held_and_of_the_stated_spread():
+    """[noise] tension_std: the load cells' reading, the true tension plus seeded noise held over
+    one sample; spread and mean within 5 standard errors of 4000 samples (std: 1/sqrt(2n), 1.1 %)."""
+    from drake_etnmpc.faults import TensionNoise
+
+    p = NoiseParams(tension_std=0.05)
+    a, b, c = (TensionNoise(p, 4, seed=s, rate_hz=256.0) for s in (3, 3, 4))
+    true = np.array([0.5, 0.6, 0.7, 0.8])
+
+    def read(sysm, t):
+        ctx = sysm.CreateDefaultContext()
+        ctx.SetTime(t)
+        sysm.GetInputPort("cable_tensions").FixValue(ctx, true)
+        return sysm.GetOutputPort("measured_cable_tensions").Eval(ctx).copy()
+
+    ts = np.arange(4000) / 256.0
+    ya = np.array([read(a, t) for t in ts])
+    assert np.array_equal(ya[:50], [read(b, t) for t in ts[:50]]) and not np.allclose(ya[:50], [read(c, t) for t in ts[:50]])
+    assert np.array_equal(read(a, 1.0), read(a, 1.0 + 0.9 / 256)) and not np.array_equal(read(a, 1.0), read(a, 1.0 + 1 / 256))
+    d = ya - true
+    assert np.allclose(d.std(axis=0), 0.05, rtol=5 / np.sqrt(2 * 4000))
+    assert np.all(np.abs(d.mean(axis=0)) < 5 * 0.05 / np.sqrt(4000))
+    assert not NoiseParams(tension_std=0.05).active  # the payload's measurement stays exact
+
+
 def test_plant_mass_change_scales_payload_at_its_time():
     """Momentum balance of the whole team, Σ m ẍ = Σ f e3 − (N m_q + m_L(t)) g e3, before and after."""
     system = load_scenario("paper-circle").system
