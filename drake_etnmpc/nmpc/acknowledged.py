@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
-
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, PlanMessage, sent_time, trimmed_history
+from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, PlanMessage, sent_time, trimmed_history, with_correction_ended
 
 __all__ = ["AcknowledgedLink"]
 
@@ -108,14 +106,8 @@ class AcknowledgedLink:
         msg = PlanMessage(s.plan, t, s.feedback)
         floats = (int(s.plan.horizon) * self.stage_floats if resend else 0) + (
             WRENCH_SIZE if s.feedback is not None else 0)
-        if s.feedback is None and s.correction_log:
-            tk, fb = s.correction_log[-1]
-            if tk <= t + _TIME_TOL and t < tk + self.period - _TIME_TOL and np.any(fb):
-                # A held correction ends when this message arrives: the record ends it too.
-                zero = np.zeros(WRENCH_SIZE)
-                zero.flags.writeable = False
-                s = dataclasses.replace(s, correction_log=s.correction_log + ((float(t), zero),),
-                                        offset_log=s.offset_log + ((float(t), zero),))
+        if s.feedback is None:  # a held correction ends when this message arrives
+            s = with_correction_ended(s, t, self.period)
         return dataclasses.replace(
             s, message=msg, history=trimmed_history(s.history + (msg,), t, self.history_span),
             messages_sent=s.messages_sent + 1,

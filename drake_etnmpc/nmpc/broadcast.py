@@ -8,13 +8,16 @@ delayed channels as sent ``L`` earlier): the ``u_prev`` and ``u_committed`` of a
 """
 from __future__ import annotations
 
+import dataclasses
+
 import copy
 
 import numpy as np
 
 from drake_etnmpc.core.shared_value import SharedWhenCopied
 
-__all__ = ["LeadPlan", "PlanMessage", "Broadcast", "frozen_plan", "sent_time", "trimmed_history", "WRENCH_SIZE"]
+__all__ = ["LeadPlan", "PlanMessage", "Broadcast", "frozen_plan", "sent_time", "trimmed_history", "held_correction",
+           "with_correction_ended", "WRENCH_SIZE"]
 
 #: Size of the wrench part ``[F world, M body]`` of an input ``[F, M, λ]``.
 WRENCH_SIZE = 6
@@ -109,6 +112,28 @@ def trimmed_history(history: tuple, t: float, span: float, time=None) -> tuple:
     return history[old:]
 
 
+def held_correction(log, t: float, period: float):
+    """The ancillary correction of ``log`` (``((t_k, ΔF), ...)``, oldest first) held at ``t``: the
+    newest one sent by ``t``, for one ``period`` from its send; None when there is none."""
+    for tk, fb in reversed(log):
+        if tk <= t + 1e-9:
+            return fb if t < tk + period - 1e-9 else None
+    return None
+
+
+def with_correction_ended(s, t: float, period: float):
+    """Run state ``s`` (fields ``correction_log``, ``offset_log``) with the correction held at ``t``
+    ended there, a zero entry at ``t`` in both logs (``s`` when none is held): a message without
+    a correction (a new plan, a plan sent again) is the team's newest once it arrives, and the
+    team drops the correction it held, so the record does too."""
+    if held_correction(s.correction_log, t, period) is None:
+        return s
+    zero = np.zeros(WRENCH_SIZE)
+    zero.flags.writeable = False
+    end = ((float(t), zero),)
+    return dataclasses.replace(s, correction_log=s.correction_log + end, offset_log=s.offset_log + end)
+
+
 class Broadcast:
     """The inputs sent and received, reconstructed from the broadcast plans and corrections.
 
@@ -148,11 +173,8 @@ class Broadcast:
         return None
 
     def correction_at(self, log, t: float):
-        """The ancillary correction held at ``t`` (from ``log``), or None."""
-        for tk, fb in reversed(log):
-            if tk <= t + 1e-9:
-                return fb if t < tk + self.period - 1e-9 else None
-        return None
+        """The ancillary correction held at ``t`` (from ``log``), or None (:func:`held_correction`)."""
+        return held_correction(log, t, self.period)
 
     def sent_total(self, history, log, t: float, messages_by: float | None = None) -> np.ndarray:
         """What was sent at ``t``: the plan's input plus the ancillary correction held then, of

@@ -26,7 +26,8 @@ from drake_etnmpc.core.shared_value import SharedWhenCopied
 from drake_etnmpc.core.state import RIGID_BODY_STATE_SIZE
 from drake_etnmpc.nmpc.acknowledged import AcknowledgedLink
 from drake_etnmpc.nmpc.ancillary import AncillaryFeedback
-from drake_etnmpc.nmpc.broadcast import WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time, trimmed_history
+from drake_etnmpc.nmpc.broadcast import (WRENCH_SIZE, Broadcast, LeadPlan, frozen_plan, sent_time, trimmed_history,
+                                         with_correction_ended)
 from drake_etnmpc.nmpc.ekf import DISTURBANCE_SIZE, ERROR_SIZE
 from drake_etnmpc.nmpc.et_params import EtNmpcParams
 from drake_etnmpc.nmpc.interface import NmpcInterface, SolveRecord, SolveRequest
@@ -255,6 +256,8 @@ class EventTriggeredNmpc(LeafSystem):
             self._ancillary = AncillaryFeedback(params.payload_mass, params.nmpc, self._period, q_scale,
                                                 lag=self._lag, delay=self._lead)
             self._alloc = allocation_matrices(params.attachments)
+            # The corrections kept: the history's span, and the feedback's own past.
+            self._log_span = max(self._history_span, (self._ancillary.n_past + 2) * self._period)
 
         self._state_index = self.DeclareAbstractState(AbstractValue.Make(NmpcRunState()))
         self._payload_state_port = self.DeclareVectorInputPort("payload_state", STATE_SIZE)
@@ -533,14 +536,9 @@ class EventTriggeredNmpc(LeafSystem):
                        messages_sent=s.messages_sent + 1,
                        floats_sent=s.floats_sent + H * (WRENCH_SIZE + self._n_lambda),
                        plan_lag_state=s.lag_state, feedback=None, plan_disturbance=disturbance)
-        t0 = float(plan.t0)
-        if self._link is not None and self._broadcast.correction_at(s.correction_log, t0) is not None:
-            # A correction sent again between checks is still held at t0; the team drops it when
-            # the new plan arrives (its newest message), so the record ends it there too.
-            zero = np.zeros(WRENCH_SIZE)
-            zero.flags.writeable = False
-            end = (t0, zero)
-            changes.update(correction_log=s.correction_log + (end,), offset_log=s.offset_log + (end,))
+        if self._link is not None:  # a correction sent again between checks may still be held at t0
+            ended = with_correction_ended(s, float(plan.t0), self._period)
+            changes.update(correction_log=ended.correction_log, offset_log=ended.offset_log)
         return changes
 
     def _with_correction(self, s: NmpcRunState, c: _Check) -> NmpcRunState:
@@ -578,10 +576,9 @@ class EventTriggeredNmpc(LeafSystem):
                                             self._alloc, self._params.nmpc.tension_min,
                                             self._params.nmpc.tension_max)
         fb.flags.writeable = False
-        span = max(self._history_span, (self._ancillary.n_past + 2) * self._period)  # the feedback's past too
-        log = trimmed_history(s.correction_log + ((t_now, fb),), t_now, span, time=_entry_time)
+        log = trimmed_history(s.correction_log + ((t_now, fb),), t_now, self._log_span, time=_entry_time)
         offsets = s.offset_log if offset is None else trimmed_history(
-            s.offset_log + ((t_now, scale * offset),), t_now, span, time=_entry_time)
+            s.offset_log + ((t_now, scale * offset),), t_now, self._log_span, time=_entry_time)
         return dataclasses.replace(s, feedback=fb, correction_log=log, offset_log=offsets,
                                    corrections=s.corrections + 1,
                                    corrections_limited=s.corrections_limited + (scale < 1.0),

@@ -33,7 +33,8 @@ def cable_wrench(system: SystemParams, x: np.ndarray, tensions: np.ndarray) -> n
 
 
 class CableWrenchSensor(LeafSystem):
-    """The cables' wrench on the payload, as the team measures it (no noise, no delay).
+    """The cables' wrench on the payload from the tensions it is given (the plant's, or through
+    ``faults.TensionNoise`` with ``[noise] tension_std``) and the states' cable directions.
 
     .. pydrake_system::
 
